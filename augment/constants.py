@@ -1,0 +1,30 @@
+"""The paper's constants, with units and the section they come from.
+
+Pipeline configurations in ``pipelines/`` override the ones that are choices; the ones marked
+"paper" are the defaults because the paper states them.
+"""
+
+# --- Model domain (paper Sec. V-A-3) -------------------------------------------------------
+MODEL_FS = 5000  # Hz, sampling rate at which RTF models are estimated and applied (paper)
+FRAME_LENGTH = 128  # samples at MODEL_FS = 25.6 ms STFT frame (paper)
+HOP = 64  # samples at MODEL_FS = 12.8 ms, 50 % overlap (paper)
+WINDOW = "sqrt-hann"  # analysis and synthesis window, periodic (paper)
+N_BINS = FRAME_LENGTH // 2 + 1  # 65 one-sided frequency bins, 0 ... 2.5 kHz
+
+# --- Audio domain of the training data (paper Sec. V-B) -------------------------------------
+AUDIO_FS = 16000  # Hz, sampling rate of stored signals and of the aligner input (paper)
+
+# --- Mixing (paper Sec. V-B) ---------------------------------------------------------------
+SEGMENT_SECONDS = 3.0  # s, training segment length (paper)
+SNR_RANGE_DB = (-10.0, 25.0)  # dB, SNR at the outer microphone, uniform (paper)
+TEST_SNRS_DB = (-10.0, -5.0, 0.0, 5.0, 10.0)  # dB, fixed test SNRs (paper)
+
+# --- Noise spatialization (paper Sec. V-A-4) -----------------------------------------------
+N_DIRECTIONS = 8  # horizontal loudspeaker directions (paper)
+DIRECTION_STEP_DEG = 45.0  # degrees between directions (paper)
+P_POINT_SOURCE = 0.5  # probability of point-source noise, else pseudo-diffuse (paper)
+WHITE_NOISE_MAX_DB = -60.0  # dB re in-ear noise power, upper end of the white-noise level (paper)
+
+# --- Choices where the paper is open (documented in README) ---------------------------------
+SMOOTHING_ALPHA = 0.5  # recursive RTF smoothing constant, eq. (11); not given in the paper
+SEED = 0  # default run seed
