@@ -2,9 +2,11 @@
 
 The library and its data come from the ``espeakng-loader`` wheel
 (:func:`espeakng_loader.get_library_path` / :func:`espeakng_loader.get_data_path`); nothing is
-downloaded. The engine is initialized once per process, lazily, in synchronous mode with IPA
-phoneme events (options ``0x1 | 0x2 | 0x8000``). espeak-ng keeps global state, so every call
-holds a process-wide lock.
+downloaded. For G2P the engine is initialized once per process, lazily, in synchronous mode
+with IPA phoneme names (options ``0x1 | 0x2 | 0x8000``); espeak-ng keeps global state, so every
+call holds a process-wide lock. Synthesis runs in a fresh child process per call because
+espeak-ng's synthesis state carries over between calls in the same process and would make the
+output depend on call history (see :func:`synthesize`).
 
 Symbol conventions (shared by :func:`synthesize` and :func:`text_to_phoneme_words`):
 
@@ -16,12 +18,19 @@ Symbol conventions (shared by :func:`synthesize` and :func:`text_to_phoneme_word
   (``_``, ``_:``, ``_|``, ``_!``) as the empty string ``""``;
   :func:`augment.align.inventory.normalize_symbol` maps every pause form to ``"sil"``.
   :func:`text_to_phoneme_words` drops pauses (they are not part of a word's pronunciation).
+* Language-switch markers (``"(en)"`` ... ``"(de)"`` around loanwords espeak speaks as English)
+  are dropped from both outputs; they carry no audio.
 """
 
 from __future__ import annotations
 
 import ctypes
+import json
+import struct
+import subprocess
+import sys
 import threading
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,9 +48,6 @@ STRESS_MARKS = "\u02c8\u02cc"  # ˈ ˌ
 
 _AUDIO_OUTPUT_SYNCHRONOUS = 2
 _INIT_OPTIONS = 0x1 | 0x2 | 0x8000  # phoneme events | IPA names | don't exit on error
-_EVENT_LIST_TERMINATED = 0
-_EVENT_PHONEME = 7
-_POS_CHARACTER = 1
 _CHARS_UTF8 = 1
 _PHONEMES_IPA = 0x02
 # espeak_TextToPhonemes phonememode bits 8-23: a separator character written between phoneme
@@ -49,36 +55,14 @@ _PHONEMES_IPA = 0x02
 # space. U+001F (ASCII unit separator) never occurs in a phoneme name.
 _PHONEME_SEPARATOR = "\x1f"
 _G2P_MODE = _PHONEMES_IPA | (ord(_PHONEME_SEPARATOR) << 8)
-_PARAM_RATE, _PARAM_PITCH, _PARAM_RANGE, _PARAM_WORDGAP = 1, 3, 4, 7
 _EE_OK = 0
+_SYNTH_SEED = 0  # espeak_ng_SetRandSeed / srand value in the synthesis worker
+_SYNTH_TIMEOUT_S = 120.0
+_WORKER = str(Path(__file__).with_name("_espeak_worker.py"))
 
 
 class EspeakError(RuntimeError):
     """espeak-ng could not be loaded or initialized, or rejected a request."""
-
-
-class _EventId(ctypes.Union):
-    _fields_ = [("number", ctypes.c_int), ("name", ctypes.c_char_p), ("string", ctypes.c_char * 8)]
-
-
-class _Event(ctypes.Structure):
-    """``espeak_EVENT`` from speak_lib.h."""
-
-    _fields_ = [
-        ("type", ctypes.c_int),
-        ("unique_identifier", ctypes.c_uint),
-        ("text_position", ctypes.c_int),
-        ("length", ctypes.c_int),
-        ("audio_position", ctypes.c_int),
-        ("sample", ctypes.c_int),
-        ("user_data", ctypes.c_void_p),
-        ("id", _EventId),
-    ]
-
-
-_SYNTH_CALLBACK = ctypes.CFUNCTYPE(
-    ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int, ctypes.POINTER(_Event)
-)
 
 
 @dataclass(frozen=True)
@@ -124,78 +108,49 @@ class SynthResult:
 
 
 class _Engine:
-    """The process-wide espeak-ng instance (created on first use)."""
+    """The process-wide espeak-ng instance used for G2P (created on first use)."""
 
     def __init__(self) -> None:
-        try:
-            import espeakng_loader
-        except ImportError as exc:  # pragma: no cover - dependency is declared
-            raise EspeakError("espeakng-loader is not installed") from exc
-        lib_path = espeakng_loader.get_library_path()
-        data_path = espeakng_loader.get_data_path()
+        lib_path, data_path = _paths()
         try:
             lib = ctypes.CDLL(lib_path)
         except OSError as exc:
             raise EspeakError(f"cannot load espeak-ng library {lib_path!r}: {exc}") from exc
-        self._declare(lib)
+        lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p, ctypes.c_int]
+        lib.espeak_Initialize.restype = ctypes.c_int
+        lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
+        lib.espeak_SetVoiceByName.restype = ctypes.c_int
+        lib.espeak_TextToPhonemes.argtypes = [
+            ctypes.POINTER(ctypes.c_void_p), ctypes.c_int, ctypes.c_int,
+        ]  # fmt: skip
+        lib.espeak_TextToPhonemes.restype = ctypes.c_char_p
         fs = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, data_path.encode(), _INIT_OPTIONS)
         if fs <= 0:
             raise EspeakError(f"espeak_Initialize failed (returned {fs}) with data {data_path!r}")
         self.lib = lib
         self.fs = int(fs)
         self.lock = threading.Lock()
-        self._chunks: list[np.ndarray] = []
-        self._events: list[tuple[str, int]] = []
-        self._callback = _SYNTH_CALLBACK(self._on_synth)  # keep a reference for the C side
-        lib.espeak_SetSynthCallback(self._callback)
-
-    @staticmethod
-    def _declare(lib: ctypes.CDLL) -> None:
-        lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p, ctypes.c_int]
-        lib.espeak_Initialize.restype = ctypes.c_int
-        lib.espeak_SetSynthCallback.argtypes = [_SYNTH_CALLBACK]
-        lib.espeak_SetSynthCallback.restype = None
-        lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
-        lib.espeak_SetVoiceByName.restype = ctypes.c_int
-        lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
-        lib.espeak_SetParameter.restype = ctypes.c_int
-        lib.espeak_Synth.argtypes = [
-            ctypes.c_void_p, ctypes.c_size_t, ctypes.c_uint, ctypes.c_int,
-            ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p,
-        ]  # fmt: skip
-        lib.espeak_Synth.restype = ctypes.c_int
-        lib.espeak_Synchronize.argtypes = []
-        lib.espeak_Synchronize.restype = ctypes.c_int
-        lib.espeak_TextToPhonemes.argtypes = [
-            ctypes.POINTER(ctypes.c_void_p), ctypes.c_int, ctypes.c_int,
-        ]  # fmt: skip
-        lib.espeak_TextToPhonemes.restype = ctypes.c_char_p
-
-    def _on_synth(self, wav, n_samples: int, events) -> int:
-        if n_samples > 0 and wav:
-            self._chunks.append(np.ctypeslib.as_array(wav, shape=(n_samples,)).copy())
-        i = 0
-        while events[i].type != _EVENT_LIST_TERMINATED:
-            ev = events[i]
-            if ev.type == _EVENT_PHONEME:
-                raw = bytes(ev.id.string).split(b"\0", 1)[0]
-                self._events.append((strip_stress(raw.decode("utf-8", "replace")), int(ev.sample)))
-            i += 1
-        return 0  # continue synthesis
 
     def set_voice(self, voice: str) -> None:
         err = self.lib.espeak_SetVoiceByName(voice.encode())
         if err != _EE_OK:
             raise EspeakError(f"espeak-ng does not know voice {voice!r} (error code {err})")
 
-    def set_parameter(self, name: str, param: int, value: int) -> None:
-        err = self.lib.espeak_SetParameter(param, int(value), 0)
-        if err != _EE_OK:
-            raise EspeakError(f"espeak-ng rejected {name}={value} (error code {err})")
-
 
 _ENGINE: _Engine | None = None
 _ENGINE_LOCK = threading.Lock()
+
+
+def _paths() -> tuple[str, str]:
+    """Library and data paths from the espeakng-loader wheel."""
+    try:
+        import espeakng_loader
+    except ImportError as exc:  # pragma: no cover - dependency is declared
+        raise EspeakError("espeakng-loader is not installed") from exc
+    try:
+        return espeakng_loader.get_library_path(), espeakng_loader.get_data_path()
+    except RuntimeError as exc:
+        raise EspeakError(f"espeak-ng data not found: {exc}") from exc
 
 
 def _engine() -> _Engine:
@@ -204,6 +159,11 @@ def _engine() -> _Engine:
         if _ENGINE is None:
             _ENGINE = _Engine()
         return _ENGINE
+
+
+def _is_language_switch(name: str) -> bool:
+    """espeak's language-switch markers such as ``"(en)"`` and ``"(de)"`` (not phonemes)."""
+    return len(name) >= 3 and name[0] == "(" and name[-1] == ")"
 
 
 def strip_stress(name: str) -> str:
@@ -223,6 +183,12 @@ def synthesize(
 ) -> SynthResult:
     """Synthesize ``text`` with espeak-ng and return audio plus phoneme onsets.
 
+    Deterministic: the same arguments give bit-identical audio and events. espeak-ng carries
+    synthesis state between calls in C statics (pitch flutter, pitch-period phase, noise
+    generators, a random state seeded from the clock), so each call runs in a fresh
+    ``python -I -S`` child process (:mod:`augment.align._espeak_worker`, ~20 ms overhead) with
+    fixed random seeds.
+
     Parameters
     ----------
     text : str
@@ -240,33 +206,49 @@ def synthesize(
     -------
     SynthResult
         ``audio`` float32 shape (N,) at ``fs`` = 22050 Hz; ``phonemes`` the phoneme events
-        ``(name, onset_sample)`` (stress stripped, pauses ``""``).
+        ``(name, onset_sample)`` in order (stress stripped, pauses ``""``).
 
     Raises
     ------
     EspeakError
-        Unknown voice, rejected parameter, or a synthesis error.
+        Unknown voice, rejected parameter, or a synthesis error (the message gives the cause).
     """
-    eng = _engine()
-    data = text.encode("utf-8") + b"\0"
-    with eng.lock:
-        eng.set_voice(voice)
-        eng.set_parameter("rate", _PARAM_RATE, rate)
-        eng.set_parameter("pitch", _PARAM_PITCH, pitch)
-        eng.set_parameter("pitch_range", _PARAM_RANGE, pitch_range)
-        eng.set_parameter("word_gap", _PARAM_WORDGAP, word_gap)
-        eng._chunks, eng._events = [], []
-        buf = ctypes.create_string_buffer(data, len(data))
-        err = eng.lib.espeak_Synth(buf, len(data), 0, _POS_CHARACTER, 0, _CHARS_UTF8, None, None)
-        eng.lib.espeak_Synchronize()
-        chunks, events = eng._chunks, eng._events
-        eng._chunks, eng._events = [], []
-    if err != _EE_OK:
-        raise EspeakError(f"espeak_Synth failed with error code {err} for text {text[:40]!r}")
-    pcm = np.concatenate(chunks) if chunks else np.zeros(0, dtype=np.int16)
-    audio = (pcm.astype(np.float32) / 32768.0).astype(np.float32)
-    events.sort(key=lambda e: e[1])  # stable: keeps espeak's order among equal onsets
-    return SynthResult(audio=audio, fs=eng.fs, phonemes=events)
+    lib_path, data_path = _paths()
+    request = {
+        "lib": lib_path, "data": data_path, "text": str(text), "voice": str(voice),
+        "rate": int(rate), "pitch": int(pitch), "pitch_range": int(pitch_range),
+        "word_gap": int(word_gap), "seed": _SYNTH_SEED,
+    }  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-I", "-S", _WORKER],
+        input=json.dumps(request).encode("utf-8"),
+        capture_output=True,
+        check=False,
+        timeout=_SYNTH_TIMEOUT_S,
+    )
+    if proc.returncode != 0:
+        reason = proc.stderr.decode("utf-8", "replace").strip() or f"exit code {proc.returncode}"
+        raise EspeakError(f"{reason} (text {text[:40]!r})")
+    return _parse_worker_output(proc.stdout)
+
+
+def _parse_worker_output(blob: bytes) -> SynthResult:
+    """Decode the worker's header + int16 samples into a :class:`SynthResult`."""
+    if len(blob) < 8:
+        raise EspeakError("espeak-ng worker returned no data")
+    (n_header,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + n_header].decode("utf-8"))
+    pcm = np.frombuffer(blob[8 + n_header :], dtype="<i2")
+    if pcm.size != header["n"]:
+        raise EspeakError(f"espeak-ng worker returned {pcm.size} of {header['n']} samples")
+    audio = (pcm.astype(np.float32) / np.float32(32768.0)).astype(np.float32)
+    events = [
+        (strip_stress(name), int(sample))
+        for name, sample in header["events"]
+        if not _is_language_switch(name)
+    ]
+    order = sorted(range(len(events)), key=lambda i: events[i][1])  # stable for equal onsets
+    return SynthResult(audio=audio, fs=int(header["fs"]), phonemes=[events[i] for i in order])
 
 
 def _split_clause(clause: str) -> list[list[str]]:
@@ -274,7 +256,7 @@ def _split_clause(clause: str) -> list[list[str]]:
     words: list[list[str]] = []
     for word in clause.split(" "):
         phones = [strip_stress(p) for p in word.split(_PHONEME_SEPARATOR)]
-        phones = [p for p in phones if p.strip() != ""]  # drop pauses (rendered "")
+        phones = [p for p in phones if p.strip() != "" and not _is_language_switch(p)]
         if phones:
             words.append(phones)
     return words

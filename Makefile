@@ -1,0 +1,39 @@
+# ovaug: own-voice data augmentation for hearables.
+#   make install                  virtualenv in .venv with the package and test tools
+#   make models [CONFIG=...]      toy corpus (default) -> downsample -> align -> estimate -> models/*.h5
+#   make test                     the test suite
+# Overrides: TALKERS=N UTTERANCES=M (recording-effort subsets), WORKERS=N, SEED=N.
+
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+OVAUG   := $(BIN)/ovaug
+CONFIG  ?= pipelines/toy.toml
+OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
+EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
+
+.PHONY: all install toy models test clean
+
+all: models
+
+$(BIN)/activate:
+	$(PY) -m venv $(VENV)
+
+install: $(BIN)/activate
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+
+$(OVAUG):
+	$(MAKE) install
+
+toy: $(OVAUG)
+	$(OVAUG) toy --out data/toy
+
+models: $(OVAUG)
+	$(OVAUG) models build $(OPTS) $(EFFORT)
+
+test: $(OVAUG)
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf work models shards data/toy

@@ -1,0 +1,391 @@
+"""The ``ovaug`` command line: one command per stage, each a thin call into ``augment.stages``.
+
+Every command reads a pipeline configuration (``--config pipelines/X.toml``; default: the
+embedded toy corpus) and command-line overrides of it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import sys
+from collections import Counter
+from pathlib import Path
+
+import click
+
+from . import __version__
+
+CONTEXT = {"show_default": True, "help_option_names": ["-h", "--help"]}
+
+
+def _user_errors():
+    from .align.inventory import UnknownLabelError
+    from .config import ConfigError
+    from .io.model_store import ModelFileError
+    from .stages.align import LabelError
+    from .stages.common import AudioError, StageError
+
+    errs = [ConfigError, ModelFileError, LabelError, AudioError, StageError, UnknownLabelError, FileNotFoundError]
+    try:
+        from .io.manifest import AudioValidationError, ManifestError
+
+        errs += [ManifestError, AudioValidationError]
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from .io.sofa import SofaError
+
+        errs.append(SofaError)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errs)
+
+
+def friendly(fn):
+    """Turn the project's user-facing errors into a one-line message and exit status 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*a, **k):
+        try:
+            return fn(*a, **k)
+        except _user_errors() as e:
+            raise click.ClickException(str(e)) from None
+
+    return wrapper
+
+
+def config_option(f):
+    f = click.option(
+        "--config", "config", type=click.Path(dir_okay=False), default=None,
+        help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus.",
+    )(f)
+    f = click.option("--workers", type=int, default=None, help="Parallel processes (-1 = all cores). [default: from config, 1]")(f)
+    f = click.option("--seed", type=int, default=None, help="Run seed. [default: from config, 0]")(f)
+    f = click.option(
+        "--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
+        help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
+        "first one. [default: fast fail, so a bad corpus is noticed before hours of work]",
+    )(f)
+    return f
+
+
+def _load(config, workers=None, seed=None, fault_tolerant=None, **sections):
+    from .config import load_config
+
+    over = {"pipeline": {"workers": workers, "seed": seed, "fault_tolerant": fault_tolerant}}
+    for k, v in sections.items():
+        over.setdefault(k.split("__")[0], {})[k.split("__")[1]] = v
+    return load_config(config, over)
+
+
+@click.group(context_settings=CONTEXT)
+@click.version_option(__version__, prog_name="ovaug")
+@click.option("-v", "--verbose", is_flag=True, help="Log progress details.")
+def main(verbose: bool) -> None:
+    """Own-voice data augmentation for hearables (outer + in-ear microphone).
+
+    Stages: toy (make the embedded corpus) → downsample → align → estimate (models/*.h5).
+    `ovaug models build` runs them all; `make models` calls it.
+    """
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(message)s")
+
+
+@main.command(context_settings=CONTEXT)
+@click.option("--out", type=click.Path(file_okay=False), default="data/toy", help="Output folder.")
+@click.option("--seed", type=int, default=0, help="Generator seed.")
+@click.option("--force", is_flag=True, help="Regenerate even if a complete corpus is there.")
+@friendly
+def toy(out: str, seed: int, force: bool) -> None:
+    """Generate the embedded toy corpus (speech, paired recordings, noise, HRTF sets).
+
+    German sentences are synthesized with espeak-ng; the in-ear channel of the paired
+    recordings is made by a documented speech- and talker-dependent ground-truth transfer
+    (see `augment/toy.py`), stored in ground_truth.json.
+    """
+    from .toy import generate_toy_corpus, toy_corpus_ready
+
+    if toy_corpus_ready(out, seed) and not force:
+        click.echo(f"{out}: toy corpus is up to date (use --force to regenerate)")
+        return
+    generate_toy_corpus(out, seed=seed)
+    click.echo(f"{out}: toy corpus written")
+
+
+def _summary(status: dict) -> str:
+    return ", ".join(f"{n} {k}" for k, n in sorted(Counter(status.values()).items())) or "nothing to do"
+
+
+@main.command(context_settings=CONTEXT)
+@config_option
+@friendly
+def downsample(config, workers, seed, fault_tolerant) -> None:
+    """Stage 1: resample the paired recordings to 16 kHz and to the 5 kHz model rate."""
+    from .stages.pipeline import ensure_toy_corpus, failures_for, load_recordings, recording_items
+    from .stages.downsample import run_downsample
+
+    cfg = _load(config, workers, seed, fault_tolerant)
+    ensure_toy_corpus(cfg, click.echo)
+    records, mdir, _ = load_recordings(cfg)
+    st = run_downsample(recording_items(records, mdir), Path(cfg["pipeline"]["work_dir"]),
+                        failures_for(cfg, "downsample"), cfg["pipeline"]["workers"])
+    click.echo(f"downsample: {_summary(st)}")
+
+
+@main.group(context_settings=CONTEXT, invoke_without_command=True)
+@config_option
+@click.option("--backend", type=click.Choice(["auto", "forced", "phone_loop", "textgrid", "manifest"]),
+              default=None, help="Labeller. [default: from config, auto]")
+@click.pass_context
+@friendly
+def align(ctx, config, workers, seed, fault_tolerant, backend) -> None:
+    """Stage 2: frame-wise phoneme labels p(l) from the outer microphone (16 kHz).
+
+    auto = forced alignment (espeak-ng G2P -> PocketSphinx) where a transcript exists, phone
+    loop otherwise or when forced alignment fails. Needs `ovaug downsample` first.
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    from .stages.align import run_align
+    from .stages.pipeline import align_items, failures_for, inventory_for, load_recordings
+
+    cfg = _load(config, workers, seed, fault_tolerant, align__backend=backend)
+    records, _, _ = load_recordings(cfg)
+    a = cfg["align"]
+    st = run_align(align_items(records), Path(cfg["pipeline"]["work_dir"]), a["backend"], a["textgrid_dir"],
+                   inventory_for(cfg), failures_for(cfg, "align"), cfg["pipeline"]["workers"])
+    click.echo(f"align: {_summary(st)}")
+
+
+@align.command("accuracy", context_settings=CONTEXT)
+@config_option
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the report as JSON.")
+@friendly
+def align_accuracy(config, workers, seed, fault_tolerant, json_out) -> None:
+    """Frame accuracy of the cached labels against the manifest's reference alignment.
+
+    The toy corpus's manifest holds the synthesizer's exact phoneme timings, so this measures
+    the aligner. Frames are those of the 5 kHz model grid (12.8 ms hop).
+    """
+    from .align.labels import frame_accuracy, segments_to_frame_labels
+    from .stages.align import load_labels
+    from .stages.pipeline import inventory_for, load_recordings
+    from .constants import MODEL_FS
+
+    cfg = _load(config, workers, seed, fault_tolerant)
+    records, _, _ = load_recordings(cfg)
+    inv = inventory_for(cfg)
+    work = Path(cfg["pipeline"]["work_dir"])
+    per_method: dict[str, list] = {}
+    rows = []
+    for r in records:
+        if not (r.alignment and r.alignment.get("phones")):
+            continue
+        lab = load_labels(work, r.id)
+        n5 = int(-(-r.num_samples * MODEL_FS // r.sampling_rate))
+        ref = segments_to_frame_labels([tuple(p) for p in r.alignment["phones"]], n5, inv)
+        hyp = segments_to_frame_labels([tuple(p) for p in lab["phones"]], n5, inv)
+        acc = frame_accuracy(hyp, ref)
+        per_method.setdefault(lab["method"], []).append((acc, len(ref)))
+        rows.append({"id": r.id, "method": lab["method"], "frame_accuracy": acc, "frames": len(ref)})
+    if not rows:
+        raise click.ClickException("no utterance in the manifest has a reference alignment")
+    total = sum(a * n for a, n in sum(per_method.values(), [])) / sum(n for _, n in sum(per_method.values(), []))
+    for m, v in sorted(per_method.items()):
+        acc = sum(a * n for a, n in v) / sum(n for _, n in v)
+        click.echo(f"{m:12s} {len(v):4d} utterances  frame accuracy {100 * acc:5.1f} %")
+    click.echo(f"{'all':12s} {len(rows):4d} utterances  frame accuracy {100 * total:5.1f} %")
+    if json_out:
+        Path(json_out).write_text(json.dumps({"overall": total, "utterances": rows}, indent=2))
+
+
+@main.command(context_settings=CONTEXT)
+@config_option
+@click.option("--talkers", type=int, default=None, help="Recording-effort subset: number of train talkers (0 = all).")
+@click.option("--utterances", type=int, default=None, help="Recording-effort subset: utterances per talker (0 = all).")
+@click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
+@click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
+@friendly
+def estimate(config, workers, seed, fault_tolerant, talkers, utterances, output, force) -> None:
+    """Stages 3-4: least-squares RTFs (paper eqs. 5-8) of the train split -> HDF5 model file.
+
+    Needs `ovaug downsample` and `ovaug align` first (`ovaug models build` runs all three).
+    """
+    from .stages.pipeline import build_models
+
+    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
+                estimate__utterances=utterances, estimate__output=output)
+    rep = build_models(cfg, click.echo, force=force)
+    click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
+
+
+@main.group(context_settings=CONTEXT)
+def models() -> None:
+    """Build, inspect and plot RTF model files."""
+
+
+@models.command("build", context_settings=CONTEXT)
+@config_option
+@click.option("--talkers", type=int, default=None, help="Recording-effort subset: number of train talkers (0 = all).")
+@click.option("--utterances", type=int, default=None, help="Recording-effort subset: utterances per talker (0 = all).")
+@click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
+@click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
+@friendly
+def models_build(config, workers, seed, fault_tolerant, talkers, utterances, output, force) -> None:
+    """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
+
+    Re-running with unchanged inputs does no work.
+    """
+    from .stages.pipeline import build_models
+
+    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
+                estimate__utterances=utterances, estimate__output=output)
+    rep = build_models(cfg, click.echo, force=force)
+    click.echo(f"downsample: {_summary(rep.downsample)}")
+    click.echo(f"align: {_summary(rep.align)}")
+    click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
+
+
+@models.command("inspect", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@friendly
+def models_inspect(file) -> None:
+    """Print a summary of a model file: provenance, talkers, frames and fallbacks per label."""
+    import numpy as np
+
+    from .io.model_store import load_models
+
+    m = load_models(file)
+    meta = m.meta
+    click.echo(f"{file}: schema {meta['schema_version']}, ovaug {meta['package_version']}, estimator {meta['estimator']}")
+    click.echo(f"grid: {meta['fs']} Hz, frame {meta['frame_length']}, hop {meta['hop']}, window {meta['window']}")
+    click.echo(f"labels: {len(m.labels)} ({' '.join(m.labels[:15])}{' …' if len(m.labels) > 15 else ''})")
+    click.echo(f"manifest hash: {meta['manifest_hash']}  selection: {json.dumps(meta['selection'].get('chosen', {}))}")
+    freqs = np.fft.rfftfreq(meta["frame_length"], 1 / meta["fs"])
+    band = (freqs >= 100) & (freqs <= 2000)
+    for t in m.talkers + [None]:
+        mod = m.model(t)
+        name = t or "average"
+        g = 20 * np.log10(np.abs(mod.si[band]) + 1e-12)
+        click.echo(
+            f"  {name:12s} utterances {len(m.utterances.get(t, sum(m.utterances.values(), []))):3d}  "
+            f"frames {int(mod.frames.sum()):6d}  labels seen {int((mod.frames > 0).sum()):3d}/{len(m.labels)}  "
+            f"fallback {int(mod.fallback.sum()):3d}  SI |H| 100-2000 Hz {g.min():+.1f}…{g.max():+.1f} dB"
+        )
+
+
+@models.command("plot", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--talker", default=None, help="Talker to plot beside the average. [default: the first]")
+@click.option("--out", type=click.Path(dir_okay=False), default=None, help="PNG path. [default: FILE with .png]")
+@friendly
+def models_plot(file, talker, out) -> None:
+    """Write a PNG of |H| in dB per label for one talker and for the talker average."""
+    from .io.model_store import load_models
+    from .plots import plot_models
+
+    m = load_models(file)
+    out = out or str(Path(file).with_suffix(".png"))
+    plot_models(m, talker or m.talkers[0], out)
+    click.echo(f"{out}: written")
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("in_wav", type=click.Path(dir_okay=False, exists=True))
+@click.argument("out_wav", type=click.Path(dir_okay=False))
+@click.option("--models", "models_file", type=click.Path(dir_okay=False), required=True, help="Model file (HDF5).")
+@click.option("--technique", type=click.Choice(
+    ["speech_independent_individual", "speech_independent_averaged", "speech_dependent_individual",
+     "speech_dependent_averaged", "random_phoneme", "lowpass"]), default="speech_dependent_individual")
+@click.option("--talker", default=None, help="Model talker a for individual techniques. [default: the first]")
+@click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: 0.5]")
+@click.option("--text", default=None, help="Transcript, for forced alignment (else the phone loop).")
+@click.option("--seed", type=int, default=0, help="Seed for random_phoneme.")
+@friendly
+def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed) -> None:
+    """Simulate the in-ear signal of one outer-microphone file (for trying things by hand)."""
+    import numpy as np
+
+    from .align import label_utterance, text_to_phoneme_words
+    from .align.labels import segments_to_frame_labels
+    from .constants import AUDIO_FS, MODEL_FS, SMOOTHING_ALPHA
+    from .io.model_store import load_models
+    from .models import AVERAGE
+    from .resample import resample
+    from .simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, simulate_inear
+    from .stages.common import read_mono, rng_for, write_audio_atomic
+    from .align.inventory import Inventory
+
+    x, fs = read_mono(in_wav)
+    x16 = resample(x, fs, AUDIO_FS)
+    m = load_models(models_file)
+    if technique in INDIVIDUAL_TECHNIQUES:
+        talker = talker or m.talkers[0]
+    else:
+        talker = None
+    mod = m.model(talker) if technique != "lowpass" else None
+    labels = None
+    if technique in LABEL_TECHNIQUES:
+        words = text_to_phoneme_words(text) if text else None
+        segs = label_utterance(x16, words).segments
+        n5 = len(resample(x16, AUDIO_FS, MODEL_FS))
+        labels = segments_to_frame_labels(segs, n5, Inventory(tuple(m.labels)))
+    y, _ = simulate_inear(
+        x16, technique, mod.si if mod else None, mod.sd if mod else None, labels,
+        SMOOTHING_ALPHA if alpha is None else alpha, rng_for(seed, Path(in_wav).name),
+    )
+    write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
+                       subtype="FLOAT" if out_wav.lower().endswith(".wav") else "PCM_24")
+    click.echo(f"{out_wav}: {technique} with the {talker or AVERAGE} model")
+
+
+@main.group(context_settings=CONTEXT)
+def manifest() -> None:
+    """Build and validate corpus manifests (JSONL, schema in manifests/SCHEMA.md)."""
+
+
+@manifest.command("validate", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--no-audio", is_flag=True, help="Check the JSON only, not the audio files.")
+@friendly
+def manifest_validate(file, no_audio) -> None:
+    """Check a paired-recordings manifest: fields, files, rates, lengths, channels, duplicates."""
+    from .io.manifest import read_manifest, validate_recordings
+
+    recs = validate_recordings(read_manifest(file), Path(file).parent, check_audio=not no_audio)
+    splits = Counter(r.split for r in recs)
+    click.echo(f"{file}: {len(recs)} recordings OK ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
+
+
+@manifest.command("paired", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--taps", is_flag=True, help="TAPS naming: pXX_uYY_am.wav (outer) / pXX_uYY_tm.wav (in-ear).")
+@friendly
+def manifest_paired(root, out, taps) -> None:
+    """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
+    from .io.manifest import build_paired_manifest
+
+    n = build_paired_manifest(root, out, taps=taps) if taps else build_paired_manifest(root, out)
+    click.echo(f"{out}: {n} recordings")
+
+
+@manifest.command("commonvoice", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--fraction", type=float, default=1.0, help="Reproducible fraction of rows to keep (paper: 0.1).")
+@click.option("--seed", type=int, default=0, help="Seed of the fraction.")
+@click.option("--tsv", default="validated.tsv", help="TSV file inside ROOT.")
+@friendly
+def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
+    """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
+    from .io.manifest import read_commonvoice, write_manifest
+
+    recs = list(read_commonvoice(root, fraction=fraction, seed=seed, tsv=tsv))
+    write_manifest(out, recs)
+    click.echo(f"{out}: {len(recs)} utterances")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

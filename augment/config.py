@@ -1,0 +1,113 @@
+"""Pipeline configuration: a TOML file in ``pipelines/`` over built-in defaults.
+
+Every key has a default (the embedded toy corpus and the paper's constants), so an empty file is
+a valid configuration. Relative paths are resolved against the current working directory (the
+Makefile runs from the repository root). ``config_hash`` identifies a configuration for
+provenance and for deciding what must be redone.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+
+from .constants import SEED, SMOOTHING_ALPHA
+
+DEFAULTS: dict = {
+    "pipeline": {
+        "name": "toy",
+        "seed": SEED,
+        "workers": 1,  # joblib processes; -1 = all cores
+        "work_dir": "work/toy",  # intermediate files (resampled audio, labels)
+        "fault_tolerant": False,  # False: stop at the first bad input (fast fail)
+    },
+    "corpus": {
+        "toy": True,  # generate and use the embedded toy corpus in toy_dir
+        "toy_dir": "data/toy",
+        "recordings": "",  # JSONL manifest of paired own-voice recordings (toy: toy_dir/recordings.jsonl)
+        "speech": "",  # JSONL manifest of the single-channel speech corpus
+        "noise": "",  # folder of noise files (recursive)
+        "hrtf": "",  # folder of SOFA files, one per talker (or one shared)
+    },
+    "align": {
+        "backend": "auto",  # auto | forced | phone_loop | textgrid | manifest
+        "language": "de",  # espeak-ng language for G2P
+        "textgrid_dir": "",  # for backend = textgrid: <dir>/<utterance id>.TextGrid
+    },
+    "estimate": {
+        "talkers": 0,  # recording-effort subset: number of train talkers (0 = all)
+        "utterances": 0,  # utterances per talker (0 = all)
+        "output": "models/toy.h5",
+    },
+    "simulate": {
+        "technique": "speech_dependent_individual",
+        "alpha": SMOOTHING_ALPHA,
+    },
+}
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; the message names the file and the key."""
+
+
+def _merge(base: dict, over: dict, where: str, origin: str) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if k not in base:
+            raise ConfigError(f"{origin}: unknown key [{where}] {k!r}; known: {', '.join(base)}")
+        if isinstance(base[k], dict):
+            if not isinstance(v, dict):
+                raise ConfigError(f"{origin}: [{where}{'.' if where else ''}{k}] must be a table")
+            out[k] = _merge(base[k], v, k, origin)
+        else:
+            if isinstance(base[k], bool) != isinstance(v, bool) or (
+                isinstance(base[k], (int, float)) and not isinstance(v, (int, float))
+            ) or (isinstance(base[k], str) and not isinstance(v, str)):
+                raise ConfigError(
+                    f"{origin}: [{where}] {k} = {v!r} has the wrong type "
+                    f"(expected {type(base[k]).__name__})"
+                )
+            out[k] = v
+    return out
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
+    """The configuration from ``path`` (TOML) merged over :data:`DEFAULTS`, then ``overrides``.
+
+    ``overrides`` uses the same nesting, e.g. ``{"estimate": {"talkers": 3}}``; ``None`` values
+    are ignored (an option not given on the command line).
+    """
+    cfg = copy.deepcopy(DEFAULTS)
+    origin = "defaults"
+    if path:
+        origin = str(path)
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: configuration file not found")
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML ({e})") from None
+        cfg = _merge(cfg, data, "", origin)
+    if overrides:
+        clean = {s: {k: v for k, v in t.items() if v is not None} for s, t in overrides.items()}
+        cfg = _merge(cfg, clean, "", "command line")
+    cfg["_origin"] = origin
+    c = cfg["corpus"]
+    if c["toy"]:
+        toy = c["toy_dir"]
+        c["recordings"] = c["recordings"] or f"{toy}/recordings.jsonl"
+        c["speech"] = c["speech"] or f"{toy}/speech.jsonl"
+        c["noise"] = c["noise"] or f"{toy}/noise"
+        c["hrtf"] = c["hrtf"] or f"{toy}/hrtf"
+    return cfg
+
+
+def config_hash(cfg: dict, sections: tuple[str, ...] | None = None) -> str:
+    """Stable hash (blake2b, 16 hex digits) of the whole configuration or of some sections."""
+    data = {k: v for k, v in cfg.items() if not k.startswith("_") and (sections is None or k in sections)}
+    blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.blake2b(blob, digest_size=8).hexdigest()

@@ -1,0 +1,486 @@
+"""SOFA HRIR files: read, write, resample, pick the paper's 8 horizontal directions.
+
+Paper Sec. V-A-4: noise is spatialized with device transfer functions measured from
+``N_DIRECTIONS = 8`` loudspeakers in ``DIRECTION_STEP_DEG = 45`` degree steps on the horizontal
+plane at about 1.5 m. This module is the file layer only: it reads SOFA files (AES69) with
+``h5py`` alone (no netCDF / SOFA library), converts source positions to azimuth / elevation /
+distance, and selects the measured directions nearest to the paper's eight.
+
+Supported conventions: ``SimpleFreeFieldHRIR`` and ``GeneralFIR`` (both store ``Data.IR`` with
+shape (M, R, N) = (measurements, receivers, taps); a 4-D ``GeneralFIR-E`` style array (M, R, E, N)
+with a single emitter E = 1 is squeezed).
+
+Coordinates (SOFA, AES69): azimuth counter-clockwise from the front (+x) towards the left (+y),
+elevation upwards from the horizontal plane. Every azimuth returned here is wrapped to
+``[0, 360)`` degrees, whatever range the file uses (0..360 or -180..180). A file that stores
+clockwise azimuths (not SOFA, but some home-made files do) is read with ``clockwise_azimuth=True``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..constants import DIRECTION_STEP_DEG, N_DIRECTIONS
+
+__all__ = [
+    "SofaError",
+    "HRIRSet",
+    "read_sofa",
+    "write_sofa",
+    "resample_hrirs",
+    "select_directions",
+    "great_circle_deg",
+]
+
+SUPPORTED_CONVENTIONS = ("SimpleFreeFieldHRIR", "GeneralFIR", "GeneralFIR-E")
+
+
+class SofaError(ValueError):
+    """A SOFA file (or an HRIR set from one) cannot be used; the message names file and cause."""
+
+
+@dataclass(frozen=True, eq=False)
+class HRIRSet:
+    """Head-related (or device-related) impulse responses of one listener.
+
+    Attributes
+    ----------
+    ir : (M, R, N) float64, M directions, R receivers, N taps. Read-only array.
+    fs : int, sampling rate in Hz.
+    azimuth_deg : (M,) float64 in [0, 360), counter-clockwise from the front (SOFA).
+    elevation_deg : (M,) float64 in [-90, 90].
+    distance_m : (M,) float64.
+    receivers : tuple of R names (e.g. ``("left", "right")``).
+    source : where the set came from (file path, or a description for synthetic sets).
+    meta : free-form metadata (SOFA global attributes and the like).
+    """
+
+    ir: np.ndarray
+    fs: int
+    azimuth_deg: np.ndarray
+    elevation_deg: np.ndarray
+    distance_m: np.ndarray
+    receivers: tuple[str, ...]
+    source: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        ir = np.array(self.ir, dtype=np.float64)
+        if ir.ndim != 3:
+            raise SofaError(f"{self.source or 'HRIRSet'}: ir must have shape (M, R, N), got {ir.shape}")
+        m, r, n = ir.shape
+        if m == 0:
+            raise SofaError(f"{self.source or 'HRIRSet'}: zero directions (M = 0)")
+        if r == 0:
+            raise SofaError(f"{self.source or 'HRIRSet'}: zero receivers (R = 0)")
+        if n == 0:
+            raise SofaError(f"{self.source or 'HRIRSet'}: zero taps (N = 0)")
+        if not np.all(np.isfinite(ir)):
+            bad = int(np.count_nonzero(~np.isfinite(ir)))
+            raise SofaError(f"{self.source or 'HRIRSet'}: {bad} NaN/inf values in the impulse responses")
+        fs = int(round(float(self.fs)))
+        if fs <= 0 or abs(fs - float(self.fs)) > 1e-6:
+            raise SofaError(f"{self.source or 'HRIRSet'}: sampling rate must be a positive integer, got {self.fs}")
+        arrays = {}
+        for name in ("azimuth_deg", "elevation_deg", "distance_m"):
+            a = np.array(getattr(self, name), dtype=np.float64).reshape(-1)
+            if a.shape != (m,):
+                raise SofaError(f"{self.source or 'HRIRSet'}: {name} must have shape ({m},), got {a.shape}")
+            arrays[name] = a
+        arrays["azimuth_deg"] = np.mod(arrays["azimuth_deg"], 360.0)
+        arrays["azimuth_deg"][arrays["azimuth_deg"] >= 360.0] = 0.0  # mod of tiny negatives
+        receivers = tuple(str(s) for s in self.receivers)
+        if len(receivers) != r:
+            raise SofaError(f"{self.source or 'HRIRSet'}: {len(receivers)} receiver names for R = {r}")
+        ir.setflags(write=False)
+        for a in arrays.values():
+            a.setflags(write=False)
+        object.__setattr__(self, "ir", ir)
+        object.__setattr__(self, "fs", fs)
+        object.__setattr__(self, "receivers", receivers)
+        object.__setattr__(self, "meta", dict(self.meta))
+        for k, a in arrays.items():
+            object.__setattr__(self, k, a)
+
+    @property
+    def n_directions(self) -> int:
+        return self.ir.shape[0]
+
+    @property
+    def n_taps(self) -> int:
+        return self.ir.shape[2]
+
+    def subset(self, indices) -> HRIRSet:
+        """The set restricted to the given direction indices, shape (len(indices), R, N)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        return HRIRSet(
+            ir=self.ir[idx],
+            fs=self.fs,
+            azimuth_deg=self.azimuth_deg[idx],
+            elevation_deg=self.elevation_deg[idx],
+            distance_m=self.distance_m[idx],
+            receivers=self.receivers,
+            source=self.source,
+            meta={**self.meta, "subset_of_indices": [int(i) for i in idx]},
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+
+def _attr_str(value: Any) -> str:
+    """An HDF5 / netCDF attribute as a Python string (bytes, numpy bytes or arrays thereof)."""
+    if isinstance(value, np.ndarray):
+        if value.size == 1:
+            value = value.reshape(-1)[0]
+        else:
+            return " ".join(_attr_str(v) for v in value.reshape(-1))
+    if isinstance(value, (bytes, np.bytes_)):
+        return value.decode("utf-8", errors="replace")
+    return str(value)
+
+
+def _positions_to_spherical(pos: np.ndarray, ptype: str, units: str, where: str) -> np.ndarray:
+    """(M, 3) positions -> (M, 3) azimuth deg, elevation deg, distance m.
+
+    ``ptype`` is the SOFA ``Type`` attribute ("spherical" or "cartesian"); ``units`` the SOFA
+    ``Units`` attribute, e.g. "degree, degree, metre" (radians are recognised too).
+    """
+    ptype = ptype.strip().lower()
+    units_l = units.strip().lower()
+    if ptype.startswith("cart"):
+        x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+        if units_l and not ("met" in units_l or units_l in ("m",)):
+            raise SofaError(f"{where}: unsupported cartesian units {units!r}")
+        dist = np.sqrt(x * x + y * y + z * z)
+        az = np.degrees(np.arctan2(y, x))
+        el = np.degrees(np.arctan2(z, np.hypot(x, y)))
+        return np.stack([az, el, dist], axis=1)
+    if ptype.startswith("spher") or ptype == "":
+        parts = [u.strip() for u in units_l.split(",")] if units_l else []
+        angles_in_rad = bool(parts) and parts[0].startswith("rad")
+        out = pos.astype(np.float64).copy()
+        if angles_in_rad:
+            out[:, :2] = np.degrees(out[:, :2])
+        return out
+    raise SofaError(f"{where}: unsupported position type {ptype!r} (expected spherical or cartesian)")
+
+
+def _receiver_names(h5, r: int, where: str) -> tuple[str, ...]:
+    """Receiver names: ``ReceiverDescriptions`` if stored, else left/right from the y sign of
+    ``ReceiverPosition`` (SOFA: +y is the listener's left), else ``r0, r1, ...``."""
+    if "ReceiverDescriptions" in h5:
+        try:
+            raw = np.asarray(h5["ReceiverDescriptions"][()]).reshape(-1)
+            names = tuple(_attr_str(v).strip() for v in raw)
+            if len(names) == r and all(names):
+                return names
+        except Exception:  # noqa: BLE001 - fall through to positions
+            pass
+    if "ReceiverPosition" in h5:
+        try:
+            rp = np.asarray(h5["ReceiverPosition"][()], dtype=np.float64)
+            rp = rp.reshape(rp.shape[0], rp.shape[1], -1)[:, :, 0] if rp.ndim == 3 else rp.reshape(-1, 3)
+            ptype = _attr_str(h5["ReceiverPosition"].attrs.get("Type", "cartesian"))
+            units = _attr_str(h5["ReceiverPosition"].attrs.get("Units", "metre"))
+            if rp.shape[0] == r and rp.shape[1] == 3:
+                if ptype.strip().lower().startswith("spher"):
+                    sph = _positions_to_spherical(rp, ptype, units, where)
+                    y = sph[:, 2] * np.cos(np.radians(sph[:, 1])) * np.sin(np.radians(sph[:, 0]))
+                else:
+                    y = rp[:, 1]
+                if r == 2 and y[0] * y[1] < 0:
+                    return tuple("left" if v > 0 else "right" for v in y)
+        except Exception:  # noqa: BLE001
+            pass
+    return tuple(f"r{i}" for i in range(r))
+
+
+def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HRIRSet:
+    """Read a SOFA HRIR file with h5py.
+
+    Parameters
+    ----------
+    path : SOFA file (HDF5 / netCDF-4).
+    clockwise_azimuth : set when the file's azimuths grow clockwise (not SOFA-conformant); the
+        azimuth is then negated so that the returned set uses the SOFA convention.
+
+    Returns
+    -------
+    HRIRSet with ``ir`` (M, R, N) float64, ``fs`` (Hz), azimuth / elevation / distance (M,).
+
+    Raises
+    ------
+    SofaError naming the file and the cause: not HDF5 / unreadable, unsupported conventions,
+    missing ``Data.IR`` / ``Data.SamplingRate`` / ``SourcePosition``, zero directions or
+    receivers, one sampling rate per measurement that varies, NaN in the IR.
+    """
+    import h5py
+
+    where = os.fspath(path)
+    if not os.path.exists(where):
+        raise SofaError(f"{where}: no such file")
+    try:
+        is_h5 = h5py.is_hdf5(where)
+    except Exception as exc:  # noqa: BLE001
+        raise SofaError(f"{where}: unreadable ({exc})") from exc
+    if not is_h5:
+        raise SofaError(f"{where}: not an HDF5/netCDF-4 file, so not a SOFA file")
+    try:
+        with h5py.File(where, "r") as h5:
+            attrs = {k: _attr_str(v) for k, v in h5.attrs.items() if k not in ("_NCProperties",)}
+            conv = attrs.get("SOFAConventions", "")
+            if conv and conv not in SUPPORTED_CONVENTIONS:
+                raise SofaError(
+                    f"{where}: SOFAConventions {conv!r} not supported (expected one of "
+                    f"{', '.join(SUPPORTED_CONVENTIONS)})"
+                )
+            if "Data.IR" not in h5:
+                raise SofaError(f"{where}: missing variable Data.IR")
+            ir = np.asarray(h5["Data.IR"][()], dtype=np.float64)
+            if ir.ndim == 4 and ir.shape[2] == 1:  # GeneralFIR-E with a single emitter: MREN
+                ir = ir[:, :, 0, :]
+            if ir.ndim != 3:
+                raise SofaError(f"{where}: Data.IR must be (M, R, N), got shape {ir.shape}")
+            m, r, n = ir.shape
+            if m == 0:
+                raise SofaError(f"{where}: Data.IR has zero directions (M = 0)")
+            if r == 0:
+                raise SofaError(f"{where}: Data.IR has zero receivers (R = 0)")
+            if n == 0:
+                raise SofaError(f"{where}: Data.IR has zero taps (N = 0)")
+            if not np.all(np.isfinite(ir)):
+                bad = int(np.count_nonzero(~np.isfinite(ir)))
+                raise SofaError(f"{where}: Data.IR contains {bad} NaN/inf values")
+            if "Data.SamplingRate" not in h5:
+                raise SofaError(f"{where}: missing variable Data.SamplingRate")
+            fs_all = np.asarray(h5["Data.SamplingRate"][()], dtype=np.float64).reshape(-1)
+            if fs_all.size == 0 or not np.all(np.isfinite(fs_all)) or np.any(fs_all <= 0):
+                raise SofaError(f"{where}: invalid Data.SamplingRate {fs_all}")
+            if np.ptp(fs_all) > 0:
+                raise SofaError(f"{where}: Data.SamplingRate varies across measurements")
+            fs_units = _attr_str(h5["Data.SamplingRate"].attrs.get("Units", "hertz")).lower()
+            fs = float(fs_all[0]) * (1000.0 if fs_units.startswith("k") else 1.0)
+            if abs(fs - round(fs)) > 1e-6:
+                raise SofaError(f"{where}: non-integer sampling rate {fs} Hz")
+            if "SourcePosition" not in h5:
+                raise SofaError(f"{where}: missing variable SourcePosition")
+            sp_ds = h5["SourcePosition"]
+            sp = np.asarray(sp_ds[()], dtype=np.float64)
+            sp = sp.reshape(sp.shape[0], -1) if sp.ndim >= 2 else sp.reshape(1, -1)
+            if sp.shape[1] != 3:
+                raise SofaError(f"{where}: SourcePosition must be (M, 3), got {sp.shape}")
+            if sp.shape[0] == 1 and m > 1:
+                sp = np.repeat(sp, m, axis=0)
+            if sp.shape[0] != m:
+                raise SofaError(f"{where}: SourcePosition has {sp.shape[0]} rows for M = {m} IRs")
+            ptype = _attr_str(sp_ds.attrs.get("Type", "spherical"))
+            units = _attr_str(sp_ds.attrs.get("Units", "degree, degree, metre"))
+            sph = _positions_to_spherical(sp, ptype, units, where)
+            receivers = _receiver_names(h5, r, where)
+            delay = None
+            if "Data.Delay" in h5:
+                delay = np.asarray(h5["Data.Delay"][()], dtype=np.float64)
+    except SofaError:
+        raise
+    except OSError as exc:
+        raise SofaError(f"{where}: unreadable HDF5 file ({exc})") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SofaError(f"{where}: malformed SOFA content ({exc})") from exc
+
+    if not np.all(np.isfinite(sph)):
+        raise SofaError(f"{where}: SourcePosition contains NaN/inf")
+    az = -sph[:, 0] if clockwise_azimuth else sph[:, 0]
+    meta: dict[str, Any] = dict(attrs)
+    meta["position_type"] = ptype
+    meta["position_units"] = units
+    if delay is not None and np.any(delay != 0):
+        # Broadband delays are not applied to the IRs; they are kept for the record.
+        meta["data_delay_samples"] = delay.tolist()
+    return HRIRSet(
+        ir=ir,
+        fs=int(round(fs)),
+        azimuth_deg=az,
+        elevation_deg=sph[:, 1],
+        distance_m=sph[:, 2],
+        receivers=receivers,
+        source=where,
+        meta=meta,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------
+
+
+def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = None) -> None:
+    """Write ``hrirs`` as a minimal SimpleFreeFieldHRIR 1.0 file (HDF5 via h5py).
+
+    Contents: the SOFA global attributes required by AES69 for SimpleFreeFieldHRIR, netCDF-style
+    dimension scales M, R, N, C, I, E, S; ``Data.IR`` (M, R, N), ``Data.SamplingRate`` (I,),
+    ``Data.Delay`` (I, R) zeros, ``SourcePosition`` (M, C) spherical "degree, degree, metre",
+    ``ListenerPosition``/``ListenerView``/``ListenerUp`` (I, C), ``ReceiverPosition`` (R, C, I)
+    (left +y / right -y at 0.0875 m when the receivers are named so, else zero),
+    ``EmitterPosition`` (E, C, I), and ``ReceiverDescriptions`` (R, S) holding the receiver names.
+    Used to store the synthetic toy HRTF sets (``augment.toy_hrtf``).
+    """
+    import h5py
+
+    where = os.fspath(path)
+    ir = np.asarray(hrirs.ir, dtype=np.float64)
+    m, r, n = ir.shape
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+    gattrs = {
+        "Conventions": "SOFA",
+        "Version": "1.0",
+        "SOFAConventions": "SimpleFreeFieldHRIR",
+        "SOFAConventionsVersion": "1.0",
+        "APIName": "ovaug.augment.io.sofa",
+        "APIVersion": "0.1",
+        "DataType": "FIR",
+        "RoomType": "free field",
+        "Title": title or str(hrirs.meta.get("Title", "HRIRs")),
+        "DateCreated": now,
+        "DateModified": now,
+        "AuthorContact": str(hrirs.meta.get("AuthorContact", "n/a")),
+        "Organization": str(hrirs.meta.get("Organization", "n/a")),
+        "License": str(hrirs.meta.get("License", "n/a")),
+        "Comment": str(hrirs.meta.get("Comment", "")),
+        "ListenerShortName": str(hrirs.meta.get("ListenerShortName", "")),
+        "DatabaseName": str(hrirs.meta.get("DatabaseName", "")),
+        "Origin": str(hrirs.source),
+    }
+    rec_pos = np.zeros((r, 3, 1))
+    for i, name in enumerate(hrirs.receivers):
+        low = name.strip().lower()
+        if low in ("l", "left") or low.startswith("left"):
+            rec_pos[i, 1, 0] = 0.0875
+        elif low in ("r", "right") or low.startswith("right"):
+            rec_pos[i, 1, 0] = -0.0875
+    names = [s.encode("utf-8") for s in hrirs.receivers]
+    s_len = max(1, max(len(b) for b in names))
+    try:
+        with h5py.File(where, "w") as h5:
+            for k, v in gattrs.items():
+                h5.attrs[k] = np.bytes_(v)
+            dims = {"M": m, "R": r, "N": n, "C": 3, "I": 1, "E": 1, "S": s_len}
+            for name, size in dims.items():
+                d = h5.create_dataset(name, data=np.zeros(size, dtype=">f4"))
+                d.make_scale(f"This is a netCDF dimension but not a netCDF variable. {size:9d}")
+
+            def var(name, data, dim_names, **attrs):
+                ds = h5.create_dataset(name, data=data)
+                for i, dn in enumerate(dim_names):
+                    ds.dims[i].attach_scale(h5[dn])
+                for k, v in attrs.items():
+                    ds.attrs[k] = np.bytes_(v)
+                return ds
+
+            var("Data.IR", ir, ("M", "R", "N"))
+            var("Data.SamplingRate", np.array([float(hrirs.fs)]), ("I",), Units="hertz")
+            var("Data.Delay", np.zeros((1, r)), ("I", "R"))
+            sp = np.stack([hrirs.azimuth_deg, hrirs.elevation_deg, hrirs.distance_m], axis=1)
+            var("SourcePosition", sp, ("M", "C"), Type="spherical", Units="degree, degree, metre")
+            var("ListenerPosition", np.zeros((1, 3)), ("I", "C"), Type="cartesian", Units="metre")
+            var("ListenerView", np.array([[1.0, 0.0, 0.0]]), ("I", "C"), Type="cartesian", Units="metre")
+            var("ListenerUp", np.array([[0.0, 0.0, 1.0]]), ("I", "C"))
+            var("ReceiverPosition", rec_pos, ("R", "C", "I"), Type="cartesian", Units="metre")
+            var("EmitterPosition", np.zeros((1, 3, 1)), ("E", "C", "I"), Type="cartesian", Units="metre")
+            desc = np.array([np.bytes_(b.ljust(s_len, b"\0")) for b in names], dtype=f"S{s_len}")
+            h5.create_dataset("ReceiverDescriptions", data=desc)
+    except OSError as exc:
+        raise SofaError(f"{where}: cannot write ({exc})") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# resampling and direction selection
+# --------------------------------------------------------------------------------------------
+
+
+def resample_hrirs(hrirs: HRIRSet, fs_out: int) -> HRIRSet:
+    """Resample every IR to ``fs_out`` with ``scipy.signal.resample_poly`` (exact ratio).
+
+    ratio = fs_out / fs reduced by their gcd (48 k -> 16 k: up 1, down 3; 44.1 k -> 16 k: up 160,
+    down 441). Taps: ceil(N * up / down). The result is multiplied by fs / fs_out so that the
+    *transfer function* is kept (an IR is a filter, not a waveform: a unit impulse at 48 kHz, a
+    flat 0 dB filter, must stay a flat 0 dB filter at 16 kHz; plain ``resample_poly`` would give
+    -9.5 dB). So the power gain for any signal band-limited below the new Nyquist frequency is
+    unchanged; content above fs_out / 2 is removed by the anti-aliasing filter.
+    """
+    from scipy.signal import resample_poly
+
+    fs_out = int(fs_out)
+    if fs_out <= 0:
+        raise ValueError(f"fs_out must be positive, got {fs_out}")
+    if fs_out == hrirs.fs:
+        return hrirs
+    g = math.gcd(hrirs.fs, fs_out)
+    up, down = fs_out // g, hrirs.fs // g
+    ir = resample_poly(hrirs.ir, up, down, axis=-1) * (hrirs.fs / fs_out)
+    return HRIRSet(
+        ir=ir,
+        fs=fs_out,
+        azimuth_deg=hrirs.azimuth_deg,
+        elevation_deg=hrirs.elevation_deg,
+        distance_m=hrirs.distance_m,
+        receivers=hrirs.receivers,
+        source=hrirs.source,
+        meta={**hrirs.meta, "resampled_from_hz": hrirs.fs},
+    )
+
+
+def great_circle_deg(az1, el1, az2, el2) -> np.ndarray:
+    """Great-circle angle in degrees between directions (broadcasting, all inputs in degrees)."""
+    a1, e1, a2, e2 = (np.radians(np.asarray(v, dtype=np.float64)) for v in (az1, el1, az2, el2))
+    c = np.sin(e1) * np.sin(e2) + np.cos(e1) * np.cos(e2) * np.cos(a1 - a2)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def select_directions(
+    hrirs: HRIRSet,
+    n: int = N_DIRECTIONS,
+    step_deg: float = DIRECTION_STEP_DEG,
+    *,
+    max_deviation_deg: float = 30.0,
+) -> np.ndarray:
+    """Indices of the measured directions nearest to the paper's horizontal targets.
+
+    Paper Sec. V-A-4: 8 directions in 45 degree steps on the horizontal plane. Targets are
+    azimuth ``k * step_deg`` (k = 0 .. n-1), elevation 0; for each, the measured direction with
+    the smallest great-circle angle is taken (ties: the lowest index). Distance is ignored.
+
+    Returns
+    -------
+    (n,) int64 indices into ``hrirs.ir``.
+
+    Raises
+    ------
+    SofaError if the nearest direction of some target is more than ``max_deviation_deg`` away
+    (e.g. a set without horizontal directions), naming the source and the target.
+    """
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    targets = np.arange(n) * float(step_deg)
+    d = great_circle_deg(
+        targets[:, None], 0.0, hrirs.azimuth_deg[None, :], hrirs.elevation_deg[None, :]
+    )  # (n, M)
+    idx = np.argmin(d, axis=1)
+    dev = d[np.arange(n), idx]
+    worst = int(np.argmax(dev))
+    if dev[worst] > max_deviation_deg:
+        raise SofaError(
+            f"{hrirs.source or 'HRIRSet'}: no measured direction within {max_deviation_deg:g} deg of "
+            f"azimuth {targets[worst]:g} deg on the horizontal plane (nearest is {dev[worst]:.1f} deg "
+            f"away, at azimuth {hrirs.azimuth_deg[idx[worst]]:.1f}, elevation "
+            f"{hrirs.elevation_deg[idx[worst]]:.1f})"
+        )
+    return idx.astype(np.int64)

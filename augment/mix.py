@@ -1,0 +1,300 @@
+"""Segmenting, SNR mixing, clipping protection and normalization statistics (paper Sec. V-B).
+
+Paper Sec. V-B: utterances are cut to 3 s (``SEGMENT_SECONDS``); own voice and environmental
+noise of the same talker are mixed at an SNR at the *outer* microphone drawn uniformly from
+[-10, 25] dB (``SNR_RANGE_DB``); the in-ear noise gets the same gain as the outer noise, so the
+SNR difference between the microphones is preserved; then each noisy microphone signal is
+mean-variance normalized independently, and the outer statistics also scale the clean target.
+
+Stored audio is *not* normalized here: ``normalization_stats`` returns the statistics, and
+``target_scale`` the factor for the target, for the training loader to apply.
+
+All functions are pure numpy on 1-D float arrays; the only randomness is an
+``np.random.Generator`` passed in by the caller.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from .constants import AUDIO_FS, SEGMENT_SECONDS
+
+__all__ = [
+    "segment_length",
+    "active_fraction_per_start",
+    "choose_segment",
+    "choose_noise_segment",
+    "cut_segment",
+    "power",
+    "snr_gain",
+    "mix_sample",
+    "joint_clipping_rescale",
+    "normalization_stats",
+    "target_scale",
+    "normalize",
+]
+
+
+def segment_length(fs: int = AUDIO_FS, seconds: float = SEGMENT_SECONDS) -> int:
+    """Segment length in samples (3 s at 16 kHz = 48000)."""
+    return int(round(seconds * fs))
+
+
+def _as_1d(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN/inf")
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# segments
+# --------------------------------------------------------------------------------------------
+
+
+def _active_samples(x: np.ndarray, frame_len: int, threshold_db: float) -> np.ndarray:
+    """(N,) bool: sample lies in an active frame.
+
+    Frames: non-overlapping, ``frame_len`` samples (the last may be shorter). A frame is active
+    when its mean-square energy is >= the utterance's peak frame energy + ``threshold_db``.
+    All-zero signals have no active frame.
+    """
+    n = x.size
+    n_fr = -(-n // frame_len)
+    padded = np.zeros(n_fr * frame_len)
+    padded[:n] = x
+    counts = np.full(n_fr, frame_len, dtype=np.float64)
+    counts[-1] = n - (n_fr - 1) * frame_len
+    e = np.sum(padded.reshape(n_fr, frame_len) ** 2, axis=1) / counts
+    peak = float(e.max())
+    if peak <= 0.0:
+        return np.zeros(n, dtype=bool)
+    active = e >= peak * 10.0 ** (threshold_db / 10.0)
+    return np.repeat(active, frame_len)[:n]
+
+
+def active_fraction_per_start(
+    speech, seg_len: int, *, fs: int = AUDIO_FS, frame_s: float = 0.02, active_threshold_db: float = -40.0
+) -> np.ndarray:
+    """Fraction of active samples in ``speech[s : s + seg_len]`` for every start s.
+
+    Shape (N - seg_len + 1,); for N <= seg_len a single entry (start 0, the crop being the whole,
+    zero-padded utterance, fraction relative to seg_len). Activity per ``_active_samples``
+    (20 ms frames, threshold relative to the peak frame energy). Every sample of the crop
+    counts, so the fraction equals the share of active 20 ms frames up to partial frames at the
+    crop edges.
+    """
+    x = _as_1d(speech, "speech")
+    seg_len = int(seg_len)
+    if seg_len <= 0:
+        raise ValueError(f"seg_len must be positive, got {seg_len}")
+    if x.size == 0:
+        return np.zeros(1)
+    frame_len = max(1, int(round(frame_s * fs)))
+    act = _active_samples(x, frame_len, active_threshold_db).astype(np.int64)
+    if x.size <= seg_len:
+        return np.array([act.sum() / seg_len])
+    c = np.concatenate([[0], np.cumsum(act)])
+    return (c[seg_len:] - c[:-seg_len]) / seg_len
+
+
+def choose_segment(
+    speech,
+    seg_len: int,
+    rng: np.random.Generator,
+    *,
+    active_threshold_db: float = -40.0,
+    min_active_fraction: float = 0.5,
+    fs: int = AUDIO_FS,
+    frame_s: float = 0.02,
+) -> int:
+    """Random start of a ``seg_len`` crop that is not mostly silent (paper Sec. V-B: 3 s cuts).
+
+    Rule: 20 ms frames; a frame is active when its energy is within ``active_threshold_db``
+    (-40 dB) of the utterance's peak frame energy; a crop is admissible when at least
+    ``min_active_fraction`` (50 %) of its samples lie in active frames. The start is drawn
+    uniformly among *all* admissible starts (computed exhaustively with a cumulative sum, one
+    ``rng.integers`` draw, no rejection loop). If no start is admissible (e.g. an utterance with
+    very long pauses), the start with the largest active fraction is taken (the first such);
+    no draw is made then. If ``len(speech) <= seg_len`` the start is 0 and ``cut_segment`` pads
+    the crop with zeros at the end (the SNR is then computed over the padded 3 s segment).
+
+    Returns the start sample (int); apply the same start to outer and in-ear clean speech.
+    """
+    frac = active_fraction_per_start(
+        speech, seg_len, fs=fs, frame_s=frame_s, active_threshold_db=active_threshold_db
+    )
+    if frac.size == 1:
+        return 0
+    ok = np.flatnonzero(frac >= min_active_fraction)
+    if ok.size == 0:
+        return int(np.argmax(frac))
+    return int(ok[rng.integers(ok.size)])
+
+
+def choose_noise_segment(noise, seg_len: int, rng: np.random.Generator) -> int:
+    """Uniform random start of a ``seg_len`` noise crop, in [0, len(noise) - seg_len].
+
+    Noise shorter than the segment: start 0, and ``cut_segment(..., pad="wrap")`` repeats it
+    circularly (the noise is spatialized with circular convolution anyway).
+    """
+    n = np.asarray(noise).shape[-1]
+    if n == 0:
+        raise ValueError("noise is empty")
+    if n <= seg_len:
+        return 0
+    return int(rng.integers(0, n - seg_len + 1))
+
+
+def cut_segment(x, start: int, seg_len: int, pad: str = "zeros") -> np.ndarray:
+    """``x[start : start + seg_len]`` (last axis), exactly ``seg_len`` long.
+
+    Short crops are completed with zeros at the end (``pad="zeros"``, speech) or by repeating
+    ``x`` from its start circularly (``pad="wrap"``, noise).
+    """
+    a = np.asarray(x, dtype=np.float64)
+    seg_len = int(seg_len)
+    start = int(start)
+    n = a.shape[-1]
+    if n == 0:
+        raise ValueError("cannot cut a segment from an empty signal")
+    if pad == "wrap":
+        idx = (start + np.arange(seg_len)) % n
+        return a[..., idx]
+    if pad != "zeros":
+        raise ValueError(f"pad must be 'zeros' or 'wrap', got {pad!r}")
+    out = np.zeros(a.shape[:-1] + (seg_len,))
+    piece = a[..., start : start + seg_len]
+    out[..., : piece.shape[-1]] = piece
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# mixing
+# --------------------------------------------------------------------------------------------
+
+
+def power(x) -> float:
+    """Mean-square power over the whole array."""
+    a = np.asarray(x, dtype=np.float64)
+    return float(np.mean(a * a)) if a.size else 0.0
+
+
+def snr_gain(speech_outer, noise_outer, snr_db: float) -> float:
+    """Noise gain g with ``10 log10(P(speech_outer) / P(g * noise_outer)) == snr_db``.
+
+    P is the mean-square power over the whole segment (pauses and zero padding included), at the
+    outer microphone (paper Sec. V-B). ``g = sqrt(P_s / (P_n 10^(snr_db/10)))``.
+    Raises ValueError when either power is zero or the SNR is not finite.
+    """
+    if not np.isfinite(snr_db):
+        raise ValueError(f"snr_db must be finite, got {snr_db}")
+    ps, pn = power(_as_1d(speech_outer, "speech_outer")), power(_as_1d(noise_outer, "noise_outer"))
+    if ps <= 0.0:
+        raise ValueError("speech_outer has zero power; the SNR is undefined")
+    if pn <= 0.0:
+        raise ValueError("noise_outer has zero power; the SNR is undefined")
+    return float(np.sqrt(ps / (pn * 10.0 ** (snr_db / 10.0))))
+
+
+def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float) -> dict[str, Any]:
+    """Mix clean own voice with spatialized noise at ``snr_db`` (outer mic), paper Sec. V-B.
+
+    ``g = snr_gain(clean_outer, noise_outer, snr_db)`` is applied to *both* noise signals (so the
+    SNR difference between microphones is preserved); ``noisy_m = clean_m + g * noise_m``.
+
+    Returns a dict: ``clean_outer, clean_inear, noise_outer, noise_inear`` (the scaled noise
+    ``g * noise``), ``noisy_outer, noisy_inear`` (all (N,) float64), ``noise_gain`` (g),
+    ``snr_db`` (requested), ``measured_snr_db`` (outer, from the returned arrays),
+    ``inear_snr_db`` (resulting in-ear SNR, -inf/inf where a power is zero).
+    """
+    so, si = _as_1d(clean_outer, "clean_outer"), _as_1d(clean_inear, "clean_inear")
+    vo, vi = _as_1d(noise_outer, "noise_outer"), _as_1d(noise_inear, "noise_inear")
+    n = so.size
+    if not (si.size == vo.size == vi.size == n):
+        raise ValueError(f"all signals must have the same length, got {so.size}, {si.size}, {vo.size}, {vi.size}")
+    g = snr_gain(so, vo, snr_db)
+    vo_g, vi_g = g * vo, g * vi
+    ps_i, pn_i = power(si), power(vi_g)
+    if pn_i > 0 and ps_i > 0:
+        inear_snr = 10.0 * np.log10(ps_i / pn_i)
+    else:
+        inear_snr = float("inf") if pn_i == 0 else float("-inf")
+    return {
+        "clean_outer": so.copy(),
+        "clean_inear": si.copy(),
+        "noise_outer": vo_g,
+        "noise_inear": vi_g,
+        "noisy_outer": so + vo_g,
+        "noisy_inear": si + vi_g,
+        "noise_gain": g,
+        "snr_db": float(snr_db),
+        "measured_snr_db": float(10.0 * np.log10(power(so) / power(vo_g))),
+        "inear_snr_db": float(inear_snr),
+    }
+
+
+def joint_clipping_rescale(signals: Mapping[str, Any], limit: float = 0.99) -> tuple[dict[str, Any], float]:
+    """Scale every array of one sample by one common factor so that no peak exceeds ``limit``.
+
+    ``factor = limit / max_peak`` if the largest absolute sample over *all* ndarray values of
+    ``signals`` exceeds ``limit``, else 1.0. Non-array values (gains, SNRs, labels) are copied
+    unchanged; because clean, noise and noisy signals of both microphones get the same factor,
+    every SNR and the outer/in-ear level relation are preserved. Stored audio (e.g. PCM16 /
+    float in [-1, 1]) then cannot clip. Returns ``(new_dict, factor)``.
+    """
+    if not 0.0 < limit:
+        raise ValueError(f"limit must be positive, got {limit}")
+    peaks = [float(np.max(np.abs(v))) for v in signals.values() if isinstance(v, np.ndarray) and v.size]
+    peak = max(peaks, default=0.0)
+    factor = float(limit / peak) if peak > limit else 1.0
+    out = {
+        k: (np.asarray(v, dtype=np.float64) * factor if isinstance(v, np.ndarray) else v)
+        for k, v in signals.items()
+    }
+    return out, factor
+
+
+# --------------------------------------------------------------------------------------------
+# normalization statistics
+# --------------------------------------------------------------------------------------------
+
+
+def normalization_stats(noisy) -> tuple[float, float]:
+    """Mean and standard deviation of one noisy microphone signal (N,), paper Sec. V-B.
+
+    The paper mean-variance normalizes each noisy microphone signal independently:
+    ``(noisy - mean) / std``. Call it once for the outer and once for the in-ear signal.
+    Raises ValueError for a constant signal (std = 0).
+    """
+    y = _as_1d(noisy, "noisy")
+    if y.size == 0:
+        raise ValueError("noisy is empty")
+    mean, std = float(np.mean(y)), float(np.std(y))
+    if std <= 0.0:
+        raise ValueError("noisy signal is constant (std = 0); it cannot be variance-normalized")
+    return mean, std
+
+
+def target_scale(std_outer: float) -> float:
+    """Factor for the clean outer target: ``1 / std_outer`` (paper Sec. V-B).
+
+    The noisy outer signal is normalized as ``(y_o - mean_o) / std_o``; its own-voice component
+    is thereby scaled by ``1 / std_o``, so the target is ``clean_outer / std_o`` ("scaled by the
+    same amount as the own voice component in the noisy signal"). The mean is not subtracted
+    from the target: it is an offset of the mixture, not part of the own-voice component.
+    """
+    if not std_outer > 0.0:
+        raise ValueError(f"std_outer must be positive, got {std_outer}")
+    return 1.0 / float(std_outer)
+
+
+def normalize(x, mean: float, std: float) -> np.ndarray:
+    """``(x - mean) / std`` (for the training loader; stored audio stays unnormalized)."""
+    if not std > 0.0:
+        raise ValueError(f"std must be positive, got {std}")
+    return (np.asarray(x, dtype=np.float64) - mean) / std

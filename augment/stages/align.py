@@ -1,0 +1,165 @@
+"""Stage 2, align: phoneme labels p(l) of each utterance, from its **outer** microphone at 16 kHz.
+
+Backends (``[align] backend``):
+
+``auto``       forced alignment when the utterance has a transcript (espeak-ng G2P -> English
+               phones -> PocketSphinx), phone loop otherwise; a failed forced alignment falls
+               back to the phone loop and the reason is recorded.
+``forced``     like ``auto`` but an utterance without transcript is an error.
+``phone_loop`` PocketSphinx allphone decoding, no transcript used.
+``textgrid``   import ``<textgrid_dir>/<id>.TextGrid`` (Montreal Forced Aligner layout, tier ``phones``).
+``manifest``   the ``alignment.phones`` of the manifest (e.g. the toy corpus's ground truth).
+
+Labels are cached per utterance in ``<work_dir>/labels/<name>.json`` as segments
+``[symbol, start_s, duration_s]`` in the label inventory, with the method used; the frame-wise
+sequence on the 5 kHz grid is derived from them where it is needed
+(:func:`augment.align.labels.segments_to_frame_labels`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..constants import AUDIO_FS
+from .common import AudioError, Failures, file_fingerprint, progress_map, read_mono, stable_hash, write_json_atomic
+from .downsample import audio_paths, safe_name
+
+STAGE_VERSION = 1
+BACKENDS = ("auto", "forced", "phone_loop", "textgrid", "manifest")
+
+
+class LabelError(ValueError):
+    """Labels that cannot be produced or used; the message names the utterance and cause."""
+
+
+@dataclass(frozen=True)
+class AlignItem:
+    """What the labeller needs of one utterance."""
+
+    id: str
+    text: str | None
+    language: str
+    manifest_phones: tuple | None = None
+
+
+def label_path(work_dir: Path, item_id: str) -> Path:
+    return Path(work_dir) / "labels" / f"{safe_name(item_id)}.json"
+
+
+def _fingerprint(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> str:
+    audio = audio_paths(work_dir, item.id, "outer", "16k")
+    extra = ""
+    if backend == "textgrid":
+        extra = file_fingerprint(Path(textgrid_dir) / f"{item.id}.TextGrid")
+    return stable_hash(
+        STAGE_VERSION, file_fingerprint(audio), item.text, item.language, backend, extra,
+        item.manifest_phones if backend == "manifest" else None, list(inventory.symbols),
+    )
+
+
+def _check_inventory(segments, inventory, item_id: str, origin: str) -> list:
+    from ..align.inventory import normalize_symbol
+
+    out = []
+    for sym, start, dur in segments:
+        s = normalize_symbol(sym)
+        if s not in inventory.symbols:
+            raise LabelError(
+                f"{origin}: utterance {item_id}: label {sym!r} is not in the label inventory "
+                f"({len(inventory)} labels: {' '.join(inventory.symbols[:12])} …)"
+            )
+        out.append([s, float(start), float(dur)])
+    return out
+
+
+def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> dict:
+    """Labels of one utterance with the configured backend (see module docstring)."""
+    from ..align import label_utterance, read_textgrid, text_to_phoneme_words
+
+    fallback_reason = None
+    if backend == "manifest":
+        if not item.manifest_phones:
+            raise LabelError(f"utterance {item.id}: backend 'manifest' but the manifest has no alignment.phones")
+        segments, method, origin = list(item.manifest_phones), "manifest", "manifest"
+    elif backend == "textgrid":
+        path = Path(textgrid_dir) / f"{item.id}.TextGrid"
+        segments, method, origin = read_textgrid(path), "textgrid", str(path)
+    else:
+        audio, _ = read_mono(audio_paths(work_dir, item.id, "outer", "16k"), AUDIO_FS)
+        words = None
+        if backend in ("auto", "forced") and item.text:
+            words = text_to_phoneme_words(item.text, item.language)
+        elif backend == "forced":
+            raise LabelError(f"utterance {item.id}: backend 'forced' needs a transcript (text)")
+        res = label_utterance(audio, words, backend="phone_loop" if backend == "phone_loop" else "auto")
+        segments, method, fallback_reason = res.segments, res.method, res.fallback_reason
+        origin = str(audio_paths(work_dir, item.id, "outer", "16k"))
+    return {
+        "id": item.id,
+        "method": method,
+        "fallback_reason": fallback_reason,
+        "phones": _check_inventory(segments, inventory, item.id, origin),
+    }
+
+
+def _job(args):
+    item, work_dir, backend, tg_dir, inventory = args
+    try:
+        data = label_item(item, work_dir, backend, tg_dir, inventory)
+        data["fingerprint"] = _fingerprint(item, work_dir, backend, tg_dir, inventory)
+        write_json_atomic(label_path(work_dir, item.id), data)
+        return item, data, None
+    except (AudioError, LabelError, ValueError, OSError) as e:
+        return item, None, e
+
+
+def is_current(item: AlignItem, work_dir: Path, backend: str, tg_dir: str, inventory) -> bool:
+    try:
+        data = json.loads(label_path(work_dir, item.id).read_text())
+        return data.get("fingerprint") == _fingerprint(item, work_dir, backend, tg_dir, inventory)
+    except (OSError, ValueError):
+        return False
+
+
+def run_align(
+    items: list[AlignItem], work_dir: Path, backend: str, textgrid_dir: str, inventory,
+    failures: Failures, workers: int = 1,
+) -> dict[str, str]:
+    """Label every item whose cache is missing or stale. Returns ``{id: method | "cached" | "failed"}``."""
+    if backend not in BACKENDS:
+        raise LabelError(f"unknown align backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    status, todo = {}, []
+    for item in items:
+        if is_current(item, work_dir, backend, textgrid_dir, inventory):
+            status[item.id] = "cached"
+        else:
+            todo.append((item, work_dir, backend, textgrid_dir, inventory))
+    for item, data, err in progress_map(_job, todo, workers, "align"):
+        if err is not None:
+            status[item.id] = "failed"
+            failures.record(item.id, str(audio_paths(work_dir, item.id, "outer", "16k")), err)
+        else:
+            status[item.id] = data["method"] + ("+fallback" if data.get("fallback_reason") else "")
+    failures.check(len(items))
+    return status
+
+
+def load_labels(work_dir: Path, item_id: str) -> dict:
+    """The cached labels of an utterance (``phones``, ``method``, ``fallback_reason``)."""
+    p = label_path(work_dir, item_id)
+    try:
+        return json.loads(p.read_text())
+    except OSError:
+        raise LabelError(f"{p}: no labels for utterance {item_id}; run `ovaug align` first") from None
+
+
+def frame_labels(work_dir: Path, item_id: str, n_samples_5k: int, inventory) -> np.ndarray:
+    """Frame-wise labels p(l) of a cached utterance on the 5 kHz model grid, shape (n_frames,)."""
+    from ..align.labels import segments_to_frame_labels
+
+    phones = load_labels(work_dir, item_id)["phones"]
+    return segments_to_frame_labels([tuple(p) for p in phones], n_samples_5k, inventory)

@@ -1,0 +1,172 @@
+"""Shared machinery of the batch stages: audio I/O with clear errors, atomic writes,
+input fingerprints, failure handling, and parallel maps with a progress bar.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+import soundfile as sf
+
+log = logging.getLogger("ovaug")
+
+
+class StageError(RuntimeError):
+    """A stage cannot go on; the message says which input and why (no traceback for users)."""
+
+
+class AudioError(ValueError):
+    """An audio file that cannot be used; the message names the file and the cause."""
+
+
+def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np.ndarray, int]:
+    """Read a mono audio file as float64 with checks that name the file and the cause.
+
+    Raises:
+        AudioError: missing or unreadable file, more than one channel, empty, NaN/Inf,
+            all-zero audio, or a sampling rate other than ``expect_fs``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise AudioError(f"{p}: audio file not found")
+    try:
+        x, fs = sf.read(p, dtype="float64", always_2d=True)
+    except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
+        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+    if x.shape[1] != 1:
+        raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
+    x = x[:, 0]
+    if expect_fs is not None and fs != expect_fs:
+        raise AudioError(f"{p}: sampling rate {fs} Hz, expected {expect_fs} Hz")
+    if x.size == 0:
+        raise AudioError(f"{p}: audio file is empty")
+    if not np.all(np.isfinite(x)):
+        raise AudioError(f"{p}: audio contains NaN or Inf samples")
+    if not np.any(x):
+        raise AudioError(f"{p}: audio is all zeros")
+    return x, int(fs)
+
+
+def write_audio_atomic(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_24") -> None:
+    """Write FLAC/WAV to a temporary name, fsync and rename (never a partial file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            sf.write(fh, np.clip(x, -1.0, 1.0), fs, subtype=subtype, format=path.suffix[1:].upper())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_json_atomic(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, sort_keys=True, ensure_ascii=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def file_fingerprint(path: str | os.PathLike) -> str:
+    """Cheap identity of a file: resolved path, size and modification time (ns)."""
+    p = Path(path)
+    st = p.stat()
+    return f"{p.resolve()}:{st.st_size}:{st.st_mtime_ns}"
+
+
+def stable_hash(*parts: object, digest_size: int = 8) -> str:
+    """blake2b over the JSON of ``parts`` (hex); stable across processes and runs."""
+    blob = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":")).encode()
+    return hashlib.blake2b(blob, digest_size=digest_size).hexdigest()
+
+
+def stable_seed(*parts: object) -> int:
+    """A 64-bit integer seed from ``parts`` (never Python's salted ``hash()``)."""
+    return int(stable_hash(*parts), 16)
+
+
+def rng_for(seed: int, key: str) -> np.random.Generator:
+    """The generator of one work item: ``SeedSequence([seed, blake2b(key)])``."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), stable_seed(key)]))
+
+
+@dataclass
+class Failures:
+    """Failure policy and log of a stage run.
+
+    Fast fail (the default) stops at the first bad input with its message; fault-tolerant mode
+    logs each failure once to ``failures.jsonl`` and goes on while the failure rate stays
+    below ``max_rate``.
+    """
+
+    stage: str
+    log_path: Path | None = None
+    fault_tolerant: bool = False
+    max_rate: float = 0.05
+    items: list[dict] = field(default_factory=list)
+
+    def record(self, item_id: str, path: str, err: Exception) -> None:
+        entry = {
+            "id": item_id,
+            "stage": self.stage,
+            "file": str(path),
+            "error": type(err).__name__,
+            "message": str(err),
+        }
+        if not self.fault_tolerant:
+            raise StageError(f"{self.stage}: {item_id}: {err}") from None
+        self.items.append(entry)
+        log.warning("%s: skipped %s: %s", self.stage, item_id, err)
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.log_path, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps(entry, ensure_ascii=False) + "\n")
+
+    def check(self, total: int) -> None:
+        if total and len(self.items) / total > self.max_rate:
+            raise StageError(
+                f"{self.stage}: {len(self.items)} of {total} items failed "
+                f"({len(self.items) / total:.1%} > {self.max_rate:.1%}); see {self.log_path}"
+            )
+
+
+def progress_map(
+    fn: Callable, items: list, workers: int = 1, label: str = "", show: bool | None = None
+) -> Iterator:
+    """``fn(item)`` for every item, in order, with a progress bar on stderr.
+
+    ``workers > 1`` (or -1) runs the items in joblib's loky processes; results are yielded in
+    input order, so outputs never depend on the number of workers.
+    """
+    import click
+
+    if show is None:
+        show = sys.stderr.isatty()
+    if workers == 1 or len(items) <= 1:
+        results: Iterable = map(fn, items)
+    else:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=workers, return_as="generator")(delayed(fn)(i) for i in items)
+    if not show:
+        yield from results
+        return
+    with click.progressbar(results, length=len(items), label=label, file=sys.stderr) as bar:
+        yield from bar

@@ -1,0 +1,136 @@
+"""Stage 1, downsample: any input rate (8–48 kHz) to the 16 kHz audio rate and the 5 kHz model
+rate, each with an exact rational ratio from the original rate (paper Sec. V-A-3).
+
+Outputs below ``<work_dir>/audio/``: ``16k/<name>.<channel>.flac`` and ``5k/<name>.<channel>.flac``
+(24-bit FLAC) plus ``<name>.json`` stamps with the input fingerprints. An item whose stamp
+matches its inputs is skipped, so a rerun with unchanged inputs does no work.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..constants import AUDIO_FS, MODEL_FS
+from ..resample import MAX_FS, MIN_FS, resample
+from .common import (
+    AudioError,
+    Failures,
+    file_fingerprint,
+    progress_map,
+    read_mono,
+    stable_hash,
+    write_audio_atomic,
+    write_json_atomic,
+)
+
+STAGE_VERSION = 1
+MAX_LENGTH_MISMATCH_S = 0.010  # s, outer/in-ear lengths may differ by at most this much
+
+
+def safe_name(item_id: str) -> str:
+    """A file-name-safe, unique version of an id: ``[A-Za-z0-9_-]`` plus a hash if changed."""
+    clean = re.sub(r"[^A-Za-z0-9_-]", "_", item_id)
+    if clean != item_id:
+        clean = f"{clean}-{stable_hash(item_id, digest_size=4)}"
+    return clean
+
+
+@dataclass(frozen=True)
+class AudioItem:
+    """One utterance to resample: its id and its channels (name -> source path)."""
+
+    id: str
+    channels: tuple[tuple[str, str], ...]
+
+    @property
+    def name(self) -> str:
+        return safe_name(self.id)
+
+
+def audio_paths(work_dir: Path, item_id: str, channel: str, rate: str = "16k") -> Path:
+    """Path of a resampled channel of an utterance below the work directory."""
+    return Path(work_dir) / "audio" / rate / f"{safe_name(item_id)}.{channel}.flac"
+
+
+def _stamp(work_dir: Path, item: AudioItem) -> Path:
+    return Path(work_dir) / "audio" / "stamps" / f"{item.name}.json"
+
+
+def _fingerprint(item: AudioItem) -> str:
+    return stable_hash(STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels])
+
+
+def is_current(work_dir: Path, item: AudioItem) -> bool:
+    """Whether the item's outputs exist and were made from its current inputs."""
+    stamp = _stamp(work_dir, item)
+    try:
+        import json
+
+        data = json.loads(stamp.read_text())
+        ok = data.get("fingerprint") == _fingerprint(item)
+    except (OSError, ValueError):
+        return False
+    return ok and all(
+        audio_paths(work_dir, item.id, c, r).exists() for c, _ in item.channels for r in ("16k", "5k")
+    )
+
+
+def resample_item(item: AudioItem, work_dir: Path) -> dict:
+    """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
+    signals, fs0 = {}, None
+    for channel, path in item.channels:
+        x, fs = read_mono(path)
+        if not MIN_FS <= fs <= MAX_FS:
+            raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz")
+        if fs0 is not None and fs != fs0:
+            raise AudioError(
+                f"{path}: sampling rate {fs} Hz differs from the {item.channels[0][0]} channel's {fs0} Hz"
+            )
+        fs0 = fs
+        signals[channel] = x
+    lengths = {len(x) for x in signals.values()}
+    if max(lengths) - min(lengths) > MAX_LENGTH_MISMATCH_S * fs0:
+        desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
+        raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
+    n = min(lengths)
+    peak = 0.0
+    for channel, x in signals.items():
+        x = x[:n]
+        peak = max(peak, float(np.max(np.abs(x))))
+        for rate, fs_out in (("16k", AUDIO_FS), ("5k", MODEL_FS)):
+            write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), resample(x, fs0, fs_out), fs_out)
+    info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak": peak, "fingerprint": _fingerprint(item)}
+    write_json_atomic(_stamp(work_dir, item), info)
+    return info
+
+
+def _job(args):
+    item, work_dir = args
+    try:
+        return item, resample_item(item, work_dir), None
+    except AudioError as e:
+        return item, None, e
+
+
+def run_downsample(
+    items: list[AudioItem], work_dir: Path, failures: Failures, workers: int = 1
+) -> dict[str, str]:
+    """Resample every item not yet current. Returns ``{id: "done" | "cached" | "failed"}``."""
+    status, todo = {}, []
+    for item in items:
+        if is_current(work_dir, item):
+            status[item.id] = "cached"
+        else:
+            todo.append(item)
+    for item, info, err in progress_map(_job, [(i, work_dir) for i in todo], workers, "downsample"):
+        if err is not None:
+            status[item.id] = "failed"
+            failures.record(item.id, item.channels[0][1], err)
+        else:
+            status[item.id] = "done"
+    failures.check(len(items))
+    return status

@@ -1,0 +1,143 @@
+"""Stage 3/4, estimate and store: RTF models from the train split's paired recordings.
+
+One pass over the 5 kHz audio: per utterance, WOLA analysis of both channels and the per-label
+cross/auto sums (:func:`augment.rtf.accumulate_spectra`); per talker the sums are added, and the
+model file keeps them (:mod:`augment.io.model_store`). Recording-effort subsets (paper
+Sec. V-B): ``talkers = N`` train talkers and ``utterances = M`` per talker, drawn reproducibly
+from the run seed (sorted ids, then a seeded choice); the chosen ids are stored in the file.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from ..constants import FRAME_LENGTH, HOP, MODEL_FS, WINDOW
+from ..io.model_store import ModelFileError, read_attrs, save_models
+from ..models import RTFModelSet
+from ..rtf import SpectraSums, accumulate_spectra
+from ..stft import wola_analysis
+from .align import frame_labels, label_path, load_labels
+from .common import AudioError, Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash
+from .downsample import audio_paths
+
+
+def select_subset(
+    by_talker: dict[str, list[str]], n_talkers: int, n_utterances: int, seed: int
+) -> dict[str, list[str]]:
+    """Reproducible recording-effort subset: N talkers, M utterances each (0 = all).
+
+    Talkers are drawn without replacement from the sorted talker ids with a generator seeded
+    from ``(seed, "talkers")``; each talker's utterances from its sorted ids with a generator
+    seeded from ``(seed, "utterances/<talker>")``. Asking for more than exist is an error.
+    """
+    talkers = sorted(by_talker)
+    if n_talkers < 0 or n_utterances < 0:
+        raise StageError("talkers and utterances must be >= 0 (0 = all)")
+    if n_talkers > len(talkers):
+        raise StageError(f"asked for {n_talkers} talkers, the train split has {len(talkers)}: {', '.join(talkers)}")
+    if n_talkers:
+        idx = rng_for(seed, "talkers").choice(len(talkers), n_talkers, replace=False)
+        talkers = sorted(talkers[i] for i in idx)
+    out = {}
+    for t in talkers:
+        utts = sorted(by_talker[t])
+        if n_utterances:
+            if n_utterances > len(utts):
+                raise StageError(f"asked for {n_utterances} utterances per talker, talker {t} has {len(utts)}")
+            idx = rng_for(seed, f"utterances/{t}").choice(len(utts), n_utterances, replace=False)
+            utts = sorted(utts[i] for i in idx)
+        out[t] = utts
+    return out
+
+
+def utterance_sums(work_dir: Path, item_id: str, inventory) -> SpectraSums:
+    """Per-label sums of one utterance from its 5 kHz outer and in-ear signals and labels."""
+    xo, _ = read_mono(audio_paths(work_dir, item_id, "outer", "5k"), MODEL_FS)
+    xi, _ = read_mono(audio_paths(work_dir, item_id, "inear", "5k"), MODEL_FS)
+    n = min(len(xo), len(xi))
+    Yo, Yi = wola_analysis(xo[:n]), wola_analysis(xi[:n])
+    labels = frame_labels(work_dir, item_id, n, inventory)
+    return accumulate_spectra(Yo, Yi, labels, len(inventory))
+
+
+def _job(args):
+    work_dir, item_id, inventory = args
+    try:
+        return item_id, utterance_sums(work_dir, item_id, inventory), None
+    except (AudioError, ValueError, OSError) as e:
+        return item_id, None, e
+
+
+def inputs_hash(work_dir: Path, subset: dict[str, list[str]], manifest_hash: str, cfg_part: dict, inventory) -> str:
+    """Identity of everything the model file depends on."""
+    parts = []
+    for t in sorted(subset):
+        for u in subset[t]:
+            parts.append(
+                (u, file_fingerprint(audio_paths(work_dir, u, "outer", "5k")),
+                 file_fingerprint(audio_paths(work_dir, u, "inear", "5k")),
+                 file_fingerprint(label_path(work_dir, u)))
+            )
+    return stable_hash(manifest_hash, cfg_part, list(inventory.symbols), parts)
+
+
+def run_estimate(
+    by_talker: dict[str, list[str]],
+    work_dir: Path,
+    inventory,
+    output: Path,
+    failures: Failures,
+    *,
+    n_talkers: int = 0,
+    n_utterances: int = 0,
+    seed: int = 0,
+    manifest_hash: str = "",
+    config: dict | None = None,
+    workers: int = 1,
+    force: bool = False,
+) -> tuple[Path, bool]:
+    """Estimate and store the model set. Returns ``(path, rebuilt)``; ``rebuilt`` is False
+    when the existing file was made from exactly these inputs (nothing to do)."""
+    subset = select_subset(by_talker, n_talkers, n_utterances, seed)
+    cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed}
+    ihash = inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory)
+    if output.exists() and not force:
+        try:
+            if read_attrs(output).get("inputs_hash") == ihash:
+                return output, False
+        except ModelFileError:
+            pass  # another schema or corrupt: rebuild
+    talker_of = {u: t for t, us in subset.items() for u in us}
+    jobs = [(work_dir, u, inventory) for t in sorted(subset) for u in subset[t]]
+    sums: dict[str, SpectraSums] = {}
+    used: dict[str, list[str]] = defaultdict(list)
+    methods = {}
+    for item_id, s, err in progress_map(_job, jobs, workers, "estimate"):
+        if err is not None:
+            failures.record(item_id, str(audio_paths(work_dir, item_id, "outer", "5k")), err)
+            continue
+        t = talker_of[item_id]
+        sums[t] = sums[t] + s if t in sums else s
+        used[t].append(item_id)
+        methods[item_id] = load_labels(work_dir, item_id).get("method")
+    failures.check(len(jobs))
+    if not sums:
+        raise StageError("estimate: no usable train utterances; check the manifest's split column")
+    meta = {
+        "fs": MODEL_FS, "frame_length": FRAME_LENGTH, "hop": HOP, "window": WINDOW,
+        "manifest_hash": manifest_hash, "inputs_hash": ihash, "seed": seed,
+        "config": config or {}, "label_method": methods,
+        "selection": {"talkers": n_talkers, "utterances": n_utterances, "seed": seed,
+                      "chosen": {t: list(u) for t, u in subset.items()}},
+    }
+    models = RTFModelSet(tuple(inventory.symbols), sums, dict(used), meta)
+    save_models(output, models)
+    return output, True
+
+
+def frames_per_label_table(models: RTFModelSet) -> np.ndarray:
+    """Frames per (talker, label), shape (T, P), in ``models.talkers`` order."""
+    return np.stack([models.sums[t].frames for t in models.talkers])

@@ -1,0 +1,110 @@
+"""The stages chained for one pipeline configuration (what ``make models`` runs)."""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import config_hash
+from .align import AlignItem, run_align
+from .common import Failures, StageError
+from .downsample import AudioItem, run_downsample
+from .estimate import run_estimate
+
+log = logging.getLogger("ovaug")
+
+
+def ensure_toy_corpus(cfg: dict, echo=print) -> None:
+    """Generate the embedded toy corpus if the configuration uses it and it is missing."""
+    c = cfg["corpus"]
+    if not c["toy"]:
+        return
+    from ..toy import generate_toy_corpus, toy_corpus_ready
+
+    seed = cfg["pipeline"]["seed"]
+    if not toy_corpus_ready(c["toy_dir"], seed):
+        echo(f"generating the toy corpus in {c['toy_dir']} …")
+        generate_toy_corpus(c["toy_dir"], seed=seed)
+
+
+def inventory_for(cfg: dict):
+    from ..align.inventory import GERMAN_INVENTORY
+
+    return GERMAN_INVENTORY
+
+
+def failures_for(cfg: dict, stage: str) -> Failures:
+    p = cfg["pipeline"]
+    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]))
+
+
+def load_recordings(cfg: dict):
+    """The validated paired-recording records of the configuration, and the manifest hash."""
+    from ..io.manifest import manifest_hash, read_manifest, validate_recordings
+
+    path = Path(cfg["corpus"]["recordings"])
+    if not path.is_file():
+        raise StageError(f"{path}: recordings manifest not found (set [corpus] recordings)")
+    records = validate_recordings(read_manifest(path), path.parent, check_audio=False)
+    if not records:
+        raise StageError(f"{path}: the manifest has no recordings")
+    return records, path.parent, manifest_hash(path)
+
+
+def recording_items(records, manifest_dir: Path) -> list[AudioItem]:
+    from ..io.manifest import resolve
+
+    return [
+        AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
+                         ("inear", str(resolve(r.sources["inear"], manifest_dir)))))
+        for r in records
+    ]
+
+
+def align_items(records) -> list[AlignItem]:
+    out = []
+    for r in records:
+        phones = None
+        if r.alignment and r.alignment.get("phones"):
+            phones = tuple(tuple(p) for p in r.alignment["phones"])
+        out.append(AlignItem(r.id, r.text or None, r.language or "de", phones))
+    return out
+
+
+@dataclass
+class ModelsReport:
+    output: Path
+    rebuilt: bool
+    downsample: dict
+    align: dict
+
+
+def build_models(cfg: dict, echo=print, force: bool = False) -> ModelsReport:
+    """downsample -> align -> estimate -> store for the configuration's paired recordings."""
+    ensure_toy_corpus(cfg, echo)
+    p = cfg["pipeline"]
+    work = Path(p["work_dir"])
+    workers = int(p["workers"])
+    records, mdir, mhash = load_recordings(cfg)
+    ds = run_downsample(recording_items(records, mdir), work, failures_for(cfg, "downsample"), workers)
+    ok = [r for r in records if ds.get(r.id) != "failed"]
+    inventory = inventory_for(cfg)
+    a = cfg["align"]
+    al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory,
+                   failures_for(cfg, "align"), workers)
+    by_talker = defaultdict(list)
+    for r in ok:
+        if r.split == "train" and al.get(r.id) != "failed":
+            by_talker[r.speaker].append(r.id)
+    if not by_talker:
+        raise StageError(f"{cfg['corpus']['recordings']}: no recordings in the train split")
+    e = cfg["estimate"]
+    out, rebuilt = run_estimate(
+        dict(by_talker), work, inventory, Path(e["output"]), failures_for(cfg, "estimate"),
+        n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(p["seed"]),
+        manifest_hash=mhash, config={"hash": config_hash(cfg), "align": a, "estimate": e},
+        workers=workers, force=force,
+    )
+    return ModelsReport(out, rebuilt, ds, al)

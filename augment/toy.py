@@ -1,0 +1,352 @@
+"""The embedded toy corpus: everything the default pipeline needs, generated deterministically.
+
+Nothing is downloaded and nothing outside the package is read. ``generate_toy_corpus(out)``
+writes, in a few seconds:
+
+``recordings/<talker>/<utt>_outer.wav``, ``..._inear.wav`` + ``recordings.jsonl``
+    paired "recorded own voice" at 16 kHz: German sentences synthesized with espeak-ng (one
+    voice variant per talker), the outer channel plus a -70 dBFS microphone noise floor, and an
+    in-ear channel made from it by the **ground-truth transfer** below plus body noise. The
+    manifest's ``alignment.phones`` holds the synthesizer's sample-exact phoneme timings.
+``speech/<id>.wav`` + ``speech.jsonl``
+    the single-channel speech corpus (other voices and sentences) at 22.05 kHz, with transcripts.
+``noise/*.wav``
+    noise corpus at 16 kHz: pink, babble (summed synthetic talkers), hum, modulated brown noise.
+``hrtf/<talker>.sofa``
+    one synthetic spherical-head HRIR set per talker (see :mod:`augment.toy_hrtf`).
+``ground_truth.json``
+    the parameters of the ground-truth transfer, so tests can check estimation against it.
+
+Ground-truth transfer (speech- and talker-dependent), applied in a 16 kHz STFT
+(256-sample frames, hop 128, sqrt-Hann) with the label at each frame centre::
+
+    H(f) = [1 + (g - 1) / (1 + (f / f0)^2)] / sqrt(1 + (f / fc)^12) * exp(-j 2π f τ)
+
+with a low-frequency boost ``g = 10^((G_talker + ΔG_class) / 20)`` below ``f0``, a 6th-order
+low-pass magnitude at ``fc = fc_talker * r_class`` (strong attenuation above ~2 kHz) and a
+talker delay ``τ``. Classes: silence, vowel, nasal, approximant, fricative, plosive. Body noise:
+low-passed (< 300 Hz) Gaussian noise 45 dB below the utterance's active speech level.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+from scipy.signal import butter, lfilter, sosfilt
+
+from .constants import AUDIO_FS
+from .resample import resample
+from .stft import n_frames, wola_analysis, wola_synthesis
+
+TOY_VERSION = 1
+GT_FRAME = 256  # samples at 16 kHz, frame of the ground-truth transfer
+GT_HOP = 128
+MIC_NOISE_DBFS = -70.0  # dBFS, white noise floor added to the outer channel
+BODY_NOISE_DB = -45.0  # dB re active speech power, body noise in the in-ear channel
+
+# (voice, rate wpm, pitch, pitch range) of the recorded talkers and of the corpus talkers
+RECORDED_TALKERS = {
+    "t01": ("de+m3", 155, 40, 50),
+    "t02": ("de+f2", 165, 60, 60),
+    "t03": ("de+klatt3", 150, 45, 40),
+    "t04": ("de+f4", 170, 65, 55),
+    "t05": ("de+m6", 160, 35, 45),
+}
+RECORDED_SPLITS = {"t01": "train", "t02": "train", "t03": "train", "t04": "val", "t05": "test"}
+UTTERANCES_PER_TALKER = 2
+CORPUS_TALKERS = {
+    "c01": ("de+m1", 160, 50, 50),
+    "c02": ("de+f3", 170, 55, 60),
+    "c03": ("de+klatt4", 150, 45, 50),
+    "c04": ("de+m4", 165, 40, 45),
+}
+CORPUS_UTTERANCES_PER_TALKER = 3
+CORPUS_FS = 22050  # the corpus part keeps the synthesizer's rate, to exercise resampling
+NOISE_SECONDS = 8.0
+
+PHONEME_CLASSES = ("silence", "vowel", "nasal", "approximant", "fricative", "plosive")
+# class -> (extra low-frequency gain in dB, factor on the talker's cut-off)
+CLASS_MODIFIERS = {
+    "silence": (0.0, 1.0),
+    "vowel": (2.0, 1.0),
+    "nasal": (6.0, 0.8),
+    "approximant": (3.0, 0.9),
+    "fricative": (-6.0, 1.25),
+    "plosive": (-2.0, 1.1),
+}
+_VOWELS = set("aeiouyøœɛɪʊɔəɐæɑʏɜɒʌ")
+_NASALS = set("mnŋɲ")
+_APPROX = set("lrɾjwɹʀʋ")
+_FRICATIVES = set("fvszʃʒçxhʁθðɣχ")
+
+
+def phoneme_class(symbol: str) -> str:
+    """Articulation class of an (espeak IPA) phoneme symbol, for the ground-truth transfer."""
+    s = symbol.strip()
+    if s in ("", "sil") or s.startswith("_"):
+        return "silence"
+    if s[0] in _VOWELS:
+        return "vowel"
+    if s[0] in _NASALS:
+        return "nasal"
+    if s[0] in _APPROX:
+        return "approximant"
+    if s[0] in _FRICATIVES:
+        return "fricative"
+    return "plosive"
+
+
+@dataclass(frozen=True)
+class TalkerTransfer:
+    """Parameters of one talker's ground-truth transfer (see module docstring)."""
+
+    lf_gain_db: float  # dB, low-frequency boost G_talker
+    lf_corner_hz: float  # Hz, f0
+    cutoff_hz: float  # Hz, fc_talker
+    delay_ms: float  # ms, τ
+
+
+def talker_transfer(talker: str) -> TalkerTransfer:
+    """Deterministic transfer parameters of a toy talker, drawn from its id."""
+    rng = np.random.default_rng(_stable_seed("toy-transfer", talker))
+    return TalkerTransfer(
+        lf_gain_db=float(rng.uniform(8.0, 14.0)),
+        lf_corner_hz=float(rng.uniform(400.0, 700.0)),
+        cutoff_hz=float(rng.uniform(1400.0, 2000.0)),
+        delay_ms=float(rng.uniform(0.2, 0.6)),
+    )
+
+
+def ground_truth_rtf(params: TalkerTransfer, cls: str, freqs_hz: np.ndarray) -> np.ndarray:
+    """Ground-truth in-ear/outer transfer ``H(f)`` of a talker and phoneme class, shape like freqs."""
+    dg, rc = CLASS_MODIFIERS[cls]
+    g = 10.0 ** ((params.lf_gain_db + dg) / 20.0)
+    f = np.asarray(freqs_hz, float)
+    boost = 1.0 + (g - 1.0) / (1.0 + (f / params.lf_corner_hz) ** 2)
+    lowpass = 1.0 / np.sqrt(1.0 + (f / (params.cutoff_hz * rc)) ** 12)
+    return boost * lowpass * np.exp(-2j * np.pi * f * params.delay_ms * 1e-3)
+
+
+def _stable_seed(*parts: object) -> int:
+    h = hashlib.blake2b("\x1f".join(map(str, parts)).encode(), digest_size=8)
+    return int.from_bytes(h.digest(), "little")
+
+
+def frame_labels_at(segments, n_samples: int, fs: int, hop: int) -> list[str]:
+    """Symbol of the segment containing each frame centre ``l * hop / fs`` (frames as in stft)."""
+    centres = np.arange(n_frames(n_samples, hop)) * hop / fs
+    starts = np.array([s[1] for s in segments]) if segments else np.zeros(0)
+    out = []
+    for t in centres:
+        i = int(np.searchsorted(starts, t, side="right")) - 1
+        if i >= 0 and t < segments[i][1] + segments[i][2]:
+            out.append(segments[i][0])
+        else:
+            out.append("sil")
+    return out
+
+
+def apply_ground_truth(outer: np.ndarray, segments, params: TalkerTransfer, fs: int = AUDIO_FS) -> np.ndarray:
+    """In-ear own voice from the outer signal with the speech-dependent ground-truth transfer."""
+    X = wola_analysis(outer, GT_FRAME, GT_HOP)
+    freqs = np.fft.rfftfreq(GT_FRAME, 1.0 / fs)
+    classes = [phoneme_class(s) for s in frame_labels_at(segments, len(outer), fs, GT_HOP)]
+    table = {c: ground_truth_rtf(params, c, freqs) for c in PHONEME_CLASSES}
+    H = np.stack([table[c] for c in classes], axis=1)
+    return wola_synthesis(X * H, len(outer), GT_FRAME, GT_HOP)
+
+
+def _body_noise(n: int, speech: np.ndarray, rng: np.random.Generator, fs: int = AUDIO_FS) -> np.ndarray:
+    sos = butter(4, 300.0, btype="low", fs=fs, output="sos")
+    u = sosfilt(sos, rng.standard_normal(n))
+    active = speech[np.abs(speech) > 1e-3]
+    p_speech = np.mean(active**2) if active.size else 1e-6
+    return u * np.sqrt(p_speech * 10 ** (BODY_NOISE_DB / 10) / np.mean(u**2))
+
+
+def _write_wav(path: Path, x: np.ndarray, fs: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sf.write(path, np.clip(x, -1.0, 1.0).astype(np.float32), fs, subtype="FLOAT")
+
+
+def _synth(text: str, voice_spec) -> tuple[np.ndarray, list]:
+    from .align.espeak import synthesize
+
+    voice, rate, pitch, rng_ = voice_spec
+    r = synthesize(text, voice=voice, rate=rate, pitch=pitch, pitch_range=rng_)
+    x16 = resample(r.audio, r.fs, AUDIO_FS)
+    segs = r.segments()
+    return x16, segs, r
+
+
+def _sentences() -> tuple[str, ...]:
+    from .align.sentences_de import SENTENCES
+
+    return SENTENCES
+
+
+def _write_jsonl(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for r in rows:
+            f.write(json.dumps(r, ensure_ascii=False, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _recordings(out: Path, sentences, seed: int) -> list[dict]:
+    rows = []
+    k = 0
+    for talker, spec in RECORDED_TALKERS.items():
+        params = talker_transfer(talker)
+        for j in range(UTTERANCES_PER_TALKER):
+            text = sentences[k % len(sentences)]
+            k += 1
+            uid = f"{talker}_u{j:02d}"
+            rng = np.random.default_rng(_stable_seed(seed, "recording", uid))
+            x16, segs, _ = _synth(text, spec)
+            x16 = np.concatenate([np.zeros(int(0.15 * AUDIO_FS)), x16 * 0.7, np.zeros(int(0.15 * AUDIO_FS))])
+            segs = [(s, a + 0.15, d) for s, a, d in segs]
+            outer = x16 + rng.standard_normal(len(x16)) * 10 ** (MIC_NOISE_DBFS / 20)
+            inear = apply_ground_truth(outer, segs, params) + _body_noise(len(x16), x16, rng)
+            d = f"recordings/{talker}"
+            _write_wav(out / d / f"{uid}_outer.wav", outer, AUDIO_FS)
+            _write_wav(out / d / f"{uid}_inear.wav", inear, AUDIO_FS)
+            rows.append(
+                {
+                    "id": uid,
+                    "speaker": talker,
+                    "split": RECORDED_SPLITS[talker],
+                    "sampling_rate": AUDIO_FS,
+                    "num_samples": len(outer),
+                    "duration": len(outer) / AUDIO_FS,
+                    "sources": {"outer": f"{d}/{uid}_outer.wav", "inear": f"{d}/{uid}_inear.wav"},
+                    "text": text,
+                    "language": "de",
+                    "alignment": {"phones": [[s, round(a, 6), round(dd, 6)] for s, a, dd in segs]},
+                }
+            )
+    return rows
+
+
+def _speech(out: Path, sentences) -> list[dict]:
+    rows = []
+    k = 10
+    for talker, spec in CORPUS_TALKERS.items():
+        for j in range(CORPUS_UTTERANCES_PER_TALKER):
+            text = sentences[k % len(sentences)]
+            k += 1
+            uid = f"{talker}_s{j:02d}"
+            from .align.espeak import synthesize
+
+            voice, rate, pitch, prange = spec
+            r = synthesize(text, voice=voice, rate=rate, pitch=pitch, pitch_range=prange)
+            pad = np.zeros(int(0.1 * r.fs), np.float32)
+            x = np.concatenate([pad, r.audio * 0.7, pad])
+            segs = [(s, a + 0.1, d) for s, a, d in r.segments()]
+            _write_wav(out / "speech" / f"{uid}.wav", x, r.fs)
+            rows.append(
+                {
+                    "id": uid,
+                    "speaker": talker,
+                    "split": "val" if j == CORPUS_UTTERANCES_PER_TALKER - 1 else "train",
+                    "sampling_rate": r.fs,
+                    "num_samples": len(x),
+                    "duration": len(x) / r.fs,
+                    "source": f"speech/{uid}.wav",
+                    "text": text,
+                    "language": "de",
+                    "alignment": {"phones": [[s, round(a, 6), round(dd, 6)] for s, a, dd in segs]},
+                }
+            )
+    return rows
+
+
+def _noise(out: Path, sentences, seed: int) -> list[str]:
+    n = int(NOISE_SECONDS * AUDIO_FS)
+    names = []
+    rng = np.random.default_rng(_stable_seed(seed, "noise"))
+    # pink: 1/f power via a standard 3-pole filter (Kellet's economy coefficients)
+    w = rng.standard_normal(n)
+    b = [0.049922035, -0.095993537, 0.050612699, -0.004408786]
+    a = [1, -2.494956002, 2.017265875, -0.522189400]
+    pink = lfilter(b, a, w)
+    brown = np.cumsum(rng.standard_normal(n))
+    brown -= np.convolve(brown, np.ones(1601) / 1601, mode="same")
+    t = np.arange(n) / AUDIO_FS
+    brown *= 0.6 + 0.4 * np.sin(2 * np.pi * 0.7 * t)
+    hum = sum(np.sin(2 * np.pi * 100 * h * t + h) / h for h in range(1, 12)) + 0.3 * pink / np.std(pink)
+    babble = np.zeros(n)
+    for i, spec in enumerate(CORPUS_TALKERS.values()):
+        pos = 0
+        j = 0
+        while pos < n:
+            x, _, _ = _synth(sentences[(20 + 4 * i + j) % len(sentences)], spec)
+            m = min(len(x), n - pos)
+            babble[pos : pos + m] += x[:m]
+            pos += m
+            j += 1
+    for name, x in (("pink", pink), ("babble", babble), ("hum", hum), ("brown_modulated", brown)):
+        x = 0.3 * x / np.max(np.abs(x))
+        _write_wav(out / "noise" / f"{name}.wav", x, AUDIO_FS)
+        names.append(f"noise/{name}.wav")
+    return names
+
+
+def _hrtfs(out: Path) -> list[str]:
+    from .io.sofa import write_sofa
+    from .toy_hrtf import synthetic_head_hrirs
+
+    paths = []
+    for i, talker in enumerate(list(RECORDED_TALKERS) + list(CORPUS_TALKERS)):
+        rng = np.random.default_rng(_stable_seed("toy-hrtf", talker))
+        hrirs = synthetic_head_hrirs(head_radius_m=float(rng.uniform(0.08, 0.095)), rng=rng)
+        p = out / "hrtf" / f"{talker}.sofa"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write_sofa(p, hrirs)
+        paths.append(f"hrtf/{talker}.sofa")
+    return paths
+
+
+def generate_toy_corpus(out: str | os.PathLike, seed: int = 0, with_hrtf: bool = True) -> Path:
+    """Write the whole toy corpus below ``out`` (see module docstring); returns ``out``.
+
+    The result depends only on ``seed`` and this package's version of the generator.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sentences = _sentences()
+    recordings = _recordings(out, sentences, seed)
+    speech = _speech(out, sentences)
+    noise = _noise(out, sentences, seed)
+    hrtf = _hrtfs(out) if with_hrtf else []
+    _write_jsonl(out / "recordings.jsonl", recordings)
+    _write_jsonl(out / "speech.jsonl", speech)
+    gt = {
+        "toy_version": TOY_VERSION,
+        "seed": seed,
+        "formula": "H(f) = [1 + (g-1)/(1+(f/f0)^2)] / sqrt(1+(f/fc)^12) * exp(-j 2 pi f tau)",
+        "classes": {c: {"extra_lf_gain_db": m[0], "cutoff_factor": m[1]} for c, m in CLASS_MODIFIERS.items()},
+        "talkers": {t: asdict(talker_transfer(t)) for t in RECORDED_TALKERS},
+        "mic_noise_dbfs": MIC_NOISE_DBFS,
+        "body_noise_db": BODY_NOISE_DB,
+        "noise": noise,
+        "hrtf": hrtf,
+    }
+    (out / "ground_truth.json").write_text(json.dumps(gt, indent=2, sort_keys=True))
+    (out / "DONE").write_text(json.dumps({"toy_version": TOY_VERSION, "seed": seed}))
+    return out
+
+
+def toy_corpus_ready(out: str | os.PathLike, seed: int = 0) -> bool:
+    """Whether ``out`` holds a complete toy corpus of this generator version and seed."""
+    done = Path(out) / "DONE"
+    try:
+        return json.loads(done.read_text()) == {"toy_version": TOY_VERSION, "seed": seed}
+    except (OSError, ValueError):
+        return False
