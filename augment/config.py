@@ -14,7 +14,7 @@ import json
 import tomllib
 from pathlib import Path
 
-from .constants import SEED, SMOOTHING_ALPHA
+from .constants import SEED, SEGMENT_SECONDS, SMOOTHING_ALPHA, SNR_RANGE_DB, TEST_SNRS_DB
 
 DEFAULTS: dict = {
     "pipeline": {
@@ -43,8 +43,27 @@ DEFAULTS: dict = {
         "output": "models/toy.h5",
     },
     "simulate": {
-        "technique": "speech_dependent_individual",
-        "alpha": SMOOTHING_ALPHA,
+        "technique": "speech_dependent_individual",  # or TECHNIQUE= / --technique
+        "alpha": SMOOTHING_ALPHA,  # recursive RTF smoothing, eq. (11); 0 = none
+    },
+    "mix": {
+        "segment_seconds": SEGMENT_SECONDS,  # s (paper: 3 s)
+        "snr_min_db": SNR_RANGE_DB[0],  # dB, SNR at the outer mic, uniform (paper: -10 ... 25)
+        "snr_max_db": SNR_RANGE_DB[1],
+        "test_snrs_db": list(TEST_SNRS_DB),  # dB, fixed SNRs of the test set (paper)
+    },
+    "spatial": {
+        # device receivers by name or index in the SOFA files; "" = head HRIRs: receiver 0 is
+        # the outer mic and the in-ear mic is derived with the insertion-loss filter
+        "outer_receiver": "",
+        "inear_receiver": "",
+    },
+    "shards": {
+        "out_dir": "shards/toy",
+        "max_count": 500,  # samples per shard at most
+        "max_bytes": 1_000_000_000,  # bytes per shard at most (estimated from raw PCM size)
+        "format": "flac24",  # flac24 | npy (float32)
+        "samples_per_utterance": 1,
     },
 }
 
@@ -63,7 +82,7 @@ def _merge(base: dict, over: dict, where: str, origin: str) -> dict:
                 raise ConfigError(f"{origin}: [{where}{'.' if where else ''}{k}] must be a table")
             out[k] = _merge(base[k], v, k, origin)
         else:
-            if isinstance(base[k], bool) != isinstance(v, bool) or (
+            if isinstance(base[k], list) != isinstance(v, list) or isinstance(base[k], bool) != isinstance(v, bool) or (
                 isinstance(base[k], (int, float)) and not isinstance(v, (int, float))
             ) or (isinstance(base[k], str) and not isinstance(v, str)):
                 raise ConfigError(

@@ -24,7 +24,7 @@ Ground-truth transfer (speech- and talker-dependent), applied in a 16 kHz STFT
 
 with a low-frequency boost ``g = 10^((G_talker + ΔG_class) / 20)`` below ``f0``, a 6th-order
 low-pass magnitude at ``fc = fc_talker * r_class`` (strong attenuation above ~2 kHz) and a
-talker delay ``τ``. Classes: silence, vowel, nasal, approximant, fricative, plosive. Body noise:
+talker delay ``τ`` (0.2–0.3 ms). Classes: silence, vowel, nasal, approximant, fricative, plosive. Body noise:
 low-passed (< 300 Hz) Gaussian noise 45 dB below the utterance's active speech level.
 """
 
@@ -119,7 +119,7 @@ def talker_transfer(talker: str) -> TalkerTransfer:
         lf_gain_db=float(rng.uniform(8.0, 14.0)),
         lf_corner_hz=float(rng.uniform(400.0, 700.0)),
         cutoff_hz=float(rng.uniform(1400.0, 2000.0)),
-        delay_ms=float(rng.uniform(0.2, 0.6)),
+        delay_ms=float(rng.uniform(0.2, 0.3)),
     )
 
 

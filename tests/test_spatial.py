@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import h5py
@@ -35,7 +36,8 @@ from augment.spatial import (
 )
 from augment.toy_hrtf import synthetic_head_hrirs
 
-HRTF_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "hrtf"
+# real SOFA files beside the checkout (../shared/data/hrtf); OVAUG_HRTF_DIR overrides the place
+HRTF_DIR = Path(os.environ.get("OVAUG_HRTF_DIR", Path(__file__).resolve().parents[2] / "shared" / "data" / "hrtf"))
 REAL_SOFA = sorted(HRTF_DIR.glob("*.sofa")) if HRTF_DIR.is_dir() else []
 needs_real = pytest.mark.skipif(not REAL_SOFA, reason=f"real SOFA files not found in {HRTF_DIR}")
 N3S = 3 * AUDIO_FS
@@ -163,9 +165,12 @@ def test_cartesian_and_signed_azimuths(tmp_path):
     ir = rng.standard_normal((8, 2, 32))
     _write_raw(tmp_path / "cart.sofa", ir, positions=xyz)
     with h5py.File(tmp_path / "cart.sofa", "a") as h5:
+        h5.attrs["SOFAConventions"] = np.bytes_("GeneralFIR")
         h5["SourcePosition"].attrs["Type"] = np.bytes_("cartesian")
         h5["SourcePosition"].attrs["Units"] = np.bytes_("metre")
     h = read_sofa(tmp_path / "cart.sofa")
+    hc = read_sofa(tmp_path / "cart.sofa", clockwise_azimuth=True)
+    np.testing.assert_allclose(_circ_diff_deg(hc.azimuth_deg, np.mod(-az, 360)), 0, atol=1e-9)
     np.testing.assert_allclose(_circ_diff_deg(h.azimuth_deg, np.mod(az, 360)), 0, atol=1e-9)
     np.testing.assert_allclose(h.elevation_deg, el, atol=1e-9)
     np.testing.assert_allclose(h.distance_m, d)
@@ -237,8 +242,8 @@ def test_pseudo_diffuse_equals_sum_of_shifted_convolutions(toy_binaural):
     np.testing.assert_allclose(inear, ref_i, atol=1e-10)
     np.testing.assert_allclose(spatialize(x, toy_binaural, mode)[0], outer)
     # 1/sqrt(D): diffuse power ~ mean point-source power (copies uncorrelated)
-    p_point = np.mean([_power_db(point_source_noise(x, toy_binaural, k)[0]) for k in range(D)])
-    assert abs(_power_db(outer) - p_point) < 1.5
+    p_point = np.mean([np.mean(point_source_noise(x, toy_binaural, k)[0] ** 2) for k in range(D)])
+    assert abs(_power_db(outer) - 10 * np.log10(p_point)) < 1.0
 
 
 def _msc_band(a, b, lo=200.0, hi=4000.0):
@@ -281,8 +286,8 @@ def test_derived_inear_attenuation(toy_device, toy_set):
     assert np.all(il[:, hf] <= -20.0)
     lf = (f >= 50) & (f <= 200)
     assert np.all(il[:, lf] > -10.0)  # little attenuation at low frequencies
-    np.testing.assert_allclose(il[:, (f > 300) & (f < 7500)], insertion_loss_db(f[(f > 300) & (f < 7500)])[None],
-                               atol=1.5)
+    mid = (f > 300) & (f < 7500)
+    np.testing.assert_allclose(il[:, mid], np.broadcast_to(insertion_loss_db(f[mid]), il[:, mid].shape), atol=1.5)
     # the selected directions are the paper's eight
     np.testing.assert_allclose(_circ_diff_deg(toy_device.azimuth_deg, np.arange(8) * 45.0), 0, atol=1e-9)
 

@@ -299,7 +299,7 @@ class OwnVoiceRecording:
         """Resolved path of the ``"outer"`` or ``"inear"`` file (see :func:`resolve`)."""
         if role not in self.ROLES:
             raise KeyError(f"role must be 'outer' or 'inear', got {role!r}")
-        return resolve(self.sources[role], _manifest_dir(self, manifest_dir))
+        return _resolve_for(self, self.sources[role], manifest_dir)
 
     def paths(self, manifest_dir: PathLike | None = None) -> dict[str, Path]:
         """``{"outer": Path, "inear": Path}``, resolved against ``manifest_dir`` (default: origin's folder)."""
@@ -359,7 +359,7 @@ class SpeechRecording:
 
     def path(self, manifest_dir: PathLike | None = None) -> Path:
         """Resolved path of the audio file (see :func:`resolve`)."""
-        return resolve(self.source, _manifest_dir(self, manifest_dir))
+        return _resolve_for(self, self.source, manifest_dir)
 
     def with_audio_info(self, sampling_rate: int, num_samples: int) -> "SpeechRecording":
         """Copy with ``sampling_rate`` (Hz), ``num_samples`` and ``duration = num_samples / sampling_rate``."""
@@ -428,12 +428,15 @@ def _optional_to_dict(rec: Record, d: dict[str, Any]) -> None:
         d["custom"] = _normalized_custom(rec.custom)
 
 
-def _manifest_dir(rec: Record, manifest_dir: PathLike | None) -> PathLike:
+def _resolve_for(rec: Record, path: str, manifest_dir: PathLike | None) -> Path:
+    """Resolve ``path`` of ``rec`` against ``manifest_dir``, else the record's origin folder."""
+    if Path(path).is_absolute():
+        return Path(path)
     if manifest_dir is not None:
-        return manifest_dir
+        return resolve(path, manifest_dir)
     if rec.origin is not None:
-        return rec.origin.dir
-    raise ValueError(f"record {rec.id!r}: no manifest_dir given and the record was not read from a file")
+        return resolve(path, rec.origin.dir)
+    raise ValueError(f"record {rec.id!r}: relative path {path!r} but no manifest_dir given and no origin")
 
 
 def _from_dict(cls: type, d: Any, origin: Origin | None, required: tuple[str, ...]) -> Any:
@@ -704,7 +707,9 @@ def check_recording(
         info = _probe(p, repr(rec.id), require_mono, problems)
         if info is not None:
             if rec.sampling_rate is not None and rec.sampling_rate != info.samplerate:
-                problems.append(f"{p}: declared sampling_rate {rec.sampling_rate} Hz but the file has {info.samplerate} Hz")
+                problems.append(
+                    f"{p}: declared sampling_rate {rec.sampling_rate} Hz but the file has {info.samplerate} Hz"
+                )
             if rec.num_samples is not None and rec.num_samples != info.frames:
                 problems.append(f"{p}: declared num_samples {rec.num_samples} but the file has {info.frames}")
     return [msg + where for msg in problems]
@@ -892,6 +897,7 @@ def build_paired_manifest(
         raise ManifestError(f"no paired recordings found for pattern {pattern!r}", root)
     talkers = sorted({t for t, _ in pairs})
     splits = _resolve_splits(root, talkers, split_map, seed)
+    out_path.parent.mkdir(parents=True, exist_ok=True)  # relative paths through it must resolve
     records = _paired_records(root, out_path.parent, pairs, splits, pattern, language, relative)
     if check_audio:
         validate_recordings(records, out_path.parent)
@@ -1150,7 +1156,8 @@ def _main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         if a.cmd == "paired":
-            n = build_paired_manifest(a.root, a.out, pattern="taps" if a.taps else "folders", language=a.language, seed=a.seed)
+            pattern = "taps" if a.taps else "folders"
+            n = build_paired_manifest(a.root, a.out, pattern=pattern, language=a.language, seed=a.seed)
         elif a.cmd == "speech":
             n = build_speech_manifest(a.root, a.out, split=a.split, language=a.language)
         elif a.cmd == "commonvoice":

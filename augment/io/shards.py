@@ -240,7 +240,9 @@ def _encode_fields(sample: Mapping[str, Any]) -> dict[str, Any]:
         if name == "__key__":
             continue
         if name.startswith("_") or not _FIELD_OK.match(name):
-            raise ValueError(f"sample {out['__key__']!r}: invalid field name {name!r} (use [A-Za-z0-9_.-], no leading '_')")
+            raise ValueError(
+                f"sample {out['__key__']!r}: invalid field name {name!r} (use [A-Za-z0-9_.-], no leading '_')"
+            )
         if isinstance(value, (bytes, bytearray, memoryview)):
             out[name] = bytes(value)
         elif isinstance(value, str):
@@ -278,8 +280,11 @@ class _HashingWriter:
         self.raw = raw
         self.md5 = hashlib.md5(usedforsecurity=False)
         self.nbytes = 0
+        self.discard = False  # set on abort: swallow the tar stream's final writes
 
     def write(self, data: bytes) -> int:
+        if self.discard:
+            return len(data)
         self.md5.update(data)
         self.nbytes += len(data)
         return self.raw.write(data)
@@ -322,11 +327,18 @@ class _ShardFile:
         os.chmod(self.tmp, 0o644)
         os.replace(self.tmp, self.path)
         _fsync_dir(self.path.parent)
-        return {"url": self.path.name, "nsamples": self.nsamples, "md5": self.sink.md5.hexdigest(), "nbytes": self.sink.nbytes}
+        return {
+            "url": self.path.name,
+            "nsamples": self.nsamples,
+            "md5": self.sink.md5.hexdigest(),
+            "nbytes": self.sink.nbytes,
+        }
 
     def abort(self) -> None:
         """Drop the temporary file; the final name is never touched."""
+        self.sink.discard = True
         try:
+            self.tar.close()  # releases the tar stream (its writes now go nowhere)
             self.raw.close()
         finally:
             try:
@@ -475,7 +487,13 @@ def _index_entry(out_dir: Path, info: Mapping[str, Any]) -> dict[str, Any]:
     if nbytes is None:
         nbytes = (out_dir / url).stat().st_size
     md5 = str(info["md5"])
-    return {"url": url.as_posix(), "nsamples": int(info["nsamples"]), "filesize": int(nbytes), "md5sum": md5, "md5": md5}
+    return {
+        "url": url.as_posix(),
+        "nsamples": int(info["nsamples"]),
+        "filesize": int(nbytes),
+        "md5sum": md5,
+        "md5": md5,
+    }
 
 
 def write_split_stats(out_dir: PathLike, split: str, stats: Mapping[str, Any]) -> Path:

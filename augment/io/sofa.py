@@ -14,6 +14,12 @@ Coordinates (SOFA, AES69): azimuth counter-clockwise from the front (+x) towards
 elevation upwards from the horizontal plane. Every azimuth returned here is wrapped to
 ``[0, 360)`` degrees, whatever range the file uses (0..360 or -180..180). A file that stores
 clockwise azimuths (not SOFA, but some home-made files do) is read with ``clockwise_azimuth=True``.
+
+Receiver names: ``ReceiverDescriptions`` when present; for two-receiver head sets otherwise the
+data decide (the ear that is louder for sources on the left, azimuth ~90 deg, is "left"), because
+``ReceiverPosition`` is filled inconsistently across databases (FHK_HRIR_L2354 puts receiver 0 at
+-y although it holds the left ear). This assumes the SOFA azimuth convention; a file with
+clockwise azimuths *and* no ``clockwise_azimuth=True`` would get mirrored names.
 """
 
 from __future__ import annotations
@@ -174,9 +180,42 @@ def _positions_to_spherical(pos: np.ndarray, ptype: str, units: str, where: str)
     raise SofaError(f"{where}: unsupported position type {ptype!r} (expected spherical or cartesian)")
 
 
-def _receiver_names(h5, r: int, where: str) -> tuple[str, ...]:
-    """Receiver names: ``ReceiverDescriptions`` if stored, else left/right from the y sign of
-    ``ReceiverPosition`` (SOFA: +y is the listener's left), else ``r0, r1, ...``."""
+def _lateral_receiver_names(ir: np.ndarray, az: np.ndarray, el: np.ndarray) -> tuple[str, str] | None:
+    """("left", "right") or ("right", "left") for a 2-receiver head set, from the data.
+
+    Receiver 0 is the left ear when it gets clearly more energy (> 3 dB on average) than
+    receiver 1 for sources on the left (azimuth 30..150 deg, |elevation| < 30) and less for
+    sources on the right (210..330 deg). None when the set does not tell (no lateral sources,
+    or no clear level difference, e.g. a device set).
+    """
+    a = np.mod(az, 360.0)
+    near = np.abs(el) < 30.0
+    left_src = near & (a > 30.0) & (a < 150.0)
+    right_src = near & (a > 210.0) & (a < 330.0)
+    if not (left_src.any() and right_src.any()):
+        return None
+    e = np.sum(ir[:, :2, :] ** 2, axis=-1) + 1e-30  # (M, 2)
+    d = 10.0 * np.log10(e[:, 0] / e[:, 1])
+    dl, dr = float(np.mean(d[left_src])), float(np.mean(d[right_src]))
+    if dl > 3.0 and dr < -3.0:
+        return ("left", "right")
+    if dl < -3.0 and dr > 3.0:
+        return ("right", "left")
+    return None
+
+
+def _receiver_names(h5, r: int, where: str, ir=None, sph=None, meta=None) -> tuple[str, ...]:
+    """Receiver names, in this order of trust:
+
+    1. ``ReceiverDescriptions`` if stored (written by ``write_sofa``);
+    2. for 2 receivers, the data itself (``_lateral_receiver_names``): the ear that is louder for
+       sources on the left (SOFA azimuth 90 deg) is the left ear. ``ReceiverPosition`` is not
+       used consistently across databases (e.g. FHK_HRIR_L2354 puts receiver 0 at -y, the right,
+       although receiver 0 holds the left-ear data); a conflict is recorded
+       in ``meta["receiver_position_conflict"]``;
+    3. the y sign of ``ReceiverPosition`` (SOFA: +y is the listener's left);
+    4. ``r0, r1, ...``.
+    """
     if "ReceiverDescriptions" in h5:
         try:
             raw = np.asarray(h5["ReceiverDescriptions"][()]).reshape(-1)
@@ -185,6 +224,24 @@ def _receiver_names(h5, r: int, where: str) -> tuple[str, ...]:
                 return names
         except Exception:  # noqa: BLE001 - fall through to positions
             pass
+    by_data = None
+    if r == 2 and ir is not None and sph is not None:
+        by_data = _lateral_receiver_names(ir, sph[:, 0], sph[:, 1])
+    by_pos = _receiver_names_from_positions(h5, r, where)
+    if by_data is not None:
+        if by_pos is not None and by_pos != by_data and meta is not None:
+            meta["receiver_position_conflict"] = (
+                f"ReceiverPosition implies {by_pos}, the data (interaural level differences) imply "
+                f"{by_data}; the data were trusted"
+            )
+        return by_data
+    if by_pos is not None:
+        return by_pos
+    return tuple(f"r{i}" for i in range(r))
+
+
+def _receiver_names_from_positions(h5, r: int, where: str) -> tuple[str, ...] | None:
+    """left/right from the y sign of ``ReceiverPosition`` for 2 receivers, else None."""
     if "ReceiverPosition" in h5:
         try:
             rp = np.asarray(h5["ReceiverPosition"][()], dtype=np.float64)
@@ -201,7 +258,7 @@ def _receiver_names(h5, r: int, where: str) -> tuple[str, ...]:
                     return tuple("left" if v > 0 else "right" for v in y)
         except Exception:  # noqa: BLE001
             pass
-    return tuple(f"r{i}" for i in range(r))
+    return None
 
 
 def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HRIRSet:
@@ -215,7 +272,10 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
 
     Returns
     -------
-    HRIRSet with ``ir`` (M, R, N) float64, ``fs`` (Hz), azimuth / elevation / distance (M,).
+    HRIRSet with ``ir`` (M, R, N) float64, ``fs`` (Hz), azimuth / elevation / distance (M,),
+    receiver names (see module docstring), ``meta`` = the file's global attributes plus
+    ``position_type`` / ``position_units`` (and ``receiver_position_conflict``,
+    ``data_delay_samples`` where they apply). ``Data.Delay`` is not applied to the IRs.
 
     Raises
     ------
@@ -285,7 +345,10 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
             ptype = _attr_str(sp_ds.attrs.get("Type", "spherical"))
             units = _attr_str(sp_ds.attrs.get("Units", "degree, degree, metre"))
             sph = _positions_to_spherical(sp, ptype, units, where)
-            receivers = _receiver_names(h5, r, where)
+            if clockwise_azimuth:
+                sph[:, 0] = -sph[:, 0]
+            name_notes: dict[str, Any] = {}
+            receivers = _receiver_names(h5, r, where, ir=ir, sph=sph, meta=name_notes)
             delay = None
             if "Data.Delay" in h5:
                 delay = np.asarray(h5["Data.Delay"][()], dtype=np.float64)
@@ -298,8 +361,9 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
 
     if not np.all(np.isfinite(sph)):
         raise SofaError(f"{where}: SourcePosition contains NaN/inf")
-    az = -sph[:, 0] if clockwise_azimuth else sph[:, 0]
+    az = sph[:, 0]
     meta: dict[str, Any] = dict(attrs)
+    meta.update(name_notes)
     meta["position_type"] = ptype
     meta["position_units"] = units
     if delay is not None and np.any(delay != 0):

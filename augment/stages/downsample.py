@@ -29,6 +29,7 @@ from .common import (
 
 STAGE_VERSION = 1
 MAX_LENGTH_MISMATCH_S = 0.010  # s, outer/in-ear lengths may differ by at most this much
+RATES = {"16k": AUDIO_FS, "5k": MODEL_FS}
 
 
 def safe_name(item_id: str) -> str:
@@ -45,6 +46,7 @@ class AudioItem:
 
     id: str
     channels: tuple[tuple[str, str], ...]
+    rates: tuple[str, ...] = ("16k", "5k")  # which of RATES to write
 
     @property
     def name(self) -> str:
@@ -61,7 +63,7 @@ def _stamp(work_dir: Path, item: AudioItem) -> Path:
 
 
 def _fingerprint(item: AudioItem) -> str:
-    return stable_hash(STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels])
+    return stable_hash(STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates)
 
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
@@ -75,7 +77,7 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
     except (OSError, ValueError):
         return False
     return ok and all(
-        audio_paths(work_dir, item.id, c, r).exists() for c, _ in item.channels for r in ("16k", "5k")
+        audio_paths(work_dir, item.id, c, r).exists() for c, _ in item.channels for r in item.rates
     )
 
 
@@ -101,7 +103,8 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
     for channel, x in signals.items():
         x = x[:n]
         peak = max(peak, float(np.max(np.abs(x))))
-        for rate, fs_out in (("16k", AUDIO_FS), ("5k", MODEL_FS)):
+        for rate in item.rates:
+            fs_out = RATES[rate]
             write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), resample(x, fs0, fs_out), fs_out)
     info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak": peak, "fingerprint": _fingerprint(item)}
     write_json_atomic(_stamp(work_dir, item), info)

@@ -1,0 +1,136 @@
+"""One training sample from its inputs and one seeded generator (paper Sec. V-A-3, V-A-4, V-B).
+
+Pure: arrays in, arrays and a JSON-ready recipe out. The draw order from ``rng`` is fixed, so the
+same inputs and seed give the same sample whatever process renders it:
+
+1. (random_phoneme only) the random labels, inside the simulation;
+2. the speech crop (:func:`augment.mix.choose_segment`);
+3. the noise crop offset (:func:`augment.mix.choose_noise_segment`);
+4. the spatial mode (:func:`augment.spatial.draw_spatial_mode`);
+5. the white-noise level and the white noise (:mod:`augment.spatial`);
+6. the SNR, uniform in ``snr_range`` (skipped when a fixed SNR is given).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import AUDIO_FS, SNR_RANGE_DB
+from .mix import (
+    choose_noise_segment,
+    choose_segment,
+    cut_segment,
+    joint_clipping_rescale,
+    mix_sample,
+    normalization_stats,
+    power,
+    target_scale,
+)
+from .simulate import simulate_inear
+from .spatial import DeviceHRIRs, add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
+
+CLIP_LIMIT = 0.99  # peak limit of the joint rescale (full scale = 1.0)
+
+
+@dataclass(frozen=True)
+class ModelRTFs:
+    """The RTFs one sample is simulated with: talker a's (or the average) SI and SD RTFs."""
+
+    si: np.ndarray  # (K,)
+    sd: np.ndarray  # (P, K)
+
+
+def render_sample(
+    speech: np.ndarray,
+    noise: np.ndarray,
+    device: DeviceHRIRs,
+    rng: np.random.Generator,
+    *,
+    technique: str,
+    rtfs: ModelRTFs | None,
+    labels: np.ndarray | None,
+    alpha: float,
+    seg_len: int,
+    inear: np.ndarray | None = None,
+    snr_db: float | None = None,
+    snr_range: tuple[float, float] = SNR_RANGE_DB,
+    fs: int = AUDIO_FS,
+) -> tuple[dict[str, np.ndarray], dict]:
+    """Render one sample.
+
+    Args:
+        speech: clean outer own voice of the whole utterance at ``fs``, shape (N,).
+        noise: single-channel noise at ``fs``, shape (M,) (M >= seg_len preferred; shorter is
+            repeated).
+        device: HRIRs of talker a's device, for the noise.
+        technique: a simulation technique, or ``"recorded"`` (``inear`` given: a recorded pair).
+        rtfs, labels, alpha: model, frame labels p(l) of the utterance, smoothing constant.
+        inear: recorded in-ear own voice (``technique == "recorded"``), shape (N,).
+        snr_db: fixed SNR (test sets); else drawn uniformly from ``snr_range``.
+    Returns:
+        ``(signals, recipe)``: ``signals`` has ``outer``, ``inear`` (noisy), ``clean``,
+        ``clean_inear``, ``noise_outer``, ``noise_inear`` (each shape (seg_len,)); ``recipe`` the
+        draws, gains, SNRs and normalization statistics.
+    """
+    used_labels = None
+    if technique == "recorded":
+        if inear is None:
+            raise ValueError("technique 'recorded' needs the recorded in-ear signal")
+        clean_inear_full = np.asarray(inear, float)
+    else:
+        clean_inear_full, used_labels = simulate_inear(
+            speech, technique, rtfs.si if rtfs else None, rtfs.sd if rtfs else None,
+            labels, alpha, rng, fs,
+        )
+    start = choose_segment(speech, seg_len, rng, fs=fs)
+    clean = cut_segment(speech, start, seg_len)
+    clean_inear = cut_segment(clean_inear_full, start, seg_len)
+    noise_start = choose_noise_segment(noise, seg_len, rng)
+    v = cut_segment(noise, noise_start, seg_len, pad="wrap")
+    mode = draw_spatial_mode(rng, n_directions=device.n_directions, n_samples=seg_len, fs=fs)
+    v_outer, v_inear = spatialize(v, device, mode)
+    white_db = draw_white_noise_level_db(rng)
+    v_inear, _ = add_white_noise(v_inear, white_db, rng)
+    if snr_db is None:
+        snr_db = float(rng.uniform(*snr_range))
+    mixed = mix_sample(clean, clean_inear, v_outer, v_inear, snr_db)
+    signals = {
+        "outer": mixed["noisy_outer"],
+        "inear": mixed["noisy_inear"],
+        "clean": mixed["clean_outer"],
+        "clean_inear": mixed["clean_inear"],
+        "noise_outer": mixed["noise_outer"],
+        "noise_inear": mixed["noise_inear"],
+    }
+    signals, clip_factor = joint_clipping_rescale(signals, CLIP_LIMIT)
+    measured = 10.0 * np.log10(power(signals["clean"]) / power(signals["noise_outer"]))
+    mean_o, std_o = normalization_stats(signals["outer"])
+    mean_i, std_i = normalization_stats(signals["inear"])
+    frame_labels = None
+    if used_labels is not None:
+        frame_labels = np.asarray(used_labels).astype(int).tolist()
+    recipe = {
+        "segment": {"start": int(start), "length": int(seg_len), "fs": int(fs)},
+        "noise_offset": int(noise_start),
+        "spatial": {
+            "mode": mode["mode"],
+            "direction_index": mode["direction_index"],
+            "azimuth_deg": (float(device.azimuth_deg[mode["direction_index"]])
+                            if mode["mode"] == "point" else None),
+            "shifts_samples": list(mode["shifts_samples"]) if mode["shifts_samples"] else None,
+        },
+        "white_noise_db": white_db if np.isfinite(white_db) else None,
+        "snr_db": float(snr_db),
+        "measured_snr_db": float(measured),
+        "inear_snr_db": mixed["inear_snr_db"] if np.isfinite(mixed["inear_snr_db"]) else None,
+        "gains": {"noise": mixed["noise_gain"], "clipping_rescale": clip_factor},
+        "normalization": {
+            "outer": {"mean": mean_o, "std": std_o},
+            "inear": {"mean": mean_i, "std": std_i},
+            "target_scale": target_scale(std_o),
+        },
+        "frame_labels": frame_labels,
+    }
+    return signals, recipe

@@ -1,0 +1,436 @@
+"""Stages 5-6: simulate, spatialize, mix, and write WebDataset shards (paper Sec. IV, V-A, V-B).
+
+Sets (``ovaug shards build --technique T`` / ``--set test``):
+
+- a simulation technique: train and val samples from the speech corpus, its in-ear channel
+  simulated with the model of a training talker a (individual techniques) or the average;
+- ``recorded``: the recorded pairs of the train and val talkers (direct training / fine-tuning);
+- set ``test``: the test talkers' recorded pairs at each fixed test SNR.
+
+Every sample is planned before any work starts (its key, source, talker a, SNR if fixed), and
+samples are assigned to shards up front (one job per shard), so outputs do not depend on the
+number of workers. Each sample's random draws come from generators seeded from the run seed and
+its key (:func:`augment.stages.common.rng_for`): talker a from ``talker/<key>``, the noise file
+from ``noise/<key>``, everything else (:func:`augment.recipe.render_sample`) from ``<key>``.
+
+Each shard is written atomically with a sidecar ``<shard>.json`` (count, md5, inputs hash); a
+rerun skips shards whose sidecar matches and redoes the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter, defaultdict
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..config import config_hash
+from ..constants import AUDIO_FS, MODEL_FS
+from ..recipe import ModelRTFs, render_sample
+from ..resample import resample
+from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, TECHNIQUES
+from .align import AlignItem, frame_labels, run_align
+from .common import AudioError, Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash, write_json_atomic
+from .downsample import AudioItem, audio_paths, run_downsample
+
+SHARD_TECHNIQUES = TECHNIQUES + ("recorded",)
+AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".opus")
+FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Everything that identifies one sample before rendering."""
+
+    key: str  # sanitized shard key
+    source_id: str  # utterance id in its manifest
+    split: str
+    kind: str  # "speech" (simulated) or "recorded"
+    text: str | None
+    hrtf_talker: str | None  # talker a of the recording (recorded sets); None: drawn
+    snr_db: float | None  # fixed SNR (test set) or None (drawn)
+    source_talker: str | None = None
+
+
+# --- inputs ---------------------------------------------------------------------------------
+
+
+def noise_files(noise_dir: str) -> list[Path]:
+    """Audio files below ``noise_dir`` (recursive, DNS-style folders), sorted."""
+    root = Path(noise_dir)
+    if not root.exists():
+        raise StageError(f"{root}: noise folder not found (set [corpus] noise)")
+    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in AUDIO_EXTENSIONS and p.is_file())
+    if not files:
+        raise StageError(f"{root}: no noise files ({', '.join(AUDIO_EXTENSIONS)}) found")
+    return files
+
+
+def noise_id(path: Path, root: Path) -> str:
+    return "noise/" + path.relative_to(root).as_posix()
+
+
+def hrtf_file_for(hrtf: str, talker: str) -> Path:
+    """SOFA file of a talker: ``<hrtf>/<talker>.sofa``; else ``<hrtf>/default.sofa`` or the only
+    SOFA file in the folder; or ``hrtf`` itself when it is a file (one set for everybody)."""
+    p = Path(hrtf)
+    if p.is_file():
+        return p
+    if not p.is_dir():
+        raise StageError(f"{p}: HRTF folder or SOFA file not found (set [corpus] hrtf)")
+    own = p / f"{talker}.sofa"
+    if own.is_file():
+        return own
+    if (p / "default.sofa").is_file():
+        return p / "default.sofa"
+    files = sorted(p.glob("*.sofa"))
+    if len(files) == 1:
+        return files[0]
+    raise StageError(f"{p}: no {talker}.sofa and no default.sofa for talker {talker}")
+
+
+@lru_cache(maxsize=64)
+def load_device(path: str, outer_receiver: str, inear_receiver: str):
+    """Device HRIRs at 16 kHz for the 8 directions, from a SOFA file (cached per process)."""
+    from ..io.sofa import read_sofa
+    from ..spatial import device_from_head_hrirs, device_from_receivers
+
+    hrirs = read_sofa(path)
+
+    def rec(v: str):
+        return int(v) if v.isdigit() else v
+
+    if outer_receiver and inear_receiver:
+        return device_from_receivers(hrirs, outer=rec(outer_receiver), inear=rec(inear_receiver))
+    return device_from_head_hrirs(hrirs, outer_receiver=rec(outer_receiver) if outer_receiver else 0)
+
+
+@lru_cache(maxsize=8)
+def _models(path: str, mtime_ns: int):
+    from ..io.model_store import load_models
+
+    return load_models(path)
+
+
+@lru_cache(maxsize=16)
+def _noise(path: str, mtime_ns: int) -> np.ndarray:
+    x, _ = read_mono(path, AUDIO_FS)
+    return x
+
+
+# --- planning -------------------------------------------------------------------------------
+
+
+def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
+    """All samples of a set, in a stable order (split, then key)."""
+    from ..io.shards import sanitize_key
+
+    specs = []
+    if test_set:
+        for r in recordings:
+            if r.split != "test":
+                continue
+            for snr in cfg["mix"]["test_snrs_db"]:
+                key = sanitize_key(f"{r.id}_snr{snr:+g}".replace("+", "p").replace("-", "m"))
+                specs.append(SampleSpec(key, r.id, "test", "recorded", r.text, r.speaker, float(snr), r.speaker))
+    elif technique == "recorded":
+        for r in recordings:
+            if r.split in ("train", "val"):
+                specs.append(SampleSpec(sanitize_key(r.id), r.id, r.split, "recorded", r.text, r.speaker, None, r.speaker))
+    else:
+        k = int(cfg["shards"]["samples_per_utterance"])
+        for r in speech_records:
+            if r.split not in ("train", "val"):
+                continue
+            for j in range(k):
+                key = sanitize_key(r.id if k == 1 else f"{r.id}_{j}")
+                specs.append(SampleSpec(key, r.id, r.split, "speech", r.text, None, None, r.speaker))
+    keys = Counter(s.key for s in specs)
+    dup = [k for k, n in keys.items() if n > 1]
+    if dup:
+        raise StageError(f"duplicate sample keys: {', '.join(dup[:5])}")
+    return sorted(specs, key=lambda s: (s.split, s.key))
+
+
+def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
+    """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``.
+
+    The per-shard count is ``min(max_count, max_bytes // bytes_per_sample)`` with the sample
+    size bounded by its raw PCM size (6 fields x 3 bytes (24 bit) or 4 bytes (float32) per
+    sample), so the byte limit holds before encoding.
+    """
+    from ..io.shards import plan_shards
+
+    per_sample = len(FIELDS) * seg_len * (3 if fmt == "flac24" else 4) + 8192
+    count = max(1, min(int(max_count), int(max_bytes) // per_sample))
+    out = defaultdict(list)
+    for s in specs:
+        out[s.split].append(s)
+    return {split: plan_shards(items, count) for split, items in sorted(out.items())}
+
+
+# --- rendering ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every shard job needs (picklable)."""
+
+    technique: str
+    alpha: float
+    seed: int
+    seg_len: int
+    snr_range: tuple[float, float]
+    fmt: str
+    work_dir: str
+    speech_work_dir: str
+    models_path: str
+    model_talkers: tuple[str, ...]
+    labels: tuple[str, ...]
+    noise: tuple[tuple[str, str], ...]  # (noise id, resampled 16 kHz path)
+    hrtf: str
+    outer_receiver: str
+    inear_receiver: str
+    config_hash: str
+
+
+def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+    from ..align.inventory import Inventory
+
+    if spec.kind == "recorded":
+        speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
+        inear, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "inear", "16k"), AUDIO_FS)
+        n = min(len(speech), len(inear))
+        speech, inear = speech[:n], inear[:n]
+        technique, talker, rtfs, labels = "recorded", spec.hrtf_talker, None, None
+    else:
+        speech, _ = read_mono(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
+        inear = None
+        technique = ctx.technique
+        talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
+        rtfs, labels = None, None
+        if technique != "lowpass":
+            mp = Path(ctx.models_path)
+            models = _models(str(mp), mp.stat().st_mtime_ns)
+            model = models.model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
+            rtfs = ModelRTFs(model.si, model.sd)
+        if technique in LABEL_TECHNIQUES:
+            n5 = len(resample(speech, AUDIO_FS, MODEL_FS))
+            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, Inventory(ctx.labels))
+    noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(len(ctx.noise)))
+    nid, npath = ctx.noise[noise_idx]
+    noise = _noise(npath, os.stat(npath).st_mtime_ns)
+    hrtf_path = hrtf_file_for(ctx.hrtf, talker)
+    device = load_device(str(hrtf_path), ctx.outer_receiver, ctx.inear_receiver)
+    signals, recipe = render_sample(
+        speech, noise, device, rng_for(ctx.seed, spec.key), technique=technique, rtfs=rtfs,
+        labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, inear=inear, snr_db=spec.snr_db,
+        snr_range=ctx.snr_range,
+    )
+    meta = {
+        "key": spec.key,
+        "source_id": spec.source_id,
+        "source_talker": spec.source_talker,
+        "text": spec.text,
+        "split": spec.split,
+        "talker": talker,
+        "technique": technique,
+        "alpha": ctx.alpha if technique in LABEL_TECHNIQUES + ("random_phoneme",) else None,
+        "label_inventory_size": len(ctx.labels),
+        "noise_file": nid,
+        "hrtf_file": hrtf_path.name,
+        "inear_noise_path_derived": bool(device.inear_derived),
+        "seed": ctx.seed,
+        "config_hash": ctx.config_hash,
+        "package_version": __version__,
+        **recipe,
+    }
+    return signals, meta
+
+
+def _shard_job(args):
+    """Render and write one shard; returns its info and the failed samples."""
+    from ..io.shards import make_sample, write_shard
+
+    split, index, specs, ctx, out_dir, ihash, fault_tolerant = args
+    name = f"{split}-{index:06d}.tar"
+    samples, failures, stats = [], [], []
+    for spec in specs:
+        try:
+            signals, meta = _sample(spec, ctx)
+        except (AudioError, StageError, ValueError, OSError) as e:
+            if not fault_tolerant:
+                return name, None, [{"id": spec.source_id, "key": spec.key, "error": type(e).__name__, "message": str(e)}], []
+            failures.append({"id": spec.source_id, "key": spec.key, "error": type(e).__name__, "message": str(e)})
+            continue
+        samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt))
+        stats.append({"snr_db": meta["snr_db"], "talker": meta["talker"], "mode": meta["spatial"]["mode"],
+                      "seconds": ctx.seg_len / AUDIO_FS})
+    info = write_shard(Path(out_dir) / name, samples)
+    info.update({"inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
+    write_json_atomic(Path(out_dir) / f"{name}.json", info)
+    return name, info, failures, stats
+
+
+def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
+    side = out_dir / f"{name}.json"
+    try:
+        info = json.loads(side.read_text())
+    except (OSError, ValueError):
+        return None
+    tar = out_dir / name
+    if info.get("inputs_hash") != ihash or not tar.exists() or tar.stat().st_size != info.get("nbytes"):
+        return None
+    return info
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+
+def prepare_speech(cfg: dict, failures: Failures, workers: int, need_labels: bool):
+    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
+    from ..io.manifest import read_manifest, resolve
+    from .pipeline import align_items, inventory_for
+
+    path = Path(cfg["corpus"]["speech"])
+    if not path.is_file():
+        raise StageError(f"{path}: speech manifest not found (set [corpus] speech)")
+    records = list(read_manifest(path))
+    if not records:
+        raise StageError(f"{path}: the speech manifest is empty")
+    work = Path(cfg["pipeline"]["work_dir"]) / "speech"
+    items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",)) for r in records]
+    st = run_downsample(items, work, failures, workers)
+    ok = [r for r in records if st.get(r.id) != "failed"]
+    if need_labels:
+        a = cfg["align"]
+        al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory_for(cfg), failures, workers)
+        ok = [r for r in ok if al.get(r.id) != "failed"]
+    return ok
+
+
+def prepare_noise(cfg: dict, failures: Failures, workers: int) -> tuple[tuple[str, str], ...]:
+    root = Path(cfg["corpus"]["noise"])
+    files = noise_files(str(root))
+    work = Path(cfg["pipeline"]["work_dir"]) / "noise"
+    items = [AudioItem(noise_id(p, root), (("noise", str(p)),), ("16k",)) for p in files]
+    st = run_downsample(items, work, failures, workers)
+    out = tuple((i.id, str(audio_paths(work, i.id, "noise", "16k"))) for i in items if st.get(i.id) != "failed")
+    if not out:
+        raise StageError(f"{root}: no usable noise file")
+    return out
+
+
+@dataclass
+class ShardsReport:
+    out_dir: Path
+    written: int
+    cached: int
+    samples: dict
+    failures: int
+
+
+def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardsReport:
+    """Build one set of shards (see module docstring)."""
+    from ..io.shards import write_shard_index, write_split_stats
+    from .pipeline import build_models, failures_for, load_recordings
+
+    technique = technique or cfg["simulate"]["technique"]
+    if test_set:
+        technique = "recorded"
+    if technique not in SHARD_TECHNIQUES:
+        raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
+    p = cfg["pipeline"]
+    workers, seed = int(p["workers"]), int(p["seed"])
+    rep = build_models(cfg, echo)  # up to date: no work
+    models_path = Path(rep.output)
+    failures = failures_for(cfg, "shards")
+    recordings, _, _ = load_recordings(cfg)
+    recordings = [r for r in recordings if rep.downsample.get(r.id) != "failed"]
+    speech = []
+    if technique != "recorded":
+        speech = prepare_speech(cfg, failures, workers, need_labels=technique in LABEL_TECHNIQUES)
+    noise = prepare_noise(cfg, failures, workers)
+    from ..io.model_store import load_models
+
+    models = load_models(models_path)
+    seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
+    sp = cfg["spatial"]
+    ctx = Context(
+        technique=technique, alpha=float(cfg["simulate"]["alpha"]), seed=seed, seg_len=seg_len,
+        snr_range=(float(cfg["mix"]["snr_min_db"]), float(cfg["mix"]["snr_max_db"])),
+        fmt=cfg["shards"]["format"], work_dir=p["work_dir"], speech_work_dir=str(Path(p["work_dir"]) / "speech"),
+        models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
+        noise=noise, hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
+        inear_receiver=str(sp["inear_receiver"]),
+        config_hash=config_hash(cfg, ("mix", "spatial", "simulate", "estimate", "align", "corpus")),
+    )
+    specs = plan_samples(cfg, technique, test_set, speech, recordings)
+    if not specs:
+        raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
+    sh = cfg["shards"]
+    plan = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
+    out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    models_hash = _models(str(models_path), models_path.stat().st_mtime_ns).meta.get("inputs_hash", "")
+    jobs, cached = [], {}
+    for split, shards in plan.items():
+        for i, group in enumerate(shards):
+            name = f"{split}-{i:06d}.tar"
+            srcs = [(s.key, s.source_id, s.snr_db) for s in group]
+            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, models_hash, srcs,
+                                [file_fingerprint(n[1]) for n in noise])
+            info = _shard_current(out_dir, name, ihash)
+            if info is not None:
+                cached[name] = info
+            else:
+                jobs.append((split, i, group, ctx, str(out_dir), ihash, bool(p["fault_tolerant"])))
+    _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.items() for i in range(len(sh_))})
+    infos = dict(cached)
+    n_fail = 0
+    for name, info, fails, _ in progress_map(_shard_job, jobs, workers, "shards"):
+        for f in fails:
+            n_fail += 1
+            failures.record(f["id"], f["key"], StageError(f"{f['error']}: {f['message']}"))
+        infos[name] = info
+    failures.check(len(specs))
+    counts = {}
+    for split in plan:
+        split_infos = [infos[n] for n in sorted(infos) if n.startswith(f"{split}-")]
+        write_shard_index(out_dir, split, split_infos)
+        write_split_stats(out_dir, split, split_stats(split_infos, technique, seg_len))
+        counts[split] = sum(i["nsamples"] for i in split_infos)
+    return ShardsReport(out_dir, len(jobs), len(cached), counts, n_fail)
+
+
+def _remove_stale(out_dir: Path, keep: set[str]) -> None:
+    """Remove shards (and sidecars) a previous run made that this plan no longer has."""
+    for p in out_dir.glob("*-*.tar"):
+        if p.name not in keep:
+            p.unlink()
+            side = out_dir / f"{p.name}.json"
+            if side.exists():
+                side.unlink()
+
+
+def split_stats(infos: list[dict], technique: str, seg_len: int) -> dict:
+    """Hours, counts, SNR histogram (5 dB bins), talkers, spatial modes and failures of a split."""
+    stats = [s for i in infos for s in i.get("stats", [])]
+    snrs = np.array([s["snr_db"] for s in stats]) if stats else np.zeros(0)
+    edges = np.arange(-15.0, 31.0, 5.0)
+    hist, _ = np.histogram(snrs, edges)
+    return {
+        "technique": technique,
+        "shards": len(infos),
+        "samples": int(sum(i["nsamples"] for i in infos)),
+        "hours": float(len(stats) * seg_len / AUDIO_FS / 3600.0),
+        "snr_histogram": {"edges_db": edges.tolist(), "counts": hist.astype(int).tolist()},
+        "talkers": dict(sorted(Counter(s["talker"] for s in stats).items())),
+        "spatial_modes": dict(sorted(Counter(s["mode"] for s in stats).items())),
+        "failures": int(sum(len(i.get("failures", [])) for i in infos)),
+    }
