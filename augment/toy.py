@@ -3,14 +3,14 @@
 Nothing is downloaded and nothing outside the package is read. ``generate_toy_corpus(out)``
 writes, in a few seconds:
 
-``recordings/<talker>/<utt>_outer.wav``, ``..._inear.wav`` + ``recordings.jsonl``
+``recordings/<talker>/<utt>_outer.flac``, ``..._inear.flac`` + ``recordings.jsonl``
     paired "recorded own voice" at 16 kHz: German sentences synthesized with espeak-ng (one
     voice variant per talker), the outer channel plus a -70 dBFS microphone noise floor, and an
     in-ear channel made from it by the **ground-truth transfer** below plus body noise. The
     manifest's ``alignment.phones`` holds the synthesizer's sample-exact phoneme timings.
-``speech/<id>.wav`` + ``speech.jsonl``
+``speech/<id>.flac`` + ``speech.jsonl``
     the single-channel speech corpus (other voices and sentences) at 22.05 kHz, with transcripts.
-``noise/*.wav``
+``noise/*.flac``
     noise corpus at 16 kHz: pink, babble (summed synthetic talkers), hum, modulated brown noise.
 ``hrtf/<talker>.sofa``
     one synthetic spherical-head HRIR set per talker (see :mod:`augment.toy_hrtf`).
@@ -44,7 +44,7 @@ from .constants import AUDIO_FS
 from .resample import resample
 from .stft import n_frames, wola_analysis, wola_synthesis
 
-TOY_VERSION = 1
+TOY_VERSION = 2
 GT_FRAME = 256  # samples at 16 kHz, frame of the ground-truth transfer
 GT_HOP = 128
 MIC_NOISE_DBFS = -70.0  # dBFS, white noise floor added to the outer channel
@@ -170,9 +170,10 @@ def _body_noise(n: int, speech: np.ndarray, rng: np.random.Generator, fs: int = 
     return u * np.sqrt(p_speech * 10 ** (BODY_NOISE_DB / 10) / np.mean(u**2))
 
 
-def _write_wav(path: Path, x: np.ndarray, fs: int) -> None:
+def _write_audio(path: Path, x: np.ndarray, fs: int) -> None:
+    """24-bit FLAC (float WAV would carry a PEAK chunk with a timestamp: not reproducible)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    sf.write(path, np.clip(x, -1.0, 1.0).astype(np.float32), fs, subtype="FLOAT")
+    sf.write(path, np.clip(x, -1.0, 1.0), fs, subtype="PCM_24", format="FLAC")
 
 
 def _synth(text: str, voice_spec) -> tuple[np.ndarray, list]:
@@ -215,8 +216,8 @@ def _recordings(out: Path, sentences, seed: int) -> list[dict]:
             outer = x16 + rng.standard_normal(len(x16)) * 10 ** (MIC_NOISE_DBFS / 20)
             inear = apply_ground_truth(outer, segs, params) + _body_noise(len(x16), x16, rng)
             d = f"recordings/{talker}"
-            _write_wav(out / d / f"{uid}_outer.wav", outer, AUDIO_FS)
-            _write_wav(out / d / f"{uid}_inear.wav", inear, AUDIO_FS)
+            _write_audio(out / d / f"{uid}_outer.flac", outer, AUDIO_FS)
+            _write_audio(out / d / f"{uid}_inear.flac", inear, AUDIO_FS)
             rows.append(
                 {
                     "id": uid,
@@ -225,7 +226,7 @@ def _recordings(out: Path, sentences, seed: int) -> list[dict]:
                     "sampling_rate": AUDIO_FS,
                     "num_samples": len(outer),
                     "duration": len(outer) / AUDIO_FS,
-                    "sources": {"outer": f"{d}/{uid}_outer.wav", "inear": f"{d}/{uid}_inear.wav"},
+                    "sources": {"outer": f"{d}/{uid}_outer.flac", "inear": f"{d}/{uid}_inear.flac"},
                     "text": text,
                     "language": "de",
                     "alignment": {"phones": [[s, round(a, 6), round(dd, 6)] for s, a, dd in segs]},
@@ -249,7 +250,7 @@ def _speech(out: Path, sentences) -> list[dict]:
             pad = np.zeros(int(0.1 * r.fs), np.float32)
             x = np.concatenate([pad, r.audio * 0.7, pad])
             segs = [(s, a + 0.1, d) for s, a, d in r.segments()]
-            _write_wav(out / "speech" / f"{uid}.wav", x, r.fs)
+            _write_audio(out / "speech" / f"{uid}.flac", x, r.fs)
             rows.append(
                 {
                     "id": uid,
@@ -258,7 +259,7 @@ def _speech(out: Path, sentences) -> list[dict]:
                     "sampling_rate": r.fs,
                     "num_samples": len(x),
                     "duration": len(x) / r.fs,
-                    "source": f"speech/{uid}.wav",
+                    "source": f"speech/{uid}.flac",
                     "text": text,
                     "language": "de",
                     "alignment": {"phones": [[s, round(a, 6), round(dd, 6)] for s, a, dd in segs]},
@@ -293,8 +294,8 @@ def _noise(out: Path, sentences, seed: int) -> list[str]:
             j += 1
     for name, x in (("pink", pink), ("babble", babble), ("hum", hum), ("brown_modulated", brown)):
         x = 0.3 * x / np.max(np.abs(x))
-        _write_wav(out / "noise" / f"{name}.wav", x, AUDIO_FS)
-        names.append(f"noise/{name}.wav")
+        _write_audio(out / "noise" / f"{name}.flac", x, AUDIO_FS)
+        names.append(f"noise/{name}.flac")
     return names
 
 

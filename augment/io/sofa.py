@@ -24,7 +24,6 @@ clockwise azimuths *and* no ``clockwise_azimuth=True`` would get mirrored names.
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 import os
 from dataclasses import dataclass, field
@@ -386,7 +385,7 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
 # --------------------------------------------------------------------------------------------
 
 
-def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = None) -> None:
+def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = None, date: str | None = None) -> None:
     """Write ``hrirs`` as a minimal SimpleFreeFieldHRIR 1.0 file (HDF5 via h5py).
 
     Contents: the SOFA global attributes required by AES69 for SimpleFreeFieldHRIR, netCDF-style
@@ -402,7 +401,8 @@ def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = N
     where = os.fspath(path)
     ir = np.asarray(hrirs.ir, dtype=np.float64)
     m, r, n = ir.shape
-    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+    # A fixed date (and no HDF5 object timestamps) keeps the file byte-reproducible.
+    now = date or str(hrirs.meta.get("DateCreated", "1970-01-01 00:00:00"))
     gattrs = {
         "Conventions": "SOFA",
         "Version": "1.0",
@@ -438,11 +438,11 @@ def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = N
                 h5.attrs[k] = np.bytes_(v)
             dims = {"M": m, "R": r, "N": n, "C": 3, "I": 1, "E": 1, "S": s_len}
             for name, size in dims.items():
-                d = h5.create_dataset(name, data=np.zeros(size, dtype=">f4"))
+                d = h5.create_dataset(name, data=np.zeros(size, dtype=">f4"), track_times=False)
                 d.make_scale(f"This is a netCDF dimension but not a netCDF variable. {size:9d}")
 
             def var(name, data, dim_names, **attrs):
-                ds = h5.create_dataset(name, data=data)
+                ds = h5.create_dataset(name, data=data, track_times=False)
                 for i, dn in enumerate(dim_names):
                     ds.dims[i].attach_scale(h5[dn])
                 for k, v in attrs.items():
@@ -460,7 +460,7 @@ def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = N
             var("ReceiverPosition", rec_pos, ("R", "C", "I"), Type="cartesian", Units="metre")
             var("EmitterPosition", np.zeros((1, 3, 1)), ("E", "C", "I"), Type="cartesian", Units="metre")
             desc = np.array([np.bytes_(b.ljust(s_len, b"\0")) for b in names], dtype=f"S{s_len}")
-            h5.create_dataset("ReceiverDescriptions", data=desc)
+            h5.create_dataset("ReceiverDescriptions", data=desc, track_times=False)
     except OSError as exc:
         raise SofaError(f"{where}: cannot write ({exc})") from exc
 

@@ -1,0 +1,61 @@
+"""Shared fixtures: one toy corpus and one models run per test session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def write_config(path: Path, root: Path, name: str, **sections) -> Path:
+    """A pipeline TOML below ``root`` using the session's toy corpus."""
+    base = {
+        "pipeline": {"name": name, "work_dir": str(root / "work" / name), "seed": 0},
+        "corpus": {"toy": True, "toy_dir": str(root / "toy")},
+        "estimate": {"output": str(root / "models" / f"{name}.h5")},
+        "shards": {"out_dir": str(root / "shards" / name)},
+    }
+    for sec, vals in sections.items():
+        base.setdefault(sec, {}).update(vals)
+    lines = []
+    for sec, vals in base.items():
+        lines.append(f"[{sec}]")
+        for k, v in vals.items():
+            if isinstance(v, bool):
+                lines.append(f"{k} = {'true' if v else 'false'}")
+            elif isinstance(v, (int, float)):
+                lines.append(f"{k} = {v}")
+            elif isinstance(v, list):
+                lines.append(f"{k} = {v!r}")
+            else:
+                lines.append(f'{k} = "{v}"')
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture(scope="session")
+def toy_root(tmp_path_factory) -> Path:
+    """A session directory with the generated toy corpus in ``toy/``."""
+    from augment.toy import generate_toy_corpus
+
+    root = tmp_path_factory.mktemp("toyrun")
+    generate_toy_corpus(root / "toy", seed=0)
+    return root
+
+
+@pytest.fixture(scope="session")
+def toy_models(toy_root):
+    """Models estimated on the toy corpus with the default aligner and with the ground truth."""
+    from augment.config import load_config
+    from augment.stages.pipeline import build_models
+
+    out = {}
+    for name, backend in (("auto", "auto"), ("gt", "manifest")):
+        cfg_path = write_config(toy_root / f"{name}.toml", toy_root, name, align={"backend": backend})
+        cfg = load_config(cfg_path)
+        rep = build_models(cfg, echo=lambda *a: None)
+        out[name] = (cfg_path, cfg, rep)
+    return out
