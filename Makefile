@@ -12,7 +12,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models test clean
+.PHONY: all install toy models shards test clean
 
 all: models
 
@@ -37,3 +37,9 @@ test: $(OVAUG)
 
 clean:
 	rm -rf work models shards data/toy
+
+# make shards TECHNIQUE=random_phoneme | recorded | ... ; make shards SET=test
+TECHNIQUE ?=
+SET       ?= train
+shards: $(OVAUG)
+	$(OVAUG) shards build $(OPTS) $(EFFORT) $(if $(TECHNIQUE),--technique $(TECHNIQUE)) --set $(SET)

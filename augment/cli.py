@@ -341,6 +341,45 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
 
 
 @main.group(context_settings=CONTEXT)
+def shards() -> None:
+    """Build and verify WebDataset shards of augmented training data."""
+
+
+@shards.command("build", context_settings=CONTEXT)
+@config_option
+@click.option("--technique", type=click.Choice(
+    ["speech_independent_individual", "speech_independent_averaged", "speech_dependent_individual",
+     "speech_dependent_averaged", "random_phoneme", "lowpass", "recorded"]), default=None,
+    help="Simulation technique for the speech corpus, or `recorded` for the recorded pairs of the "
+    "train and val talkers. [default: from config, speech_dependent_individual]")
+@click.option("--set", "which", type=click.Choice(["train", "test"]), default="train",
+              help="train: train + val splits; test: the test talkers' recorded pairs at the fixed test SNRs.")
+@click.option("--talkers", type=int, default=None, help="Recording-effort subset of the models: train talkers (0 = all).")
+@click.option("--utterances", type=int, default=None, help="Recording-effort subset of the models: utterances per talker (0 = all).")
+@click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config, 0.5]")
+@click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: flac24]")
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None, help="Shard root. [default: from config]")
+@friendly
+def shards_build(config, workers, seed, fault_tolerant, technique, which, talkers, utterances, alpha, fmt, out_dir) -> None:
+    """Simulate, spatialize, mix and write `{split}-%06d.tar` shards plus index and stats.
+
+    Builds (or reuses) the models first. Re-running with unchanged inputs rewrites nothing.
+    """
+    from .stages.shards import build_shards
+
+    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers, estimate__utterances=utterances,
+                simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
+    if talkers or utterances:  # a recording-effort subset gets its own model file
+        e = cfg["estimate"]
+        stem = Path(e["output"])
+        e["output"] = str(stem.with_name(f"{stem.stem}-T{e['talkers']}-U{e['utterances']}{stem.suffix}"))
+    rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo)
+    counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
+    click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date"
+               + (f"; {rep.failures} failures logged" if rep.failures else ""))
+
+
+@main.group(context_settings=CONTEXT)
 def manifest() -> None:
     """Build and validate corpus manifests (JSONL, schema in manifests/SCHEMA.md)."""
 

@@ -319,8 +319,13 @@ def generate_toy_corpus(out: str | os.PathLike, seed: int = 0, with_hrtf: bool =
 
     The result depends only on ``seed`` and this package's version of the generator.
     """
+    import shutil
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / "DONE").unlink(missing_ok=True)
+    for sub in ("recordings", "speech", "noise", "hrtf"):  # no leftovers of an older version
+        shutil.rmtree(out / sub, ignore_errors=True)
     sentences = _sentences()
     recordings = _recordings(out, sentences, seed)
     speech = _speech(out, sentences)

@@ -57,6 +57,7 @@ NOISE_SEED = 0
 _WIDE_BEAM = 1e-300
 _ALLPHONE_SEARCH = "allphone_loop"
 _DEVNULL = os.devnull
+_RESET_SECOND_PASS = True
 
 
 class AlignmentError(RuntimeError):
@@ -135,7 +136,15 @@ def _to_pcm(audio: np.ndarray, noise_seed: int = NOISE_SEED) -> bytes:
     return np.round(y).astype("<i2").tobytes()
 
 
-def _decode(dec, pcm: bytes) -> None:
+def _decode(dec, pcm: bytes, reset: bool = True) -> None:
+    """Decode one utterance; ``reset`` first re-initializes the feature front end.
+
+    The front end (cepstral mean normalization) carries state from one utterance to the next,
+    which makes results depend on what was decoded before; ``reinit_feat()`` (~0.1 ms) makes
+    every utterance start from the same state.
+    """
+    if reset:
+        dec.reinit_feat()
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
     dec.end_utt()
@@ -277,7 +286,7 @@ def align_forced(
             )
         try:
             dec.set_alignment()
-            _decode(dec, pcm)
+            _decode(dec, pcm, reset=_RESET_SECOND_PASS)
             alignment = dec.get_alignment()
         except RuntimeError as exc:
             raise AlignmentError(f"phone-level alignment failed: {exc}") from exc

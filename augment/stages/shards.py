@@ -335,9 +335,21 @@ class ShardsReport:
     failures: int
 
 
-def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardsReport:
-    """Build one set of shards (see module docstring)."""
-    from ..io.shards import write_shard_index, write_split_stats
+@dataclass
+class ShardPlan:
+    """A set's samples, their shard assignment and the shared rendering context."""
+
+    ctx: Context
+    specs: list[SampleSpec]
+    shards: dict  # split -> list of lists of SampleSpec
+    out_dir: Path
+    technique: str
+    models_hash: str
+
+
+def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardPlan:
+    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
+    from ..io.model_store import load_models
     from .pipeline import build_models, failures_for, load_recordings
 
     technique = technique or cfg["simulate"]["technique"]
@@ -356,8 +368,6 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
     if technique != "recorded":
         speech = prepare_speech(cfg, failures, workers, need_labels=technique in LABEL_TECHNIQUES)
     noise = prepare_noise(cfg, failures, workers)
-    from ..io.model_store import load_models
-
     models = load_models(models_path)
     seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
     sp = cfg["spatial"]
@@ -374,23 +384,46 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     sh = cfg["shards"]
-    plan = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
+    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
     out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique)
+    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
+
+
+def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_set: bool = False):
+    """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
+
+    Gives exactly what the shard holds (before the 24-bit encoding)."""
+    plan = plan_set(cfg, technique, test_set, echo=lambda *a: None)
+    for spec in plan.specs:
+        if spec.key == key:
+            return _sample(spec, plan.ctx)
+    raise StageError(f"no sample with key {key!r} in this set")
+
+
+def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardsReport:
+    """Build one set of shards (see module docstring)."""
+    from ..io.shards import write_shard_index, write_split_stats
+    from .pipeline import failures_for
+
+    plan = plan_set(cfg, technique, test_set, echo)
+    ctx, out_dir = plan.ctx, plan.out_dir
+    p = cfg["pipeline"]
+    workers = int(p["workers"])
+    failures = failures_for(cfg, "shards")
     out_dir.mkdir(parents=True, exist_ok=True)
-    models_hash = _models(str(models_path), models_path.stat().st_mtime_ns).meta.get("inputs_hash", "")
     jobs, cached = [], {}
-    for split, shards in plan.items():
+    for split, shards in plan.shards.items():
         for i, group in enumerate(shards):
             name = f"{split}-{i:06d}.tar"
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
-            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, models_hash, srcs,
-                                [file_fingerprint(n[1]) for n in noise])
+            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs,
+                                [file_fingerprint(n[1]) for n in ctx.noise])
             info = _shard_current(out_dir, name, ihash)
             if info is not None:
                 cached[name] = info
             else:
                 jobs.append((split, i, group, ctx, str(out_dir), ihash, bool(p["fault_tolerant"])))
-    _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.items() for i in range(len(sh_))})
+    _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.shards.items() for i in range(len(sh_))})
     infos = dict(cached)
     n_fail = 0
     for name, info, fails, _ in progress_map(_shard_job, jobs, workers, "shards"):
@@ -398,12 +431,12 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
             n_fail += 1
             failures.record(f["id"], f["key"], StageError(f"{f['error']}: {f['message']}"))
         infos[name] = info
-    failures.check(len(specs))
+    failures.check(len(plan.specs))
     counts = {}
-    for split in plan:
+    for split in plan.shards:
         split_infos = [infos[n] for n in sorted(infos) if n.startswith(f"{split}-")]
         write_shard_index(out_dir, split, split_infos)
-        write_split_stats(out_dir, split, split_stats(split_infos, technique, seg_len))
+        write_split_stats(out_dir, split, split_stats(split_infos, plan.technique, ctx.seg_len))
         counts[split] = sum(i["nsamples"] for i in split_infos)
     return ShardsReport(out_dir, len(jobs), len(cached), counts, n_fail)
 
