@@ -12,7 +12,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards test clean
+.PHONY: all install toy models shards evaluate evaluate-taps test clean
 
 all: models
 
@@ -43,3 +43,12 @@ TECHNIQUE ?=
 SET       ?= train
 shards: $(OVAUG)
 	$(OVAUG) shards build $(OPTS) $(EFFORT) $(if $(TECHNIQUE),--technique $(TECHNIQUE)) --set $(SET)
+
+# Fidelity of the simulation on the toy corpus and on the real TAPS pairs in ../shared/data
+evaluate: $(OVAUG)
+	$(OVAUG) evaluate $(OPTS) --split talker
+	$(OVAUG) evaluate $(OPTS) --split utterance
+
+evaluate-taps: $(OVAUG)
+	$(OVAUG) manifest paired ../shared/data/paired_body/taps work/taps/recordings.jsonl --taps --language ko
+	$(OVAUG) evaluate --config pipelines/taps.toml --split talker

@@ -340,6 +340,30 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
     click.echo(f"{out_wav}: {technique} with the {talker or AVERAGE} model")
 
 
+@main.command(context_settings=CONTEXT)
+@config_option
+@click.option("--split", "mode", type=click.Choice(["talker", "utterance"]), default="talker",
+              help="talker: models from the train talkers, evaluated on the others; utterance: same "
+              "talkers, every second utterance held out.")
+@click.option("--held-out", default="", help="Comma-separated talkers to hold out (talker split). [default: val + test talkers]")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder. [default: <work_dir>/evaluate-<split>]")
+@click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config]")
+@friendly
+def evaluate(config, workers, seed, fault_tolerant, mode, held_out, out_dir, alpha) -> None:
+    """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
+    errors and coherence for every technique, the low-pass baseline and the unprocessed outer
+    signal. Writes fidelity.json, fidelity.md and fidelity.png."""
+    from .stages.evaluate import run_evaluation
+
+    cfg = _load(config, workers, seed, fault_tolerant, simulate__alpha=alpha)
+    held = tuple(t for t in held_out.split(",") if t)
+    rep = run_evaluation(cfg, mode, held, out_dir, click.echo)
+    from .stages.evaluate import markdown_table
+
+    click.echo(markdown_table(rep))
+
+
 @main.group(context_settings=CONTEXT)
 def shards() -> None:
     """Build and verify WebDataset shards of augmented training data."""
@@ -401,12 +425,14 @@ def manifest_validate(file, no_audio) -> None:
 @click.argument("root", type=click.Path(file_okay=False, exists=True))
 @click.argument("out", type=click.Path(dir_okay=False))
 @click.option("--taps", is_flag=True, help="TAPS naming: pXX_uYY_am.wav (outer) / pXX_uYY_tm.wav (in-ear).")
+@click.option("--language", default="de", help="Language of the recordings (espeak-ng code) for G2P.")
+@click.option("--seed", type=int, default=0, help="Seed of the deterministic talker split (when no splits.tsv).")
 @friendly
-def manifest_paired(root, out, taps) -> None:
+def manifest_paired(root, out, taps, language, seed) -> None:
     """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
     from .io.manifest import build_paired_manifest
 
-    n = build_paired_manifest(root, out, taps=taps) if taps else build_paired_manifest(root, out)
+    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed)
     click.echo(f"{out}: {n} recordings")
 
 

@@ -41,3 +41,54 @@ def plot_models(models: RTFModelSet, talker: str, out: str) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
+    """Spectrograms of the recorded and the simulated (SD averaged / SI averaged) in-ear signal of
+    one held-out utterance, and the |H| curves of the average model."""
+    from pathlib import Path
+
+    from scipy.signal import stft
+
+    from .constants import AUDIO_FS, MODEL_FS
+    from .resample import resample
+    from .simulate import simulate_inear
+    from .stages.align import frame_labels
+    from .stages.common import read_mono, rng_for
+    from .stages.downsample import audio_paths
+
+    plt = _pyplot()
+    xo, _ = read_mono(audio_paths(Path(work), rec.id, "outer", "16k"), AUDIO_FS)
+    xi, _ = read_mono(audio_paths(Path(work), rec.id, "inear", "16k"), AUDIO_FS)
+    n = min(len(xo), len(xi))
+    xo, xi = xo[:n], xi[:n]
+    labels = frame_labels(Path(work), rec.id, len(resample(xo, AUDIO_FS, MODEL_FS)), inventory)
+    avg = models.model(None)
+    sims = {
+        "recorded in-ear": xi,
+        "SD averaged": simulate_inear(xo, "speech_dependent_averaged", avg.si, avg.sd, labels, alpha)[0],
+        "SI averaged": simulate_inear(xo, "speech_independent_averaged", avg.si, avg.sd, None)[0],
+        "outer (unprocessed)": xo,
+    }
+    fig, axes = plt.subplots(1, 5, figsize=(17, 3.6))
+    ref = None
+    for ax, (name, x) in zip(axes, sims.items()):
+        f, t, Z = stft(x, AUDIO_FS, nperseg=512)
+        S = 20 * np.log10(np.abs(Z) + 1e-9)
+        ref = S.max() if ref is None else ref
+        ax.pcolormesh(t, f, S, vmin=ref - 70, vmax=ref, shading="auto")
+        ax.set_ylim(0, 4000)
+        ax.set_title(name)
+        ax.set_xlabel("time / s")
+    axes[0].set_ylabel("frequency / Hz")
+    fr = np.fft.rfftfreq(models.meta.get("frame_length", 128), 1 / models.meta.get("fs", 5000))
+    for p in range(1, len(models.labels)):
+        if avg.frames[p]:
+            axes[4].plot(fr, 20 * np.log10(np.abs(avg.sd[p]) + 1e-9), lw=0.5, alpha=0.6)
+    axes[4].plot(fr, 20 * np.log10(np.abs(avg.si) + 1e-9), "k", lw=2)
+    axes[4].set_title("average model |H| / dB")
+    axes[4].set_xlabel("frequency / Hz")
+    fig.suptitle(f"{rec.id} ({mode} split)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)

@@ -65,7 +65,7 @@ class EspeakError(RuntimeError):
     """espeak-ng could not be loaded or initialized, or rejected a request."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SynthResult:
     """Synthesized audio with sample-exact phoneme onsets.
 

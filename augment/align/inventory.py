@@ -5,10 +5,11 @@ Label index 0 is always the silence class ``"sil"``. Every pause form (espeak's 
 MFA's ``sil``/``sp``/``spn`` and empty intervals) normalizes to ``"sil"``.
 
 ``GERMAN_INVENTORY`` is the set of phoneme names espeak-ng 1.52 actually emits for German text
-(stress marks stripped), measured by running its G2P over ~900 German words (native words,
-numbers, French and English loanwords; ``tests/test_align.py`` re-checks it); the last group
-only occurs in words espeak switches to English for (``(en)`` ... ``(de)``) -- 45 frequent native phonemes, 7 rare/French ones and 12
-English-switch ones: 64 phonemes plus ``sil``.
+(stress marks stripped), measured by running its G2P over ~570 German words (native words,
+numbers, French and English loanwords) and 42 sentences; ``tests/test_align.py`` re-checks a
+subset. It holds 45 frequent native phonemes, 7 rare native/French ones and 12 that only occur
+in loanwords espeak speaks as English (between ``(en)`` ... ``(de)`` switches): 64 phonemes
+plus ``sil`` = 65 classes.
 """
 
 from __future__ import annotations

@@ -17,8 +17,12 @@ Measured details (``/work/shared/notes/ALIGNMENT.md``) that this module follows:
 * Forced alignment needs very wide beams (1e-300) and ``bestpath=False``; with the defaults many
   German utterances fail with "final result does not match the grammar".
 
-Decoders are created once per process (lazily) and reused; each holds a lock since a decoder is
-not thread-safe. PocketSphinx logging goes to ``/dev/null``.
+* The front end carries cepstral-mean state from one utterance to the next, so results would
+  depend on call history; the feature front end is re-initialized before every decoding pass,
+  which makes both labellers deterministic.
+
+Decoders are created once per process (lazily) and reused; all calls hold one lock since a
+decoder is not thread-safe. PocketSphinx logging goes to ``/dev/null``.
 """
 
 from __future__ import annotations
@@ -57,7 +61,6 @@ NOISE_SEED = 0
 _WIDE_BEAM = 1e-300
 _ALLPHONE_SEARCH = "allphone_loop"
 _DEVNULL = os.devnull
-_RESET_SECOND_PASS = True
 
 
 class AlignmentError(RuntimeError):
@@ -286,7 +289,7 @@ def align_forced(
             )
         try:
             dec.set_alignment()
-            _decode(dec, pcm, reset=_RESET_SECOND_PASS)
+            _decode(dec, pcm)
             alignment = dec.get_alignment()
         except RuntimeError as exc:
             raise AlignmentError(f"phone-level alignment failed: {exc}") from exc

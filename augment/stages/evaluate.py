@@ -1,0 +1,166 @@
+"""``ovaug evaluate``: how well does each technique simulate *recorded* in-ear signals?
+
+Paired recordings are split into an estimation part and a held-out part:
+
+- ``talker``: models from the manifest's ``train`` talkers, evaluated on the ``val`` and ``test``
+  talkers (new talkers b; individual techniques use every training talker a in turn and the
+  measures are averaged over a);
+- ``utterance``: the same talkers on both sides; per talker, every second utterance (sorted ids)
+  is held out; individual techniques use the talker's own model.
+
+For every held-out utterance the in-ear channel is simulated from its recorded outer channel with
+each technique, the low-pass baseline, and the unprocessed outer signal, and compared with the
+recorded in-ear channel (:mod:`augment.fidelity`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from ..constants import AUDIO_FS, MODEL_FS
+from ..fidelity import BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
+from ..resample import resample
+from ..simulate import TECHNIQUES, simulate_inear
+from .align import frame_labels
+from .common import StageError, read_mono, rng_for, write_json_atomic
+from .downsample import audio_paths
+from .estimate import run_estimate
+
+ROWS = TECHNIQUES + ("unprocessed",)
+
+
+def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
+    """``(train_by_talker, eval_records)`` for a split mode (see module docstring)."""
+    if mode == "talker":
+        if held_out:
+            test = [r for r in records if r.speaker in held_out]
+            train = [r for r in records if r.speaker not in held_out]
+        else:
+            train = [r for r in records if r.split == "train"]
+            test = [r for r in records if r.split != "train"]
+    elif mode == "utterance":
+        by = defaultdict(list)
+        for r in records:
+            by[r.speaker].append(r)
+        train, test = [], []
+        for t, rs in sorted(by.items()):
+            rs = sorted(rs, key=lambda r: r.id)
+            if len(rs) < 2:
+                continue
+            train += rs[0::2]
+            test += rs[1::2]
+    else:
+        raise StageError(f"unknown split {mode!r}: use 'talker' or 'utterance'")
+    if not train or not test:
+        raise StageError(f"split {mode!r} leaves no estimation or no held-out recordings")
+    by_talker = defaultdict(list)
+    for r in train:
+        by_talker[r.speaker].append(r.id)
+    return dict(by_talker), test
+
+
+def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: float, seed: int) -> dict:
+    """Fidelity of every row for one held-out utterance."""
+    xo, _ = read_mono(audio_paths(work, rec.id, "outer", "16k"), AUDIO_FS)
+    xi, _ = read_mono(audio_paths(work, rec.id, "inear", "16k"), AUDIO_FS)
+    n = min(len(xo), len(xi))
+    xo, xi = xo[:n], xi[:n]
+    labels = frame_labels(work, rec.id, len(resample(xo, AUDIO_FS, MODEL_FS)), inventory)
+    if mode == "utterance":
+        individual = [rec.speaker]
+    else:
+        individual = [t for t in models.talkers if t != rec.speaker]
+    out = {}
+    for row in ROWS:
+        if row == "unprocessed":
+            out[row] = fidelity(xi, xo, xo)
+            continue
+        talkers = individual if row in ("speech_independent_individual", "speech_dependent_individual",
+                                        "random_phoneme") else [None]
+        res = []
+        for a in talkers:
+            m = models.model(a) if row != "lowpass" else None
+            y, _ = simulate_inear(xo, row, m.si if m else None, m.sd if m else None, labels, alpha,
+                                  rng_for(seed, f"evaluate/{rec.id}/{a}"))
+            res.append(fidelity(xi, y, xo))
+        out[row] = _mean(res)
+    return out
+
+
+def _mean(rows: list[dict]) -> dict:
+    return {
+        "lsd_db": float(np.mean([r["lsd_db"] for r in rows])),
+        "msc": float(np.mean([r["msc"] for r in rows])),
+        "octave_error_db": {c: float(np.mean([r["octave_error_db"][c] for r in rows]))
+                            for c in rows[0]["octave_error_db"]},
+    }
+
+
+def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
+                   echo=print) -> dict:
+    """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
+    from ..io.model_store import load_models
+    from .common import progress_map
+    from .pipeline import build_models, failures_for, inventory_for, load_recordings
+
+    rep = build_models(cfg, echo)  # downsample + align every recording (estimation of the
+    # configured model file is a side effect and is reused when up to date)
+    records, _, mhash = load_recordings(cfg)
+    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
+    by_talker, test = split_records(records, mode, held_out)
+    work = Path(cfg["pipeline"]["work_dir"])
+    out = Path(out_dir or work / f"evaluate-{mode}")
+    inv = inventory_for(cfg)
+    mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
+                            seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
+    models = load_models(mpath)
+    alpha = float(cfg["simulate"]["alpha"])
+    seed = int(cfg["pipeline"]["seed"])
+    per_utt = {}
+    jobs = [(work, r, models, inv, mode, alpha, seed) for r in test]
+    for r, res in zip(test, progress_map(_job, jobs, int(cfg["pipeline"]["workers"]), "evaluate")):
+        per_utt[r.id] = res
+    summary = {row: _mean([per_utt[u][row] for u in per_utt]) for row in ROWS}
+    report = {
+        "split": mode,
+        "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
+        "held_out": sorted(per_utt),
+        "alpha": alpha,
+        "band_hz": list(BAND_HZ),
+        "summary": summary,
+        "utterances": per_utt,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "fidelity.json", report)
+    (out / "fidelity.md").write_text(markdown_table(report))
+    try:
+        from ..plots import plot_fidelity
+
+        first = test[0]
+        plot_fidelity(work, first, models, inv, alpha, seed, out / "fidelity.png", mode)
+    except RuntimeError as e:  # matplotlib missing
+        echo(f"no PNG: {e}")
+    return report
+
+
+def _job(args):
+    return evaluate_utterance(*args)
+
+
+def markdown_table(report: dict) -> str:
+    """The summary as a markdown table (one row per technique)."""
+    cents = [float(c) for c in OCTAVE_CENTRES_HZ]
+    head = "| technique | LSD / dB | MSC | " + " | ".join(f"{c:g} Hz" for c in cents) + " |\n"
+    head += "|---|---:|---:|" + "---:|" * len(cents) + "\n"
+    lines = []
+    for row, m in report["summary"].items():
+        oct_ = " | ".join(f"{m['octave_error_db'].get(c, m['octave_error_db'].get(str(c), float('nan'))):+.1f}" for c in cents)
+        lines.append(f"| {row} | {m['lsd_db']:.2f} | {m['msc']:.3f} | {oct_} |")
+    note = (f"\n{report['split']} split: models from {', '.join(report['estimation_talkers'])}; "
+            f"{len(report['held_out'])} held-out utterances; octave columns: level error (simulated re "
+            f"recorded) per octave band.\n")
+    return head + "\n".join(lines) + "\n" + note
