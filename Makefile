@@ -12,7 +12,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards evaluate evaluate-taps test clean
+.PHONY: all install toy models shards evaluate evaluate-taps sweep test clean
 
 all: models
 
@@ -52,3 +52,11 @@ evaluate: $(OVAUG)
 evaluate-taps: $(OVAUG)
 	$(OVAUG) manifest paired ../shared/data/paired_body/taps work/taps/recordings.jsonl --taps --language ko
 	$(OVAUG) evaluate --config pipelines/taps.toml --split talker
+
+# Recording-effort sweep (paper Sec. V-B): one model file per number of talkers / utterances
+SWEEP_CONFIG     ?= pipelines/effort_sweep.toml
+SWEEP_TALKERS    ?= 1 2 3
+SWEEP_UTTERANCES ?= 1 2
+sweep: $(OVAUG)
+	for t in $(SWEEP_TALKERS); do $(OVAUG) models build --config $(SWEEP_CONFIG) --talkers $$t || exit 1; done
+	for u in $(SWEEP_UTTERANCES); do $(OVAUG) models build --config $(SWEEP_CONFIG) --utterances $$u || exit 1; done

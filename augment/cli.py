@@ -113,6 +113,14 @@ def toy(out: str, seed: int, force: bool) -> None:
     click.echo(f"{out}: toy corpus written")
 
 
+def _subset_output(cfg: dict, talkers, utterances, output) -> None:
+    """A recording-effort subset gets its own model file: <output stem>-T<N>-U<M>.h5."""
+    e = cfg["estimate"]
+    if output is None and (e["talkers"] or e["utterances"]):
+        stem = Path(e["output"])
+        e["output"] = str(stem.with_name(f"{stem.stem}-T{e['talkers']}-U{e['utterances']}{stem.suffix}"))
+
+
 def _summary(status: dict) -> str:
     return ", ".join(f"{n} {k}" for k, n in sorted(Counter(status.values()).items())) or "nothing to do"
 
@@ -216,6 +224,7 @@ def estimate(config, workers, seed, fault_tolerant, talkers, utterances, output,
 
     cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
+    _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
     click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
 
@@ -241,6 +250,7 @@ def models_build(config, workers, seed, fault_tolerant, talkers, utterances, out
 
     cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
+    _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
@@ -393,10 +403,7 @@ def shards_build(config, workers, seed, fault_tolerant, technique, which, talker
 
     cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
-    if talkers or utterances:  # a recording-effort subset gets its own model file
-        e = cfg["estimate"]
-        stem = Path(e["output"])
-        e["output"] = str(stem.with_name(f"{stem.stem}-T{e['talkers']}-U{e['utterances']}{stem.suffix}"))
+    _subset_output(cfg, talkers, utterances, None)
     rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo)
     counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
     click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date"
@@ -445,11 +452,24 @@ def manifest_paired(root, out, taps, language, seed) -> None:
 @friendly
 def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
     """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
-    from .io.manifest import read_commonvoice, write_manifest
+    from .io.manifest import build_commonvoice_manifest
 
-    recs = list(read_commonvoice(root, fraction=fraction, seed=seed, tsv=tsv))
-    write_manifest(out, recs)
-    click.echo(f"{out}: {len(recs)} utterances")
+    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv)
+    click.echo(f"{out}: {n} utterances")
+
+
+@manifest.command("speech", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--split", type=click.Choice(["train", "val", "test"]), default="train", help="Split of every file.")
+@click.option("--language", default="de", help="Language (espeak-ng code) for G2P of the transcripts.")
+@friendly
+def manifest_speech(root, out, split, language) -> None:
+    """Speech manifest of a folder of audio files (recursive; same-name .txt = transcript)."""
+    from .io.manifest import build_speech_manifest
+
+    n = build_speech_manifest(root, out, split=split, language=language)
+    click.echo(f"{out}: {n} utterances")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -30,8 +30,8 @@ import struct
 import subprocess
 import sys
 import threading
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -186,8 +186,8 @@ def synthesize(
     Deterministic: the same arguments give bit-identical audio and events. espeak-ng carries
     synthesis state between calls in C statics (pitch flutter, pitch-period phase, noise
     generators, a random state seeded from the clock), so each call runs in a fresh
-    ``python -I -S`` child process (:mod:`augment.align._espeak_worker`, ~20 ms overhead) with
-    fixed random seeds.
+    ``python -I -S`` child process (:mod:`augment.align._espeak_worker`, ~35 ms overhead per
+    call) with fixed random seeds.
 
     Parameters
     ----------
@@ -277,8 +277,9 @@ def text_to_phoneme_words(text: str, language: str = "de") -> list[list[str]]:
     list of list of str
         For each word, its phoneme names (stress-stripped IPA, the same names that
         :func:`synthesize` emits as events). Pauses are dropped. Note that espeak may merge
-        short function words with their neighbour (e.g. ``"zu Hause"``) or split numbers and
-        abbreviations into several words, so the count can differ from ``text.split()``.
+        short unstressed words with their neighbour (``"es ist"`` -> one word ``ɛsɪst``) or
+        split numbers and abbreviations into several words, so the count can differ from
+        ``text.split()``.
 
     Raises
     ------

@@ -209,9 +209,11 @@ def _check_tables() -> None:
     """Import-time consistency check of the tables above."""
     missing = [s for s in GERMAN_INVENTORY.symbols[1:] if s not in GERMAN_TO_ARPABET]
     extra = [s for s in GERMAN_TO_ARPABET if s not in GERMAN_INVENTORY.symbols]
-    bad_phones = sorted({p for ps in GERMAN_TO_ARPABET.values() for p in ps} - set(ARPABET_PHONES))
+    used = {p for ps in GERMAN_TO_ARPABET.values() for p in ps}
+    bad_phones = sorted(used - set(ARPABET_PHONES))
     bad_german = sorted(set(ARPABET_TO_GERMAN.values()) - set(GERMAN_INVENTORY.symbols))
-    if missing or extra or bad_phones or bad_german or set(ARPABET_TO_GERMAN) != set(ARPABET_PHONES):
+    not_total = set(ARPABET_TO_GERMAN) != set(ARPABET_PHONES)
+    if missing or extra or bad_phones or bad_german or not_total:
         raise AssertionError(
             f"inventory tables inconsistent: missing={missing} extra={extra} "
             f"bad_phones={bad_phones} bad_german={bad_german}"

@@ -193,7 +193,8 @@ def _register_words(dec, words: list[list[tuple[str, tuple[str, ...]]]]) -> list
             try:
                 dec.add_word(name, " ".join(phones), True)
             except RuntimeError as exc:
-                raise AlignmentError(f"PocketSphinx refused word {' '.join(phones)}: {exc}") from exc
+                msg = f"PocketSphinx refused word {' '.join(phones)}: {exc}"
+                raise AlignmentError(msg) from exc
         names.append(name)
     return names
 
