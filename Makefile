@@ -12,7 +12,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards evaluate evaluate-taps sweep test clean
+.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep test clean
 
 all: models
 
@@ -60,3 +60,8 @@ SWEEP_UTTERANCES ?= 1 2
 sweep: $(OVAUG)
 	for t in $(SWEEP_TALKERS); do $(OVAUG) models build --config $(SWEEP_CONFIG) --talkers $$t || exit 1; done
 	for u in $(SWEEP_UTTERANCES); do $(OVAUG) models build --config $(SWEEP_CONFIG) --utterances $$u || exit 1; done
+
+# Real speech, noise and HRIRs from ../shared/data with the toy corpus's models
+shards-real: $(OVAUG)
+	$(OVAUG) manifest speech ../shared/data/speech_de/fleurs work/real/fleurs.jsonl
+	$(OVAUG) shards build --config pipelines/shared_real.toml $(if $(TECHNIQUE),--technique $(TECHNIQUE))

@@ -64,6 +64,9 @@ DEFAULTS: dict = {
         "max_bytes": 1_000_000_000,  # bytes per shard at most (estimated from raw PCM size)
         "format": "flac24",  # flac24 | npy (float32)
         "samples_per_utterance": 1,
+        # speech corpora without a "val" split (CommonVoice's validated.tsv): this fraction of
+        # the talkers (by blake2b of seed:speaker, so no talker straddles) becomes validation
+        "val_fraction": 0.05,
     },
 }
 

@@ -144,12 +144,18 @@ def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, reco
                 specs.append(SampleSpec(sanitize_key(r.id), r.id, r.split, "recorded", r.text, r.speaker, None, r.speaker))
     else:
         k = int(cfg["shards"]["samples_per_utterance"])
+        has_val = any(r.split == "val" for r in speech_records)
+        vf = float(cfg["shards"]["val_fraction"])
         for r in speech_records:
-            if r.split not in ("train", "val"):
+            split = r.split
+            if not has_val and split == "train":
+                u = int(stable_hash(cfg["pipeline"]["seed"], r.speaker or r.id), 16) / 16.0 ** 16
+                split = "val" if u < vf else "train"
+            if split not in ("train", "val"):
                 continue
             for j in range(k):
                 key = sanitize_key(r.id if k == 1 else f"{r.id}_{j}")
-                specs.append(SampleSpec(key, r.id, r.split, "speech", r.text, None, None, r.speaker))
+                specs.append(SampleSpec(key, r.id, split, "speech", r.text, None, None, r.speaker))
     keys = Counter(s.key for s in specs)
     dup = [k for k, n in keys.items() if n > 1]
     if dup:
