@@ -63,6 +63,10 @@ def config_option(f):
     )(f)
     f = click.option("--workers", type=int, default=None, help="Parallel processes (-1 = all cores). [default: from config, 1]")(f)
     f = click.option("--seed", type=int, default=None, help="Run seed. [default: from config, 0]")(f)
+    f = click.option("--backend", type=click.Choice(["loky", "dask"]), default=None,
+                     help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). [default: loky]")(f)
+    f = click.option("--scheduler", default=None,
+                     help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster.")(f)
     f = click.option(
         "--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
         help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
@@ -71,10 +75,11 @@ def config_option(f):
     return f
 
 
-def _load(config, workers=None, seed=None, fault_tolerant=None, **sections):
+def _load(config, workers=None, seed=None, fault_tolerant=None, backend=None, scheduler=None, **sections):
     from .config import load_config
 
-    over = {"pipeline": {"workers": workers, "seed": seed, "fault_tolerant": fault_tolerant}}
+    over = {"pipeline": {"workers": workers, "seed": seed, "fault_tolerant": fault_tolerant,
+                         "backend": backend, "scheduler": scheduler}}
     for k, v in sections.items():
         over.setdefault(k.split("__")[0], {})[k.split("__")[1]] = v
     return load_config(config, over)
@@ -128,26 +133,27 @@ def _summary(status: dict) -> str:
 @main.command(context_settings=CONTEXT)
 @config_option
 @friendly
-def downsample(config, workers, seed, fault_tolerant) -> None:
+def downsample(config, workers, seed, fault_tolerant, backend, scheduler) -> None:
     """Stage 1: resample the paired recordings to 16 kHz and to the 5 kHz model rate."""
-    from .stages.pipeline import ensure_toy_corpus, failures_for, load_recordings, recording_items
+    from .stages.common import workers_for
     from .stages.downsample import run_downsample
+    from .stages.pipeline import ensure_toy_corpus, failures_for, load_recordings, recording_items
 
-    cfg = _load(config, workers, seed, fault_tolerant)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler)
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
     st = run_downsample(recording_items(records, mdir), Path(cfg["pipeline"]["work_dir"]),
-                        failures_for(cfg, "downsample"), cfg["pipeline"]["workers"])
+                        failures_for(cfg, "downsample"), workers_for(cfg))
     click.echo(f"downsample: {_summary(st)}")
 
 
 @main.group(context_settings=CONTEXT, invoke_without_command=True)
 @config_option
-@click.option("--backend", type=click.Choice(["auto", "forced", "phone_loop", "textgrid", "manifest"]),
+@click.option("--labeller", type=click.Choice(["auto", "forced", "phone_loop", "textgrid", "manifest"]),
               default=None, help="Labeller. [default: from config, auto]")
 @click.pass_context
 @friendly
-def align(ctx, config, workers, seed, fault_tolerant, backend) -> None:
+def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, labeller) -> None:
     """Stage 2: frame-wise phoneme labels p(l) from the outer microphone (16 kHz).
 
     auto = forced alignment (espeak-ng G2P -> PocketSphinx) where a transcript exists, phone
@@ -156,13 +162,14 @@ def align(ctx, config, workers, seed, fault_tolerant, backend) -> None:
     if ctx.invoked_subcommand is not None:
         return
     from .stages.align import run_align
+    from .stages.common import workers_for
     from .stages.pipeline import align_items, failures_for, inventory_for, load_recordings
 
-    cfg = _load(config, workers, seed, fault_tolerant, align__backend=backend)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, align__backend=labeller)
     records, _, _ = load_recordings(cfg)
     a = cfg["align"]
     st = run_align(align_items(records), Path(cfg["pipeline"]["work_dir"]), a["backend"], a["textgrid_dir"],
-                   inventory_for(cfg), failures_for(cfg, "align"), cfg["pipeline"]["workers"])
+                   inventory_for(cfg), failures_for(cfg, "align"), workers_for(cfg))
     click.echo(f"align: {_summary(st)}")
 
 
@@ -170,7 +177,7 @@ def align(ctx, config, workers, seed, fault_tolerant, backend) -> None:
 @config_option
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the report as JSON.")
 @friendly
-def align_accuracy(config, workers, seed, fault_tolerant, json_out) -> None:
+def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, json_out) -> None:
     """Frame accuracy of the cached labels against the manifest's reference alignment.
 
     The toy corpus's manifest holds the synthesizer's exact phoneme timings, so this measures
@@ -181,7 +188,7 @@ def align_accuracy(config, workers, seed, fault_tolerant, json_out) -> None:
     from .stages.pipeline import inventory_for, load_recordings
     from .constants import MODEL_FS
 
-    cfg = _load(config, workers, seed, fault_tolerant)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler)
     records, _, _ = load_recordings(cfg)
     inv = inventory_for(cfg)
     work = Path(cfg["pipeline"]["work_dir"])
@@ -215,14 +222,14 @@ def align_accuracy(config, workers, seed, fault_tolerant, json_out) -> None:
 @click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
 @click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
 @friendly
-def estimate(config, workers, seed, fault_tolerant, talkers, utterances, output, force) -> None:
+def estimate(config, workers, seed, fault_tolerant, backend, scheduler, talkers, utterances, output, force) -> None:
     """Stages 3-4: least-squares RTFs (paper eqs. 5-8) of the train split -> HDF5 model file.
 
     Needs `ovaug downsample` and `ovaug align` first (`ovaug models build` runs all three).
     """
     from .stages.pipeline import build_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
     _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
@@ -241,14 +248,14 @@ def models() -> None:
 @click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
 @click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
 @friendly
-def models_build(config, workers, seed, fault_tolerant, talkers, utterances, output, force) -> None:
+def models_build(config, workers, seed, fault_tolerant, backend, scheduler, talkers, utterances, output, force) -> None:
     """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
 
     Re-running with unchanged inputs does no work.
     """
     from .stages.pipeline import build_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
     _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
@@ -360,13 +367,13 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
               help="Output folder. [default: <work_dir>/evaluate-<split>]")
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config]")
 @friendly
-def evaluate(config, workers, seed, fault_tolerant, mode, held_out, out_dir, alpha) -> None:
+def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, mode, held_out, out_dir, alpha) -> None:
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png."""
     from .stages.evaluate import run_evaluation
 
-    cfg = _load(config, workers, seed, fault_tolerant, simulate__alpha=alpha)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, simulate__alpha=alpha)
     held = tuple(t for t in held_out.split(",") if t)
     rep = run_evaluation(cfg, mode, held, out_dir, click.echo)
     from .stages.evaluate import markdown_table
@@ -394,14 +401,14 @@ def shards() -> None:
 @click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: flac24]")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None, help="Shard root. [default: from config]")
 @friendly
-def shards_build(config, workers, seed, fault_tolerant, technique, which, talkers, utterances, alpha, fmt, out_dir) -> None:
+def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, technique, which, talkers, utterances, alpha, fmt, out_dir) -> None:
     """Simulate, spatialize, mix and write `{split}-%06d.tar` shards plus index and stats.
 
     Builds (or reuses) the models first. Re-running with unchanged inputs rewrites nothing.
     """
     from .stages.shards import build_shards
 
-    cfg = _load(config, workers, seed, fault_tolerant, estimate__talkers=talkers, estimate__utterances=utterances,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
     _subset_output(cfg, talkers, utterances, None)
     rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo)

@@ -21,6 +21,8 @@ DEFAULTS: dict = {
         "name": "toy",
         "seed": SEED,
         "workers": 1,  # joblib processes; -1 = all cores
+        "backend": "loky",  # loky (processes on this machine) | dask (a Dask cluster)
+        "scheduler": "",  # Dask scheduler address for backend = dask ("" = a local cluster)
         "work_dir": "work/toy",  # intermediate files (resampled audio, labels)
         "fault_tolerant": False,  # False: stop at the first bad input (fast fail)
     },

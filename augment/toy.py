@@ -44,11 +44,12 @@ from .constants import AUDIO_FS
 from .resample import resample
 from .stft import n_frames, wola_analysis, wola_synthesis
 
-TOY_VERSION = 2
+TOY_VERSION = 3
 GT_FRAME = 256  # samples at 16 kHz, frame of the ground-truth transfer
 GT_HOP = 128
 MIC_NOISE_DBFS = -70.0  # dBFS, white noise floor added to the outer channel
 BODY_NOISE_DB = -45.0  # dB re active speech power, body noise in the in-ear channel
+PEAK_LEVEL = 0.9  # peak of the louder channel of a recorded pair at most (no clipping)
 
 # (voice, rate wpm, pitch, pitch range) of the recorded talkers and of the corpus talkers
 RECORDED_TALKERS = {
@@ -215,6 +216,10 @@ def _recordings(out: Path, sentences, seed: int) -> list[dict]:
             segs = [(s, a + 0.15, d) for s, a, d in segs]
             outer = x16 + rng.standard_normal(len(x16)) * 10 ** (MIC_NOISE_DBFS / 20)
             inear = apply_ground_truth(outer, segs, params) + _body_noise(len(x16), x16, rng)
+            # one common gain keeps both channels below full scale (the boost can push the
+            # in-ear channel over it) and keeps their relation, i.e. the transfer, intact
+            g = min(1.0, PEAK_LEVEL / max(np.max(np.abs(outer)), np.max(np.abs(inear))))
+            outer, inear = g * outer, g * inear
             d = f"recordings/{talker}"
             _write_audio(out / d / f"{uid}_outer.flac", outer, AUDIO_FS)
             _write_audio(out / d / f"{uid}_inear.flac", inear, AUDIO_FS)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from click.testing import CliRunner
+
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,3 +61,21 @@ def toy_models(toy_root):
         rep = build_models(cfg, echo=lambda *a: None)
         out[name] = (cfg_path, cfg, rep)
     return out
+
+
+@pytest.fixture(scope="session")
+def rp_shards(toy_models, toy_root):
+    from augment.cli import main
+
+    cfg_path = toy_models["auto"][0]
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--technique", "random_phoneme"])
+    assert r.exit_code == 0, r.output
+    return cfg_path, toy_root / "shards" / "auto" / "random_phoneme"
+
+
+
+
+def md5s(folder: Path) -> dict:
+    import hashlib
+
+    return {p.name: hashlib.md5(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.tar"))}

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from augment.cli import main
 from augment.constants import TEST_SNRS_DB
 
-from conftest import REPO, write_config
+from conftest import REPO, md5s, write_config
 
 FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
 
@@ -50,18 +50,6 @@ def read_back(paths):
                        cwd="/", check=True)
     assert "imported ovaug: False" in r.stderr
     return json.loads(r.stdout)
-
-
-@pytest.fixture(scope="session")
-def rp_shards(toy_models, toy_root):
-    cfg_path = toy_models["auto"][0]
-    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--technique", "random_phoneme"])
-    assert r.exit_code == 0, r.output
-    return cfg_path, toy_root / "shards" / "auto" / "random_phoneme"
-
-
-def md5s(folder: Path) -> dict:
-    return {p.name: hashlib.md5(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.tar"))}
 
 
 def test_shards_read_back_with_plain_webdataset(rp_shards):

@@ -19,6 +19,10 @@ import soundfile as sf
 log = logging.getLogger("ovaug")
 
 
+CLIP_LEVEL = 0.9999  # |x| at or above this counts as a clipped sample (full scale = 1)
+CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an input unusable
+
+
 class StageError(RuntimeError):
     """A stage cannot go on; the message says which input and why (no traceback for users)."""
 
@@ -31,16 +35,21 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np
     """Read a mono audio file as float64 with checks that name the file and the cause.
 
     Raises:
-        AudioError: missing or unreadable file, more than one channel, empty, NaN/Inf,
-            all-zero audio, or a sampling rate other than ``expect_fs``.
+        AudioError: missing, unreadable or truncated file, more than one channel, empty, NaN/Inf,
+            all-zero or clipped audio (> 0.1 % of the samples at full scale), or a sampling rate
+            other than ``expect_fs``.
     """
     p = Path(path)
     if not p.is_file():
         raise AudioError(f"{p}: audio file not found")
     try:
-        x, fs = sf.read(p, dtype="float64", always_2d=True)
+        with sf.SoundFile(p) as f:
+            declared, fs = f.frames, f.samplerate
+            x = f.read(dtype="float64", always_2d=True)
     except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
         raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+    if 0 < declared and len(x) < declared:
+        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {len(x)} could be read")
     if x.shape[1] != 1:
         raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
     x = x[:, 0]
@@ -52,6 +61,12 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np
         raise AudioError(f"{p}: audio contains NaN or Inf samples")
     if not np.any(x):
         raise AudioError(f"{p}: audio is all zeros")
+    clipped = np.count_nonzero(np.abs(x) >= CLIP_LEVEL)
+    if clipped > CLIP_MAX_FRACTION * len(x) and clipped >= 3:
+        raise AudioError(
+            f"{p}: clipped input: {clipped} samples ({100 * clipped / len(x):.2f} %) at full scale "
+            f"(more than {100 * CLIP_MAX_FRACTION:g} % allowed)"
+        )
     return x, int(fs)
 
 
@@ -147,24 +162,63 @@ class Failures:
             )
 
 
+@dataclass(frozen=True)
+class Workers:
+    """How a stage runs its jobs: ``n`` joblib workers on the ``loky`` backend (processes on this
+    machine), or the ``dask`` backend on the cluster at ``scheduler`` (a Dask scheduler address;
+    empty = a local cluster), through joblib's Dask backend (``pip install 'ovaug[dask]'``)."""
+
+    n: int = 1
+    backend: str = "loky"
+    scheduler: str = ""
+
+
+def workers_for(cfg: dict) -> Workers:
+    p = cfg["pipeline"]
+    return Workers(int(p["workers"]), str(p.get("backend", "loky")), str(p.get("scheduler", "")))
+
+
+def _dask_results(fn: Callable, items: list, w: Workers) -> list:
+    try:
+        from distributed import Client
+    except ImportError:
+        raise StageError("the dask backend needs the 'distributed' package: pip install 'ovaug[dask]'") from None
+    from joblib import Parallel, delayed, parallel_config
+
+    for name in ("distributed", "tornado", "bokeh"):  # Dask logs every connection at INFO
+        logging.getLogger(name).setLevel(logging.WARNING)
+    client = Client(w.scheduler) if w.scheduler else Client(processes=False, dashboard_address=None)
+    try:
+        with parallel_config(backend="dask"):
+            return Parallel(n_jobs=-1)(delayed(fn)(i) for i in items)
+    finally:
+        client.close()
+
+
 def progress_map(
-    fn: Callable, items: list, workers: int = 1, label: str = "", show: bool | None = None
+    fn: Callable, items: list, workers: "int | Workers" = 1, label: str = "", show: bool | None = None
 ) -> Iterator:
     """``fn(item)`` for every item, in order, with a progress bar on stderr.
 
-    ``workers > 1`` (or -1) runs the items in joblib's loky processes; results are yielded in
-    input order, so outputs never depend on the number of workers.
+    ``workers`` > 1 (or -1) runs the items in joblib's loky processes, a :class:`Workers` with
+    ``backend="dask"`` on a Dask cluster; results come in input order, so outputs never depend on
+    the number of workers or the backend.
     """
     import click
 
+    w = workers if isinstance(workers, Workers) else Workers(int(workers))
     if show is None:
         show = sys.stderr.isatty()
-    if workers == 1 or len(items) <= 1:
-        results: Iterable = map(fn, items)
+    if w.backend == "dask" and items:
+        results: Iterable = _dask_results(fn, items, w)
+    elif w.backend not in ("loky", "dask"):
+        raise StageError(f"unknown backend {w.backend!r}: use 'loky' or 'dask'")
+    elif w.n == 1 or len(items) <= 1:
+        results = map(fn, items)
     else:
         from joblib import Parallel, delayed
 
-        results = Parallel(n_jobs=workers, return_as="generator")(delayed(fn)(i) for i in items)
+        results = Parallel(n_jobs=w.n, return_as="generator")(delayed(fn)(i) for i in items)
     if not show:
         yield from results
         return

@@ -26,7 +26,7 @@ from ..fidelity import BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
 from ..resample import resample
 from ..simulate import TECHNIQUES, simulate_inear
 from .align import frame_labels
-from .common import StageError, read_mono, rng_for, write_json_atomic
+from .common import StageError, read_mono, rng_for, workers_for, write_json_atomic
 from .downsample import audio_paths
 from .estimate import run_estimate
 
@@ -122,7 +122,7 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     seed = int(cfg["pipeline"]["seed"])
     per_utt = {}
     jobs = [(work, r, models, inv, mode, alpha, seed) for r in test]
-    for r, res in zip(test, progress_map(_job, jobs, int(cfg["pipeline"]["workers"]), "evaluate")):
+    for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate")):
         per_utt[r.id] = res
     summary = {row: _mean([per_utt[u][row] for u in per_utt]) for row in ROWS}
     report = {

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..config import config_hash
 from .align import AlignItem, run_align
-from .common import Failures, StageError
+from .common import Failures, StageError, workers_for
 from .downsample import AudioItem, run_downsample
 from .estimate import run_estimate
 
@@ -86,7 +86,7 @@ def build_models(cfg: dict, echo=print, force: bool = False) -> ModelsReport:
     ensure_toy_corpus(cfg, echo)
     p = cfg["pipeline"]
     work = Path(p["work_dir"])
-    workers = int(p["workers"])
+    workers = workers_for(cfg)
     records, mdir, mhash = load_recordings(cfg)
     ds = run_downsample(recording_items(records, mdir), work, failures_for(cfg, "downsample"), workers)
     ok = [r for r in records if ds.get(r.id) != "failed"]

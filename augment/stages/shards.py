@@ -35,7 +35,10 @@ from ..recipe import ModelRTFs, render_sample
 from ..resample import resample
 from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, TECHNIQUES
 from .align import AlignItem, frame_labels, run_align
-from .common import AudioError, Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash, write_json_atomic
+from .common import (
+    AudioError, Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash,
+    workers_for, write_json_atomic,
+)
 from .downsample import AudioItem, audio_paths, run_downsample
 
 SHARD_TECHNIQUES = TECHNIQUES + ("recorded",)
@@ -364,7 +367,7 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
     if technique not in SHARD_TECHNIQUES:
         raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
     p = cfg["pipeline"]
-    workers, seed = int(p["workers"]), int(p["seed"])
+    workers, seed = workers_for(cfg), int(p["seed"])
     rep = build_models(cfg, echo)  # up to date: no work
     models_path = Path(rep.output)
     failures = failures_for(cfg, "shards")
@@ -414,7 +417,7 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
     plan = plan_set(cfg, technique, test_set, echo)
     ctx, out_dir = plan.ctx, plan.out_dir
     p = cfg["pipeline"]
-    workers = int(p["workers"])
+    workers = workers_for(cfg)
     failures = failures_for(cfg, "shards")
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs, cached = [], {}
