@@ -67,6 +67,8 @@ def config_option(f):
                      help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). [default: loky]")(f)
     f = click.option("--scheduler", default=None,
                      help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster.")(f)
+    f = click.option("--max-failure-rate", type=float, default=None,
+                     help="With --fault-tolerant: stop when a larger fraction of a stage's items fails. [default: 0.05]")(f)
     f = click.option(
         "--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
         help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
@@ -75,11 +77,12 @@ def config_option(f):
     return f
 
 
-def _load(config, workers=None, seed=None, fault_tolerant=None, backend=None, scheduler=None, **sections):
+def _load(config, workers=None, seed=None, fault_tolerant=None, backend=None, scheduler=None,
+          max_failure_rate=None, **sections):
     from .config import load_config
 
     over = {"pipeline": {"workers": workers, "seed": seed, "fault_tolerant": fault_tolerant,
-                         "backend": backend, "scheduler": scheduler}}
+                         "backend": backend, "scheduler": scheduler, "max_failure_rate": max_failure_rate}}
     for k, v in sections.items():
         over.setdefault(k.split("__")[0], {})[k.split("__")[1]] = v
     return load_config(config, over)
@@ -126,6 +129,18 @@ def _subset_output(cfg: dict, talkers, utterances, output) -> None:
         e["output"] = str(stem.with_name(f"{stem.stem}-T{e['talkers']}-U{e['utterances']}{stem.suffix}"))
 
 
+def _failure_note(cfg: dict) -> None:
+    """One line about the inputs skipped in fault-tolerant mode (the details are in the log)."""
+    from .stages.common import logged_failures
+
+    log = Path(cfg["pipeline"]["work_dir"]) / "failures.jsonl"
+    entries = logged_failures(log)
+    if entries:
+        stages = Counter(e["stage"] for e in entries)
+        click.echo(f"{len(entries)} inputs skipped ({', '.join(f'{n} {s}' for s, n in sorted(stages.items()))}); "
+                   f"see {log}")
+
+
 def _summary(status: dict) -> str:
     return ", ".join(f"{n} {k}" for k, n in sorted(Counter(status.values()).items())) or "nothing to do"
 
@@ -133,13 +148,13 @@ def _summary(status: dict) -> str:
 @main.command(context_settings=CONTEXT)
 @config_option
 @friendly
-def downsample(config, workers, seed, fault_tolerant, backend, scheduler) -> None:
+def downsample(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate) -> None:
     """Stage 1: resample the paired recordings to 16 kHz and to the 5 kHz model rate."""
     from .stages.common import workers_for
     from .stages.downsample import run_downsample
     from .stages.pipeline import ensure_toy_corpus, failures_for, load_recordings, recording_items
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
     st = run_downsample(recording_items(records, mdir), Path(cfg["pipeline"]["work_dir"]),
@@ -153,7 +168,7 @@ def downsample(config, workers, seed, fault_tolerant, backend, scheduler) -> Non
               default=None, help="Labeller. [default: from config, auto]")
 @click.pass_context
 @friendly
-def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, labeller) -> None:
+def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, labeller) -> None:
     """Stage 2: frame-wise phoneme labels p(l) from the outer microphone (16 kHz).
 
     auto = forced alignment (espeak-ng G2P -> PocketSphinx) where a transcript exists, phone
@@ -165,7 +180,7 @@ def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, labell
     from .stages.common import workers_for
     from .stages.pipeline import align_items, failures_for, inventory_for, load_recordings
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, align__backend=labeller)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, align__backend=labeller)
     records, _, _ = load_recordings(cfg)
     a = cfg["align"]
     st = run_align(align_items(records), Path(cfg["pipeline"]["work_dir"]), a["backend"], a["textgrid_dir"],
@@ -177,7 +192,7 @@ def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, labell
 @config_option
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the report as JSON.")
 @friendly
-def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, json_out) -> None:
+def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, json_out) -> None:
     """Frame accuracy of the cached labels against the manifest's reference alignment.
 
     The toy corpus's manifest holds the synthesizer's exact phoneme timings, so this measures
@@ -188,7 +203,7 @@ def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, js
     from .stages.pipeline import inventory_for, load_recordings
     from .constants import MODEL_FS
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
     records, _, _ = load_recordings(cfg)
     inv = inventory_for(cfg)
     work = Path(cfg["pipeline"]["work_dir"])
@@ -222,14 +237,14 @@ def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, js
 @click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
 @click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
 @friendly
-def estimate(config, workers, seed, fault_tolerant, backend, scheduler, talkers, utterances, output, force) -> None:
+def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
     """Stages 3-4: least-squares RTFs (paper eqs. 5-8) of the train split -> HDF5 model file.
 
     Needs `ovaug downsample` and `ovaug align` first (`ovaug models build` runs all three).
     """
     from .stages.pipeline import build_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
     _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
@@ -248,20 +263,21 @@ def models() -> None:
 @click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
 @click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
 @friendly
-def models_build(config, workers, seed, fault_tolerant, backend, scheduler, talkers, utterances, output, force) -> None:
+def models_build(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
     """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
 
     Re-running with unchanged inputs does no work.
     """
     from .stages.pipeline import build_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
                 estimate__utterances=utterances, estimate__output=output)
     _subset_output(cfg, talkers, utterances, output)
     rep = build_models(cfg, click.echo, force=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
     click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
+    _failure_note(cfg)
 
 
 @models.command("inspect", context_settings=CONTEXT)
@@ -367,13 +383,13 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
               help="Output folder. [default: <work_dir>/evaluate-<split>]")
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config]")
 @friendly
-def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, mode, held_out, out_dir, alpha) -> None:
+def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, mode, held_out, out_dir, alpha) -> None:
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png."""
     from .stages.evaluate import run_evaluation
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, simulate__alpha=alpha)
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, simulate__alpha=alpha)
     held = tuple(t for t in held_out.split(",") if t)
     rep = run_evaluation(cfg, mode, held, out_dir, click.echo)
     from .stages.evaluate import markdown_table
@@ -401,20 +417,20 @@ def shards() -> None:
 @click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: flac24]")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None, help="Shard root. [default: from config]")
 @friendly
-def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, technique, which, talkers, utterances, alpha, fmt, out_dir) -> None:
+def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, technique, which, talkers, utterances, alpha, fmt, out_dir) -> None:
     """Simulate, spatialize, mix and write `{split}-%06d.tar` shards plus index and stats.
 
     Builds (or reuses) the models first. Re-running with unchanged inputs rewrites nothing.
     """
     from .stages.shards import build_shards
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, estimate__talkers=talkers, estimate__utterances=utterances,
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
     _subset_output(cfg, talkers, utterances, None)
     rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo)
     counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
-    click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date"
-               + (f"; {rep.failures} failures logged" if rep.failures else ""))
+    click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date")
+    _failure_note(cfg)
 
 
 @main.group(context_settings=CONTEXT)

@@ -25,6 +25,7 @@ DEFAULTS: dict = {
         "scheduler": "",  # Dask scheduler address for backend = dask ("" = a local cluster)
         "work_dir": "work/toy",  # intermediate files (resampled audio, labels)
         "fault_tolerant": False,  # False: stop at the first bad input (fast fail)
+        "max_failure_rate": 0.05,  # fault-tolerant mode: stop when more items of a stage fail
     },
     "corpus": {
         "toy": True,  # generate and use the embedded toy corpus in toy_dir

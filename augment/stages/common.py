@@ -148,11 +148,11 @@ class Failures:
         if not self.fault_tolerant:
             raise StageError(f"{self.stage}: {item_id}: {err}") from None
         self.items.append(entry)
-        log.warning("%s: skipped %s: %s", self.stage, item_id, err)
-        if self.log_path is not None:
+        log.info("%s: skipped %s: %s", self.stage, item_id, err)
+        if self.log_path is not None and entry not in logged_failures(self.log_path):
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.log_path, "a", encoding="utf-8") as fh:
-                fh.write(json.dumps(entry, ensure_ascii=False) + "\n")
+                fh.write(json.dumps(entry, ensure_ascii=False, sort_keys=True) + "\n")
 
     def check(self, total: int) -> None:
         if total and len(self.items) / total > self.max_rate:
@@ -160,6 +160,19 @@ class Failures:
                 f"{self.stage}: {len(self.items)} of {total} items failed "
                 f"({len(self.items) / total:.1%} > {self.max_rate:.1%}); see {self.log_path}"
             )
+
+
+def logged_failures(path: Path | None) -> list[dict]:
+    """The entries of a ``failures.jsonl`` (each failure is logged once, across reruns too)."""
+    if path is None or not Path(path).is_file():
+        return []
+    out = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,8 @@ def inventory_for(cfg: dict):
 
 def failures_for(cfg: dict, stage: str) -> Failures:
     p = cfg["pipeline"]
-    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]))
+    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]),
+                    float(p["max_failure_rate"]))
 
 
 def load_recordings(cfg: dict):

@@ -280,7 +280,11 @@ def _shard_job(args):
         samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt))
         stats.append({"snr_db": meta["snr_db"], "talker": meta["talker"], "mode": meta["spatial"]["mode"],
                       "seconds": ctx.seg_len / AUDIO_FS})
-    info = write_shard(Path(out_dir) / name, samples)
+    try:
+        info = write_shard(Path(out_dir) / name, samples)
+    except OSError as e:  # e.g. a full disk: nothing partial is left (write_shard is atomic)
+        return name, None, [{"id": name, "key": name, "error": "WriteError", "fatal": True,
+                             "message": f"cannot write {Path(out_dir) / name}: {e.strerror or e}"}], []
     info.update({"inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
     write_json_atomic(Path(out_dir) / f"{name}.json", info)
     return name, info, failures, stats
@@ -301,10 +305,10 @@ def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
 # --- the stage ------------------------------------------------------------------------------
 
 
-def prepare_speech(cfg: dict, failures: Failures, workers: int, need_labels: bool):
+def prepare_speech(cfg: dict, workers, need_labels: bool):
     """Downsample (and label) the single-channel speech corpus; returns its usable records."""
     from ..io.manifest import read_manifest, resolve
-    from .pipeline import align_items, inventory_for
+    from .pipeline import align_items, failures_for, inventory_for
 
     path = Path(cfg["corpus"]["speech"])
     if not path.is_file():
@@ -314,21 +318,24 @@ def prepare_speech(cfg: dict, failures: Failures, workers: int, need_labels: boo
         raise StageError(f"{path}: the speech manifest is empty")
     work = Path(cfg["pipeline"]["work_dir"]) / "speech"
     items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",)) for r in records]
-    st = run_downsample(items, work, failures, workers)
+    st = run_downsample(items, work, failures_for(cfg, "downsample"), workers)
     ok = [r for r in records if st.get(r.id) != "failed"]
     if need_labels:
         a = cfg["align"]
-        al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory_for(cfg), failures, workers)
+        al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
+                       failures_for(cfg, "align"), workers)
         ok = [r for r in ok if al.get(r.id) != "failed"]
     return ok
 
 
-def prepare_noise(cfg: dict, failures: Failures, workers: int) -> tuple[tuple[str, str], ...]:
+def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
+    from .pipeline import failures_for
+
     root = Path(cfg["corpus"]["noise"])
     files = noise_files(str(root))
     work = Path(cfg["pipeline"]["work_dir"]) / "noise"
     items = [AudioItem(noise_id(p, root), (("noise", str(p)),), ("16k",)) for p in files]
-    st = run_downsample(items, work, failures, workers)
+    st = run_downsample(items, work, failures_for(cfg, "noise"), workers)
     out = tuple((i.id, str(audio_paths(work, i.id, "noise", "16k"))) for i in items if st.get(i.id) != "failed")
     if not out:
         raise StageError(f"{root}: no usable noise file")
@@ -370,13 +377,12 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
     workers, seed = workers_for(cfg), int(p["seed"])
     rep = build_models(cfg, echo)  # up to date: no work
     models_path = Path(rep.output)
-    failures = failures_for(cfg, "shards")
     recordings, _, _ = load_recordings(cfg)
     recordings = [r for r in recordings if rep.downsample.get(r.id) != "failed"]
     speech = []
     if technique != "recorded":
-        speech = prepare_speech(cfg, failures, workers, need_labels=technique in LABEL_TECHNIQUES)
-    noise = prepare_noise(cfg, failures, workers)
+        speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
+    noise = prepare_noise(cfg, workers)
     models = load_models(models_path)
     seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
     sp = cfg["spatial"]
@@ -436,6 +442,9 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
     infos = dict(cached)
     n_fail = 0
     for name, info, fails, _ in progress_map(_shard_job, jobs, workers, "shards"):
+        fatal = [f for f in fails if f.get("fatal")]
+        if fatal:
+            raise StageError(f"shards: {fatal[0]['message']}")
         for f in fails:
             n_fail += 1
             failures.record(f["id"], f["key"], StageError(f"{f['error']}: {f['message']}"))

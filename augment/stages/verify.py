@@ -1,0 +1,574 @@
+"""Verify a folder of WebDataset shards end to end: index, files, tar structure, samples, audio.
+
+:func:`verify_shards` checks every ``{split}-shardindex.json`` in a folder against its shards and
+every shard's content, and never raises on broken data: every finding is a line in
+:attr:`VerifyReport.problems` that names the file, the sample key or tar member and what is wrong.
+
+Why not just read the shards with webdataset? Its readers are built to go on: ``tarfile`` ends the
+iteration silently at a truncated header, at a member boundary or at a corrupt header checksum, and
+``webdataset.WebDataset(..., handler=warn_and_continue)`` then yields the last, partial sample (e.g.
+its json and half of its audio). Here the tar is walked member by member with :mod:`tarfile` and
+every member's extent is checked against the file size, and the bytes after the last member must be
+a complete end-of-archive marker (zeros), so a shard that lost any bytes is always reported.
+
+Checks, per index (split):
+
+- the index is a wids-v1 shard index; every listed shard exists, its size and md5 equal the
+  index's ``filesize`` and ``md5sum``/``md5``, its sample count equals ``nsamples``;
+- a shard listed twice (in one or two indexes) and ``*.tar`` files no index lists are reported;
+- the tar is complete (see above) and holds regular files only;
+- members are grouped into samples like webdataset does (key = member name up to the first dot of
+  the base name, consecutive members with the same key form a sample); every sample has the six
+  audio fields of :data:`augment.io.shards.AUDIO_FIELDS` in one format (``.flac`` or ``.npy``) plus
+  ``json`` and nothing else, a member name occurs once, and the key is a sanitized key;
+- the json is UTF-8 JSON of an object; where it has ``key``, ``split`` or ``audio_format`` they
+  agree with the sample's key, the index's split and the field extensions;
+- keys are unique across all shards of a split, and no key is in two splits;
+- with ``decode=True`` every audio field is decoded (soundfile for FLAC, ``np.load`` for npy): mono,
+  non-empty, finite, all fields of a sample of equal length, equal to the json's
+  ``segment.length`` and (FLAC) ``sampling_rate`` where present, 24-bit PCM for ``flac24``.
+
+Warnings (not problems; readers do not use these files): ``<shard>.json`` sidecars that disagree
+with the shard (a rebuild would then keep a broken shard), ``{split}-stats.json`` counts that
+disagree with the index, leftover temporary files of interrupted writes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import tarfile
+from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io.shards import AUDIO_FIELDS, AUDIO_FORMATS, sanitize_key
+
+__all__ = ["VerifyReport", "ShardCheck", "verify_shards", "check_shard", "format_report", "INDEX_SUFFIX"]
+
+INDEX_SUFFIX = "-shardindex.json"
+_INDEX_KIND = "wids-shard-index-v1"
+_BLOCK = 512
+_EXTS = tuple(sorted(set(AUDIO_FORMATS.values())))  # ("flac", "npy")
+_FMT_OF_EXT = {ext: fmt for fmt, ext in AUDIO_FORMATS.items()}
+_CHUNK = 1 << 20
+
+
+@dataclass
+class VerifyReport:
+    """Outcome of :func:`verify_shards`.
+
+    ``ok`` is True when ``problems`` is empty. ``shards`` counts the indexed shard files that were
+    checked, ``samples`` the samples found in them; ``per_split`` maps a split to
+    ``{"shards": indexed shards, "samples": samples found, "indexed_samples": sum of nsamples}``.
+    """
+
+    directory: Path
+    ok: bool = True
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    shards: int = 0
+    samples: int = 0
+    per_split: dict[str, dict[str, int]] = field(default_factory=dict)
+    decoded: bool = False
+
+
+@dataclass
+class ShardCheck:
+    """Result of :func:`check_shard` for one shard file."""
+
+    name: str
+    size: int = 0
+    md5: str | None = None
+    samples: int = 0  # samples (member groups) found
+    keys: list[str] = field(default_factory=list)  # distinct keys in order of appearance
+    problems: list[str] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------------------
+# One shard
+# ----------------------------------------------------------------------------------------------
+
+
+def _split_name(member_name: str) -> tuple[str | None, str | None]:
+    """``(key, field)`` as webdataset splits a member name; ``(None, None)`` without a dot."""
+    head, sep, base = member_name.rpartition("/")
+    if "." not in base:
+        return None, None
+    stem, ext = base.split(".", 1)
+    if not stem:
+        return None, None
+    return head + sep + stem, ext
+
+
+def _file_md5(path: Path) -> str:
+    h = hashlib.md5(usedforsecurity=False)
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _after(last: tarfile.TarInfo | None) -> str:
+    return f"after member '{last.name}'" if last is not None else "before the first member"
+
+
+def _check_trailer(fh, offset: int, filesize: int, last, name: str, problems: list[str]) -> None:
+    """The bytes after the last member must be >= 2 zero blocks (plus zero padding)."""
+    rest = filesize - offset
+    if rest <= 0:
+        problems.append(
+            f"{name}: truncated: tar ends at a member boundary {_after(last)} (offset {offset}); "
+            "the end-of-archive marker is missing"
+        )
+        return
+    fh.seek(offset)
+    head = fh.read(2 * _BLOCK)
+    first = head[:_BLOCK]
+    if any(first):
+        if len(first) < _BLOCK:
+            problems.append(
+                f"{name}: truncated: tar ends inside a member header {_after(last)} "
+                f"(read {len(first)} of {_BLOCK} header bytes at offset {offset})"
+            )
+        else:
+            try:
+                tarfile.TarInfo.frombuf(first, tarfile.ENCODING, "surrogateescape")
+                why = "header not readable"
+            except tarfile.HeaderError as e:
+                why = str(e) or type(e).__name__
+            problems.append(
+                f"{name}: corrupt tar header at offset {offset} {_after(last)} ({why}); tar readers stop "
+                f"there and silently drop the remaining {rest} bytes"
+            )
+        return
+    if len(head) < 2 * _BLOCK:
+        if any(head):
+            problems.append(f"{name}: unexpected data after a zero block at offset {offset + _BLOCK}")
+        else:
+            problems.append(
+                f"{name}: truncated: incomplete end-of-archive marker {_after(last)} "
+                f"({len(head)} of {2 * _BLOCK} bytes at offset {offset})"
+            )
+        return
+    if any(head[_BLOCK:]):
+        problems.append(
+            f"{name}: unexpected data after a zero block at offset {offset + _BLOCK} (tar readers stop at the "
+            "zero block and drop what follows)"
+        )
+        return
+    pos = offset + len(head)
+    while True:
+        block = fh.read(_CHUNK)
+        if not block:
+            return
+        if any(block):
+            nz = next(i for i, b in enumerate(block) if b)
+            problems.append(f"{name}: unexpected data after the end-of-archive marker at offset {pos + nz}")
+            return
+        pos += len(block)
+
+
+def _parse_json(data: bytes, name: str, key: str, problems: list[str]) -> dict | None:
+    try:
+        meta = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        problems.append(f"{name}: sample '{key}': json is not UTF-8 ({e})")
+        return None
+    except ValueError as e:
+        problems.append(f"{name}: sample '{key}': json does not parse ({e})")
+        return None
+    if not isinstance(meta, dict):
+        problems.append(f"{name}: sample '{key}': json is a {type(meta).__name__}, expected an object")
+        return None
+    return meta
+
+
+def _decode_field(data: bytes, ext: str) -> tuple[np.ndarray, int | None, str | None]:
+    """``(signal, fs or None, subtype or None)``; raises on undecodable data."""
+    if ext == "npy":
+        x = np.load(io.BytesIO(data), allow_pickle=False)
+        return x, None, None
+    import soundfile as sf
+
+    with sf.SoundFile(io.BytesIO(data)) as f:
+        x = f.read(dtype="float64", always_2d=True)
+        fs, subtype = int(f.samplerate), f.subtype
+    if x.shape[1] == 1:
+        x = x[:, 0]
+    return x, fs, subtype
+
+
+def _check_audio(name: str, key: str, fields: dict[str, bytes | None], ext: str, meta: dict | None,
+                 problems: list[str]) -> None:
+    lengths: dict[str, int] = {}
+    want_fs = meta.get("sampling_rate") if meta else None
+    fmt = meta.get("audio_format") if meta else None
+    for audio in AUDIO_FIELDS:
+        fname = f"{audio}.{ext}"
+        data = fields.get(fname)
+        if data is None:
+            continue
+        where = f"{name}: sample '{key}': {fname}"
+        try:
+            x, fs, subtype = _decode_field(data, ext)
+        except Exception as e:  # soundfile / numpy raise many types on garbage
+            problems.append(f"{where}: cannot decode ({type(e).__name__}: {e})")
+            continue
+        if x.ndim != 1:
+            problems.append(f"{where}: shape {x.shape}, expected mono (num_samples,)")
+            continue
+        if not np.issubdtype(x.dtype, np.floating):
+            problems.append(f"{where}: dtype {x.dtype}, expected floating point")
+            continue
+        if x.size == 0:
+            problems.append(f"{where}: no audio samples")
+        bad = int(x.size - np.count_nonzero(np.isfinite(x)))
+        if bad:
+            problems.append(f"{where}: {bad} non-finite values (NaN/inf)")
+        if fs is not None and isinstance(want_fs, int) and fs != want_fs:
+            problems.append(f"{where}: sampling rate {fs} Hz, json says {want_fs} Hz")
+        if subtype is not None and fmt == "flac24" and subtype != "PCM_24":
+            problems.append(f"{where}: FLAC subtype {subtype}, expected PCM_24 for audio_format flac24")
+        lengths[fname] = int(x.shape[0])
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k}={v}" for k, v in lengths.items())
+        problems.append(f"{name}: sample '{key}': audio fields differ in length ({detail})")
+    seg = meta.get("segment") if meta else None
+    seg_len = seg.get("length") if isinstance(seg, dict) else None
+    if isinstance(seg_len, int) and not isinstance(seg_len, bool) and lengths:
+        off = {k: v for k, v in lengths.items() if v != seg_len}
+        if off:
+            detail = ", ".join(f"{k}={v}" for k, v in off.items())
+            problems.append(f"{name}: sample '{key}': json segment length {seg_len} but {detail}")
+
+
+def _check_sample(name: str, key: str, fields: dict[str, bytes | None], split: str | None, decode: bool,
+                  problems: list[str]) -> None:
+    """Fields, json and (decode) audio of one grouped sample."""
+    meta = None
+    if fields.get("json") is not None:
+        meta = _parse_json(fields["json"], name, key, problems)
+    by_ext = {e: [f for f in fields if f.endswith("." + e) and f.split(".", 1)[0] in AUDIO_FIELDS] for e in _EXTS}
+    fmt = meta.get("audio_format") if meta else None
+    if isinstance(fmt, str) and fmt in AUDIO_FORMATS:
+        ext = AUDIO_FORMATS[fmt]
+    else:
+        if meta is not None and fmt is not None:
+            problems.append(f"{name}: sample '{key}': json audio_format {fmt!r} is not one of {list(AUDIO_FORMATS)}")
+        ext = max(_EXTS, key=lambda e: (len(by_ext[e]), e == AUDIO_FORMATS["flac24"]))
+    present = [e for e in _EXTS if by_ext[e]]
+    if len(present) > 1:
+        problems.append(f"{name}: sample '{key}': mixes audio formats ({', '.join('.' + e for e in present)})")
+    elif present and present[0] != ext:
+        problems.append(f"{name}: sample '{key}': json says audio_format {fmt!r} but the audio fields are .{present[0]}")
+    required = [f"{a}.{ext}" for a in AUDIO_FIELDS] + ["json"]
+    missing = [f for f in required if f not in fields]
+    if missing:
+        problems.append(f"{name}: sample '{key}' lacks {', '.join(missing)}")
+    other_format = {f for e in present if e != ext for f in by_ext[e]}  # reported as mixed above
+    extra = sorted(set(fields) - set(required) - other_format)
+    if extra:
+        problems.append(f"{name}: sample '{key}' has unexpected field(s) {', '.join(extra)}")
+    if meta is not None:
+        if "key" in meta and meta["key"] != key:
+            problems.append(f"{name}: sample '{key}': json key is {meta['key']!r}")
+        if split is not None and "split" in meta and meta["split"] != split:
+            problems.append(f"{name}: sample '{key}': json split is {meta['split']!r} but the shard is in split {split!r}")
+    if decode:
+        _check_audio(name, key, fields, ext, meta, problems)
+
+
+def check_shard(path: str | os.PathLike, decode: bool = False, split: str | None = None,
+                name: str | None = None) -> ShardCheck:
+    """Check one shard file (structure, samples; audio with ``decode``); never raises.
+
+    ``split`` enables the json ``split`` check; ``name`` is how problems name the file
+    (default: the file name).
+    """
+    path = Path(path)
+    res = ShardCheck(name or path.name)
+    try:
+        _check_shard(path, decode, split, res)
+    except Exception as e:  # last resort: a verifier must report, not crash
+        res.problems.append(f"{res.name}: unexpected error while checking ({type(e).__name__}: {e})")
+    return res
+
+
+def _check_shard(path: Path, decode: bool, split: str | None, res: ShardCheck) -> None:
+    name, problems = res.name, res.problems
+    try:
+        res.size = path.stat().st_size
+        res.md5 = _file_md5(path)
+    except OSError as e:
+        problems.append(f"{name}: cannot read ({e.strerror or e})")
+        return
+    filesize = res.size
+    if filesize == 0:
+        problems.append(f"{name}: empty file")
+        return
+    if filesize % _BLOCK:
+        problems.append(f"{name}: size {filesize} is not a multiple of {_BLOCK} bytes (truncated or padded)")
+
+    seen: set[str] = set()
+    group: dict[str, Any] = {"key": None, "fields": {}}
+
+    def finish() -> None:
+        key = group["key"]
+        if key is None:
+            return
+        res.samples += 1
+        _check_sample(name, key, group["fields"], split, decode, problems)
+        group["key"], group["fields"] = None, {}
+
+    with open(path, "rb") as fh:
+        try:
+            tf = tarfile.open(fileobj=fh, mode="r:")
+        except (tarfile.TarError, EOFError, OSError, ValueError, UnicodeError) as e:
+            if filesize < _BLOCK:
+                problems.append(f"{name}: truncated: tar ends inside the first header (read {filesize} of {_BLOCK} bytes)")
+            else:
+                problems.append(f"{name}: not a readable tar archive ({type(e).__name__}: {e})")
+            return
+        last: tarfile.TarInfo | None = None
+        clean_end = False
+        try:
+            while True:
+                m = tf.next()
+                if m is None:
+                    clean_end = True
+                    break
+                tf.members = []  # keep memory flat on big shards
+                end = m.offset_data + m.size
+                if end > filesize:
+                    got = max(0, filesize - m.offset_data)
+                    problems.append(
+                        f"{name}: truncated: tar ends inside member '{m.name}' (read {got} of {m.size} bytes)"
+                    )
+                    break
+                if m.offset_data + _BLOCK * math.ceil(m.size / _BLOCK) > filesize:
+                    problems.append(f"{name}: truncated: tar ends in the padding of member '{m.name}'")
+                    break
+                last = m
+                if not m.isreg():
+                    problems.append(f"{name}: member '{m.name}' is not a regular file (webdataset skips it)")
+                    continue
+                key, fld = _split_name(m.name)
+                if key is None:
+                    problems.append(f"{name}: member '{m.name}' has no '<key>.<field>' name (webdataset skips it)")
+                    continue
+                if key != group["key"]:
+                    finish()
+                    if key in seen:
+                        problems.append(
+                            f"{name}: key '{key}' occurs again at member '{m.name}' after other samples "
+                            "(its members are not consecutive; webdataset yields it as two samples)"
+                        )
+                    else:
+                        seen.add(key)
+                        res.keys.append(key)
+                        if sanitize_key(key) != key:
+                            problems.append(f"{name}: key '{key}' is not a sanitized key ([A-Za-z0-9_-], <= 64 chars)")
+                    group["key"] = key
+                if fld in group["fields"]:
+                    problems.append(f"{name}: sample '{key}': member '{m.name}' occurs twice")
+                    continue
+                want = decode or fld == "json"
+                data = None
+                if want:
+                    f = tf.extractfile(m)
+                    data = f.read() if f is not None else b""
+                group["fields"][fld] = data
+        except (tarfile.TarError, EOFError, OSError, ValueError, UnicodeError) as e:
+            problems.append(f"{name}: corrupt tar {_after(last)} ({type(e).__name__}: {e})")
+        if clean_end:
+            _check_trailer(fh, tf.offset, filesize, last, name, problems)
+        finish()  # the last (maybe partial) sample, after the structural finding
+
+
+# ----------------------------------------------------------------------------------------------
+# A folder
+# ----------------------------------------------------------------------------------------------
+
+
+def _load_index(path: Path, problems: list[str]) -> list[dict] | None:
+    name = path.name
+    try:
+        index = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        problems.append(f"{name}: unreadable shard index ({type(e).__name__}: {e})")
+        return None
+    if not isinstance(index, dict) or not isinstance(index.get("shardlist"), list):
+        problems.append(f"{name}: not a shard index (no 'shardlist' list)")
+        return None
+    if index.get("__kind__") != _INDEX_KIND or index.get("wids_version") != 1:
+        problems.append(f"{name}: not a {_INDEX_KIND} / wids_version 1 index")
+    entries = []
+    for i, e in enumerate(index["shardlist"]):
+        if not isinstance(e, dict) or not isinstance(e.get("url"), str) or not e["url"]:
+            problems.append(f"{name}: shardlist entry {i} has no url")
+            continue
+        n = e.get("nsamples")
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            problems.append(f"{name}: {e['url']}: nsamples {n!r} is not a count")
+        if "md5" in e and "md5sum" in e and e["md5"] != e["md5sum"]:
+            problems.append(f"{name}: {e['url']}: md5 {e['md5']} and md5sum {e['md5sum']} differ")
+        entries.append(e)
+    return entries
+
+
+def _sidecar_warnings(folder: Path, res: ShardCheck, warnings: list[str]) -> None:
+    side = folder / f"{res.name}.json"
+    if not side.is_file():
+        return
+    try:
+        info = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        warnings.append(f"{side.name}: unreadable sidecar")
+        return
+    if not isinstance(info, dict):
+        return
+    hint = "; a rebuild would keep this shard: delete the sidecar to force a rewrite"
+    if res.md5 is not None and info.get("md5") not in (None, res.md5):
+        warnings.append(f"{side.name}: sidecar md5 {info['md5']} != shard md5 {res.md5}{hint}")
+    elif isinstance(info.get("keys"), list) and info["keys"] != res.keys:
+        warnings.append(f"{side.name}: sidecar keys differ from the shard's keys{hint}")
+
+
+def verify_shards(directory: str | os.PathLike, decode: bool = False, workers: int = 1) -> VerifyReport:
+    """Check every ``*-shardindex.json`` in ``directory`` and its shards (see module docstring).
+
+    Never raises for broken data; ``workers > 1`` checks that many shards at a time (threads).
+    """
+    folder = Path(directory)
+    rep = VerifyReport(folder, decoded=decode)
+    problems, warnings = rep.problems, rep.warnings
+    if not folder.is_dir():
+        problems.append(f"{folder}: not a folder")
+        rep.ok = False
+        return rep
+    indexes = sorted(folder.glob(f"*{INDEX_SUFFIX}"))
+    if not indexes:
+        sub = sorted(p.parent.name for p in folder.glob(f"*/*{INDEX_SUFFIX}"))
+        hint = f" (found in subfolders: {', '.join(dict.fromkeys(sub))}; verify those)" if sub else ""
+        problems.append(f"{folder}: no *{INDEX_SUFFIX} here{hint}")
+
+    # Plan: (split, index entry, resolved path) for every listed shard.
+    listed: dict[Path, str] = {}  # resolved path -> index that lists it
+    jobs: list[tuple[str, dict, Path, str]] = []
+    for ipath in indexes:
+        split = ipath.name[: -len(INDEX_SUFFIX)]
+        rep.per_split[split] = {"shards": 0, "samples": 0, "indexed_samples": 0}
+        entries = _load_index(ipath, problems)
+        if entries is None:
+            continue
+        for e in entries:
+            url = e["url"]
+            if "://" in url or url.startswith("pipe:"):
+                problems.append(f"{ipath.name}: {url}: not a local file (cannot verify)")
+                continue
+            spath = folder / url
+            label = Path(url).as_posix()
+            key = spath.resolve()
+            if key in listed:
+                problems.append(f"{ipath.name}: {label} is listed twice (also in {listed[key]})")
+                continue
+            listed[key] = ipath.name
+            rep.per_split[split]["shards"] += 1
+            n = e.get("nsamples")
+            if isinstance(n, int):
+                rep.per_split[split]["indexed_samples"] += n
+            jobs.append((split, e, spath, label))
+
+    def run(job):
+        split, e, spath, label = job
+        if not spath.is_file():
+            return None
+        return check_shard(spath, decode=decode, split=split, name=label)
+
+    if workers > 1 and len(jobs) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(run, jobs))
+    else:
+        results = [run(j) for j in jobs]
+
+    keys_of: dict[str, dict[str, str]] = defaultdict(dict)  # split -> key -> shard
+    for (split, e, spath, label), res in zip(jobs, results):
+        if res is None:
+            problems.append(f"{label}: missing shard (listed in {split}{INDEX_SUFFIX})")
+            continue
+        rep.shards += 1
+        rep.samples += res.samples
+        rep.per_split[split]["samples"] += res.samples
+        want_md5 = e.get("md5sum", e.get("md5"))
+        if want_md5 is None:
+            problems.append(f"{label}: the index records no md5")
+        elif res.md5 is not None and res.md5 != want_md5:
+            problems.append(f"{label}: md5 mismatch: file {res.md5}, index {want_md5}")
+        if "filesize" in e and res.size != e["filesize"]:
+            problems.append(f"{label}: size mismatch: file {res.size} bytes, index {e['filesize']}")
+        if isinstance(e.get("nsamples"), int) and res.samples != e["nsamples"]:
+            problems.append(f"{label}: sample count mismatch: {res.samples} samples found, index says {e['nsamples']}")
+        problems.extend(res.problems)
+        seen = keys_of[split]
+        for k in res.keys:
+            other = seen.get(k)
+            if other is not None:
+                problems.append(f"{label}: duplicate key '{k}' in split {split} (also in {other})")
+            else:
+                seen[k] = label
+        _sidecar_warnings(spath.parent, res, warnings)
+
+    splits = sorted(keys_of)
+    for i, a in enumerate(splits):
+        for b in splits[i + 1:]:
+            both = sorted(set(keys_of[a]) & set(keys_of[b]))
+            if both:
+                more = f" and {len(both) - 5} more" if len(both) > 5 else ""
+                problems.append(f"keys in both splits {a} and {b}: {', '.join(repr(k) for k in both[:5])}{more}")
+
+    for tar in sorted(folder.glob("*.tar")):
+        if tar.resolve() not in listed:
+            problems.append(f"{tar.name}: shard on disk but in no shard index")
+    for tmp in sorted(folder.glob(".*.tmp")):
+        warnings.append(f"{tmp.name}: leftover temporary file of an interrupted write (safe to delete)")
+    for split, counts in rep.per_split.items():
+        stats = folder / f"{split}-stats.json"
+        if not stats.is_file():
+            continue
+        try:
+            st = json.loads(stats.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            warnings.append(f"{stats.name}: unreadable")
+            continue
+        if isinstance(st, dict):
+            for k, have in (("shards", counts["shards"]), ("samples", counts["indexed_samples"])):
+                if k in st and st[k] != have:
+                    warnings.append(f"{stats.name}: {k} {st[k]!r} but the index has {have}")
+    rep.ok = not problems
+    return rep
+
+
+def format_report(report: VerifyReport, max_lines: int = 200) -> str:
+    """Human-readable summary: one line per split, then the problems and warnings."""
+    lines = []
+    status = "OK" if report.ok else f"FAILED ({len(report.problems)} problem{'s' * (len(report.problems) != 1)})"
+    what = "structure, samples and decoded audio" if report.decoded else "structure and samples (audio not decoded)"
+    lines.append(f"{report.directory}: {status}: {report.shards} shards, {report.samples} samples; checked {what}")
+    for split, c in sorted(report.per_split.items()):
+        lines.append(f"  {split}: {c['shards']} shards, {c['samples']} samples (index: {c['indexed_samples']})")
+    for title, items in (("problems", report.problems), ("warnings", report.warnings)):
+        if not items:
+            continue
+        lines.append(f"{title}:")
+        lines.extend(f"  {p}" for p in items[:max_lines])
+        if len(items) > max_lines:
+            lines.append(f"  ... and {len(items) - max_lines} more")
+    return "\n".join(lines)
