@@ -460,7 +460,11 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
 
 
 def _remove_stale(out_dir: Path, keep: set[str]) -> None:
-    """Remove shards (and sidecars) a previous run made that this plan no longer has."""
+    """Remove what a killed or older run left: temporary files of unfinished shards and
+    sidecars, and shards (with sidecars) that this plan no longer has. Runs under the lock."""
+    for p in out_dir.glob(".*"):
+        if ".tmp" in p.name and p.is_file():
+            p.unlink()
     for p in out_dir.glob("*-*.tar"):
         if p.name not in keep:
             p.unlink()

@@ -315,7 +315,7 @@ def _check_shard(path: Path, decode: bool, split: str | None, res: ShardCheck) -
         problems.append(f"{name}: empty file")
         return
     if filesize % _BLOCK:
-        problems.append(f"{name}: size {filesize} is not a multiple of {_BLOCK} bytes (truncated or padded)")
+        problems.append(f"{name}: size {filesize} is not a whole number of {_BLOCK}-byte tar blocks")
 
     seen: set[str] = set()
     group: dict[str, Any] = {"key": None, "fields": {}}
