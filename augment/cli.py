@@ -382,16 +382,33 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder. [default: <work_dir>/evaluate-<split>]")
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config]")
+@click.option("--estimators", default="least-squares",
+              help="Comma-separated estimators to compare on the speech-dependent rows: "
+              "least-squares (the paper), shrinkage, power-matched.")
+@click.option("--sweep-talkers", default="", help="Recording-effort sweep: comma-separated numbers of train talkers.")
+@click.option("--sweep-utterances", default="", help="Recording-effort sweep: comma-separated utterances per talker.")
 @friendly
-def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, mode, held_out, out_dir, alpha) -> None:
+def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, mode, held_out, out_dir,
+             alpha, estimators, sweep_talkers, sweep_utterances) -> None:
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
-    signal. Writes fidelity.json, fidelity.md and fidelity.png."""
-    from .stages.evaluate import run_evaluation
+    signal. Writes fidelity.json, fidelity.md and fidelity.png (with --sweep-*: effort.json and
+    effort.png, LSD against the number of talkers / utterances used for the models)."""
+    from .stages.evaluate import run_effort_sweep, run_evaluation
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, simulate__alpha=alpha)
+    ests = tuple(e for e in estimators.split(",") if e)
+    if sweep_talkers or sweep_utterances:
+        def ints(v):
+            try:
+                return tuple(int(x) for x in v.split(",") if x)
+            except ValueError:
+                raise click.BadParameter(f"{v!r}: expected comma-separated integers") from None
+
+        run_effort_sweep(cfg, ints(sweep_talkers), ints(sweep_utterances), out_dir, click.echo, ests)
+        return
     held = tuple(t for t in held_out.split(",") if t)
-    rep = run_evaluation(cfg, mode, held, out_dir, click.echo)
+    rep = run_evaluation(cfg, mode, held, out_dir, click.echo, ests)
     from .stages.evaluate import markdown_table
 
     click.echo(markdown_table(rep))

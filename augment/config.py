@@ -44,6 +44,10 @@ DEFAULTS: dict = {
         "talkers": 0,  # recording-effort subset: number of train talkers (0 = all)
         "utterances": 0,  # utterances per talker (0 = all)
         "output": "models/toy.h5",
+        # least-squares (the paper, default) | shrinkage | power-matched (augment/estimators.py)
+        "estimator": "least-squares",
+        "n_prior_frames": 20.0,  # shrinkage: weight of the prior in frames of average energy
+        "prior": "speech_independent",  # shrinkage prior: speech_independent | talker_average
     },
     "simulate": {
         "technique": "speech_dependent_individual",  # or TECHNIQUE= / --technique

@@ -80,21 +80,54 @@ class RTFModelSet:
                 f"talker {talker!r} is not in this model set (talkers: {', '.join(self.talkers)})"
             ) from None
 
+    @property
+    def estimator(self) -> dict:
+        """``{"name": ..., ...params}`` from ``meta["estimator"]`` / ``meta["estimator_params"]``."""
+        name = self.meta.get("estimator", "least-squares")
+        return {"name": name, **dict(self.meta.get("estimator_params", {}) or {})}
+
+    def with_estimator(self, name: str, **params) -> "RTFModelSet":
+        """The same sums, RTFs derived with another estimator (see :mod:`augment.estimators`)."""
+        from .estimators import ESTIMATORS
+
+        if name not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {name!r}; choose one of {', '.join(ESTIMATORS)}")
+        meta = dict(self.meta, estimator=name, estimator_params=params)
+        return RTFModelSet(self.labels, self.sums, self.utterances, meta)
+
     def model(self, talker: str | None) -> RTFModel:
         """Derived RTFs of ``talker`` (individual) or of the talker average (``None``)."""
+        from .estimators import power_matched_rtf, power_matched_si, shrinkage_rtf
+
+        s = self.sums_of(talker)
+        sd, fb = speech_dependent_rtf(s.cross, s.auto, s.frames)
+        si = speech_independent_rtf(s.cross, s.auto)
+        est = self.estimator
+        if est["name"] == "shrinkage":
+            n = float(est.get("n_prior_frames", 20.0))
+            if est.get("prior", "speech_independent") == "talker_average" and talker not in (None, AVERAGE):
+                prior = self.model_ls(None).sd
+            else:
+                prior = si
+            sd = shrinkage_rtf(s.cross, s.auto, s.frames, prior, n)
+        elif est["name"] == "power-matched":
+            sd = power_matched_rtf(s.cross, s.auto, s.inear_auto, s.frames)
+            si = power_matched_si(s.cross, s.auto, s.inear_auto)
+        return RTFModel(si, sd, fb, s.frames.copy())
+
+    def model_ls(self, talker: str | None) -> RTFModel:
+        """The paper's least-squares RTFs, whatever the configured estimator."""
         s = self.sums_of(talker)
         sd, fb = speech_dependent_rtf(s.cross, s.auto, s.frames)
         return RTFModel(speech_independent_rtf(s.cross, s.auto), sd, fb, s.frames.copy())
 
     def si(self, talker: str | None) -> np.ndarray:
         """Speech-independent RTF, eq. (5) for a talker, eq. (6) for ``None``; shape (K,)."""
-        s = self.sums_of(talker)
-        return speech_independent_rtf(s.cross, s.auto)
+        return self.model(talker).si
 
     def sd(self, talker: str | None) -> np.ndarray:
         """Speech-dependent RTFs, eq. (7) for a talker, eq. (8) for ``None``; shape (P, K)."""
-        s = self.sums_of(talker)
-        return speech_dependent_rtf(s.cross, s.auto, s.frames)[0]
+        return self.model(talker).sd
 
     def merge(self, other: "RTFModelSet") -> "RTFModelSet":
         """Model set with the sums of both (same inventory); shared talkers' sums are added."""

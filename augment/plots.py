@@ -92,3 +92,24 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
+
+
+def plot_effort(report: dict, out) -> None:
+    """LSD of the held-out in-ear signals against the number of talkers and of utterances."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, axis in zip(axes, ("talkers", "utterances")):
+        pts = [p for p in report["points"] if p["axis"] == axis]
+        if not pts:
+            ax.set_visible(False)
+            continue
+        rows = [r for r in pts[0]["lsd_db"] if r.startswith(("speech_dependent", "speech_independent_averaged"))]
+        for row in rows:
+            ax.plot([p["value"] for p in pts], [p["lsd_db"][row] for p in pts], "o-", label=row)
+        ax.set_xlabel(f"{axis} used for the models")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("LSD / dB (held-out talkers)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)

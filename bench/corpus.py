@@ -162,6 +162,9 @@ def _recordings(out: Path, spec: CorpusSpec, sentences, threads: int) -> dict:
         rng = np.random.default_rng(_stable_seed(spec.seed, "bench-recording", uid))
         outer = x16 + rng.standard_normal(len(x16)) * 10 ** (MIC_NOISE_DBFS / 20)
         inear = apply_ground_truth(outer, segs, talker_transfer(t)) + _body_noise(len(x16), x16, rng)
+        peak = max(np.max(np.abs(outer)), np.max(np.abs(inear)))
+        if peak > 0.9:  # the in-ear low-frequency boost (up to +20 dB) must not clip
+            outer, inear = outer * (0.9 / peak), inear * (0.9 / peak)
         d = f"recordings/{t}"
         _write_audio(out / d / f"{uid}_outer.flac", outer, AUDIO_FS)
         _write_audio(out / d / f"{uid}_inear.flac", inear, AUDIO_FS)
@@ -237,7 +240,7 @@ def generate(out: str | os.PathLike, spec: CorpusSpec, threads: int = 2) -> dict
 
     out = Path(out)
     done = out / "DONE.json"
-    want = {"spec": spec.__dict__, "version": 1}
+    want = {"spec": spec.__dict__, "version": 2}
     try:
         info = json.loads(done.read_text())
         if info.get("want") == want:

@@ -28,6 +28,10 @@ CHILD = textwrap.dedent(
     from pathlib import Path
     from augment.stages.lock import LockError, OutputLock
     folder, start, done = sys.argv[1:4]
+    if len(sys.argv) > 4:  # widen the window between judging a lock and acting on it
+        import augment.stages.lock as lk
+        alive = lk._pid_alive
+        lk._pid_alive = lambda pid: (time.sleep(float(sys.argv[4])), alive(pid))[1]
     while not Path(start).exists():
         time.sleep(0.005)
     lock = OutputLock(folder, "child")
@@ -44,10 +48,11 @@ CHILD = textwrap.dedent(
 )
 
 
-def spawn_children(folder: Path, tmp: Path, n: int) -> tuple[list[str], list[subprocess.Popen], Path]:
+def spawn_children(folder: Path, tmp: Path, n: int, delay: float | None = None):
     start, done = tmp / "start", tmp / "done"
+    extra = [str(delay)] if delay is not None else []
     procs = [
-        subprocess.Popen([sys.executable, "-c", CHILD, str(folder), str(start), str(done)], stdout=subprocess.PIPE,
+        subprocess.Popen([sys.executable, "-c", CHILD, str(folder), str(start), str(done), *extra], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=REPO)
         for _ in range(n)
     ]
@@ -163,7 +168,9 @@ def test_stale_lock_of_dead_pid_is_taken_over(tmp_path, caplog):
 def test_concurrent_takers_of_one_stale_lock_only_one_wins(tmp_path):
     folder = tmp_path / "out"
     write_lock(folder, pid=dead_pid(), host=socket.gethostname(), started="2000-01-01T00:00:00+00:00", purpose="old")
-    lines, procs, done = spawn_children(folder, tmp_path, 6)
+    # every child sleeps 0.2 s between reading the stale lock and taking it over, so they all act on
+    # the same stale lock at the same time: a plain unlink-and-create takeover lets several win
+    lines, procs, done = spawn_children(folder, tmp_path, 6, delay=0.2)
     try:
         ok = [line for line in lines if line.startswith("OK")]
         refused = [line for line in lines if line.startswith("REFUSED")]

@@ -236,6 +236,27 @@ def test_flipped_byte_is_an_md5_mismatch(shard_set):
     probs = problems_of(shard_set, shard.name)
     assert any("md5 mismatch" in p for p in probs)
     assert not any("size mismatch" in p for p in probs)  # same size: only the md5 can tell
+    # the build's sidecar still claims the old md5 (a rebuild would keep the broken shard): a warning
+    assert any(w.startswith(f"{shard.name}.json: sidecar md5") for w in verify_shards(shard_set).warnings)
+
+
+def test_locked_folder_is_a_warning(shard_set):
+    from augment.stages.lock import OutputLock
+
+    with OutputLock(shard_set, "shards build random_phoneme"):
+        rep = verify_shards(shard_set)
+    assert rep.ok and any("locked" in w and str(os.getpid()) in w for w in rep.warnings)
+    assert not any("locked" in w for w in verify_shards(shard_set).warnings)
+
+
+def test_data_after_end_of_archive_is_reported(shard_set):
+    shard = first_shard(shard_set)
+    size = shard.stat().st_size
+    with open(shard, "ab") as f:
+        f.write(b"\x00" * 512 + b"x" * 512)  # e.g. a second tar appended: readers never see it
+    reindex(shard_set, "train")
+    rep = verify_shards(shard_set)
+    assert rep.problems == [f"{shard.name}: unexpected data after the end-of-archive marker at offset {size + 512}"]
 
 
 def test_corrupt_header_is_reported_not_silently_ended(shard_set):

@@ -61,6 +61,7 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
             f.attrs["hop"] = int(meta.pop("hop", HOP))
             f.attrs["window"] = str(meta.pop("window", WINDOW))
             f.attrs["estimator"] = str(meta.pop("estimator", ESTIMATOR))
+            f.attrs["estimator_params"] = json.dumps(meta.pop("estimator_params", {}) or {}, sort_keys=True)
             f.attrs["fallback_rule"] = FALLBACK_RULE
             f.attrs["package_version"] = __version__
             for key in ("manifest_hash", "inputs_hash"):
@@ -108,7 +109,7 @@ def _attrs(f: h5py.File) -> dict:
     for k, v in f.attrs.items():
         if isinstance(v, np.generic):
             v = v.item()
-        if k in ("config", "selection", "label_method", "extra"):
+        if k in ("config", "selection", "label_method", "extra", "estimator_params"):
             v = json.loads(v)
         out[k] = v
     return out

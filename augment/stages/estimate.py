@@ -98,11 +98,13 @@ def run_estimate(
     config: dict | None = None,
     workers: int = 1,
     force: bool = False,
+    estimator: dict | None = None,
 ) -> tuple[Path, bool]:
     """Estimate and store the model set. Returns ``(path, rebuilt)``; ``rebuilt`` is False
     when the existing file was made from exactly these inputs (nothing to do)."""
     subset = select_subset(by_talker, n_talkers, n_utterances, seed)
-    cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed}
+    estimator = dict(estimator or {"name": "least-squares"})
+    cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed, "estimator": estimator}
     ihash = inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory)
     if output.exists() and not force:
         try:
@@ -134,6 +136,8 @@ def run_estimate(
                       "chosen": {t: list(u) for t, u in subset.items()}},
     }
     models = RTFModelSet(tuple(inventory.symbols), sums, dict(used), meta)
+    if estimator["name"] != "least-squares":
+        models = models.with_estimator(estimator["name"], **{k: v for k, v in estimator.items() if k != "name"})
     save_models(output, models)
     return output, True
 

@@ -31,6 +31,7 @@ from .downsample import audio_paths
 from .estimate import run_estimate
 
 ROWS = TECHNIQUES + ("unprocessed",)
+VARIANT_ROWS = ("speech_dependent_individual", "speech_dependent_averaged")  # rows per extra estimator
 
 
 def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
@@ -63,8 +64,10 @@ def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
     return dict(by_talker), test
 
 
-def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: float, seed: int) -> dict:
-    """Fidelity of every row for one held-out utterance."""
+def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: float, seed: int,
+                       variants: tuple = ()) -> dict:
+    """Fidelity of every row for one held-out utterance; ``variants`` are ``(name, models)``
+    pairs of other estimators, evaluated on :data:`VARIANT_ROWS` as ``"<row> [<name>]"``."""
     xo, _ = read_mono(audio_paths(work, rec.id, "outer", "16k"), AUDIO_FS)
     xi, _ = read_mono(audio_paths(work, rec.id, "inear", "16k"), AUDIO_FS)
     n = min(len(xo), len(xi))
@@ -75,19 +78,21 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
     else:
         individual = [t for t in models.talkers if t != rec.speaker]
     out = {}
-    for row in ROWS:
+    todo = [(row, row, models) for row in ROWS] + [
+        (f"{row} [{name}]", row, m) for name, m in variants for row in VARIANT_ROWS]
+    for label, row, mset in todo:
         if row == "unprocessed":
-            out[row] = fidelity(xi, xo, xo)
+            out[label] = fidelity(xi, xo, xo)
             continue
         talkers = individual if row in ("speech_independent_individual", "speech_dependent_individual",
                                         "random_phoneme") else [None]
         res = []
         for a in talkers:
-            m = models.model(a) if row != "lowpass" else None
+            m = mset.model(a) if row != "lowpass" else None
             y, _ = simulate_inear(xo, row, m.si if m else None, m.sd if m else None, labels, alpha,
                                   rng_for(seed, f"evaluate/{rec.id}/{a}"))
             res.append(fidelity(xi, y, xo))
-        out[row] = _mean(res)
+        out[label] = _mean(res)
     return out
 
 
@@ -100,11 +105,38 @@ def _mean(rows: list[dict]) -> dict:
     }
 
 
+def _variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
+    from ..estimators import ESTIMATORS
+
+    out = []
+    for name in estimators:
+        if name not in ESTIMATORS:
+            raise StageError(f"unknown estimator {name!r}; choose one of {', '.join(ESTIMATORS)}")
+        if name == "least-squares":
+            continue
+        params = {}
+        if name == "shrinkage":
+            e = cfg["estimate"]
+            params = {"n_prior_frames": float(e["n_prior_frames"]), "prior": e["prior"]}
+        out.append((name, models.with_estimator(name, **params)))
+    return tuple(out)
+
+
+def _evaluate_models(cfg, work, models, test, inv, mode, variants) -> tuple[dict, dict]:
+    from .common import progress_map
+
+    alpha = float(cfg["simulate"]["alpha"])
+    seed = int(cfg["pipeline"]["seed"])
+    jobs = [(work, r, models, inv, mode, alpha, seed, variants) for r in test]
+    per_utt = {r.id: res for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate"))}
+    rows = list(next(iter(per_utt.values())))
+    return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
+
+
 def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
-                   echo=print) -> dict:
+                   echo=print, estimators: tuple[str, ...] = ()) -> dict:
     """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
     from ..io.model_store import load_models
-    from .common import progress_map
     from .pipeline import build_models, failures_for, inventory_for, load_recordings
 
     rep = build_models(cfg, echo)  # downsample + align every recording (estimation of the
@@ -118,18 +150,12 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
                             seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
     models = load_models(mpath)
-    alpha = float(cfg["simulate"]["alpha"])
-    seed = int(cfg["pipeline"]["seed"])
-    per_utt = {}
-    jobs = [(work, r, models, inv, mode, alpha, seed) for r in test]
-    for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate")):
-        per_utt[r.id] = res
-    summary = {row: _mean([per_utt[u][row] for u in per_utt]) for row in ROWS}
+    summary, per_utt = _evaluate_models(cfg, work, models, test, inv, mode, _variants(models, estimators, cfg))
     report = {
         "split": mode,
         "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
         "held_out": sorted(per_utt),
-        "alpha": alpha,
+        "alpha": float(cfg["simulate"]["alpha"]),
         "band_hz": list(BAND_HZ),
         "summary": summary,
         "utterances": per_utt,
@@ -140,9 +166,50 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     try:
         from ..plots import plot_fidelity
 
-        first = test[0]
-        plot_fidelity(work, first, models, inv, alpha, seed, out / "fidelity.png", mode)
+        plot_fidelity(work, test[0], models, inv, float(cfg["simulate"]["alpha"]), int(cfg["pipeline"]["seed"]),
+                      out / "fidelity.png", mode)
     except RuntimeError as e:  # matplotlib missing
+        echo(f"no PNG: {e}")
+    return report
+
+
+EFFORT_ROWS = ("speech_independent_averaged", "speech_dependent_averaged", "speech_dependent_individual")
+
+
+def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
+                     echo=print, estimators: tuple[str, ...] = ()) -> dict:
+    """Fidelity against recording effort (talker split): models from N of the train talkers
+    (all their utterances) and from M utterances of every train talker, drawn reproducibly
+    from the seed as in ``ovaug estimate --talkers/--utterances``."""
+    from ..io.model_store import load_models
+    from .pipeline import build_models, failures_for, inventory_for, load_recordings
+
+    rep = build_models(cfg, echo)
+    records, _, mhash = load_recordings(cfg)
+    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
+    by_talker, test = split_records(records, "talker")
+    work = Path(cfg["pipeline"]["work_dir"])
+    out = Path(out_dir or work / "evaluate-effort")
+    inv = inventory_for(cfg)
+    points = [("talkers", n, n, 0) for n in talkers] + [("utterances", m, 0, m) for m in utterances]
+    results = []
+    for axis, value, nt, nu in points:
+        mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
+                                n_talkers=nt, n_utterances=nu, seed=int(cfg["pipeline"]["seed"]),
+                                manifest_hash=mhash, config={"evaluate": "effort"})
+        models = load_models(mpath)
+        summary, _ = _evaluate_models(cfg, work, models, test, inv, "talker", _variants(models, estimators, cfg))
+        results.append({"axis": axis, "value": value, "lsd_db": {k: v["lsd_db"] for k, v in summary.items()}})
+        echo(f"effort {axis}={value}: " + ", ".join(
+            f"{k} {v['lsd_db']:.2f} dB" for k, v in summary.items() if k.split(" ")[0] in EFFORT_ROWS))
+    report = {"held_out": sorted(r.id for r in test), "points": results}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "effort.json", report)
+    try:
+        from ..plots import plot_effort
+
+        plot_effort(report, out / "effort.png")
+    except RuntimeError as e:
         echo(f"no PNG: {e}")
     return report
 

@@ -74,6 +74,21 @@ def align_items(records) -> list[AlignItem]:
     return out
 
 
+def estimator_of(cfg: dict) -> dict:
+    """The configured RTF estimator and its parameters."""
+    from ..config import ConfigError
+    from ..estimators import ESTIMATORS, PRIORS
+
+    e = cfg["estimate"]
+    if e["estimator"] not in ESTIMATORS:
+        raise ConfigError(f"{cfg['_origin']}: [estimate] estimator = {e['estimator']!r}; choose one of {', '.join(ESTIMATORS)}")
+    if e["prior"] not in PRIORS:
+        raise ConfigError(f"{cfg['_origin']}: [estimate] prior = {e['prior']!r}; choose one of {', '.join(PRIORS)}")
+    if e["estimator"] == "shrinkage":
+        return {"name": "shrinkage", "n_prior_frames": float(e["n_prior_frames"]), "prior": e["prior"]}
+    return {"name": e["estimator"]}
+
+
 @dataclass
 class ModelsReport:
     output: Path
@@ -106,6 +121,6 @@ def build_models(cfg: dict, echo=print, force: bool = False) -> ModelsReport:
         dict(by_talker), work, inventory, Path(e["output"]), failures_for(cfg, "estimate"),
         n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(p["seed"]),
         manifest_hash=mhash, config={"hash": config_hash(cfg), "align": a, "estimate": e},
-        workers=workers, force=force,
+        workers=workers, force=force, estimator=estimator_of(cfg),
     )
     return ModelsReport(out, rebuilt, ds, al)

@@ -30,7 +30,8 @@ Checks, per index (split):
 
 Warnings (not problems; readers do not use these files): ``<shard>.json`` sidecars that disagree
 with the shard (a rebuild would then keep a broken shard), ``{split}-stats.json`` counts that
-disagree with the index, leftover temporary files of interrupted writes.
+disagree with the index, leftover temporary files of interrupted writes, a held ``.ovaug.lock``
+(a build may be writing the folder while it is checked).
 """
 
 from __future__ import annotations
@@ -57,7 +58,6 @@ INDEX_SUFFIX = "-shardindex.json"
 _INDEX_KIND = "wids-shard-index-v1"
 _BLOCK = 512
 _EXTS = tuple(sorted(set(AUDIO_FORMATS.values())))  # ("flac", "npy")
-_FMT_OF_EXT = {ext: fmt for fmt, ext in AUDIO_FORMATS.items()}
 _CHUNK = 1 << 20
 
 
@@ -169,8 +169,9 @@ def _check_trailer(fh, offset: int, filesize: int, last, name: str, problems: li
         block = fh.read(_CHUNK)
         if not block:
             return
-        if any(block):
-            nz = next(i for i, b in enumerate(block) if b)
+        rest_of_block = block.lstrip(b"\x00")
+        if rest_of_block:
+            nz = len(block) - len(rest_of_block)
             problems.append(f"{name}: unexpected data after the end-of-archive marker at offset {pos + nz}")
             return
         pos += len(block)
@@ -537,6 +538,12 @@ def verify_shards(directory: str | os.PathLike, decode: bool = False, workers: i
     for tar in sorted(folder.glob("*.tar")):
         if tar.resolve() not in listed:
             problems.append(f"{tar.name}: shard on disk but in no shard index")
+    from .lock import LOCK_NAME, read_lock
+
+    if (folder / LOCK_NAME).exists():
+        holder = read_lock(folder)
+        who = f"pid {holder.get('pid')} on host {holder.get('host')}, {holder.get('purpose')!r}" if holder else "unreadable lock"
+        warnings.append(f"{LOCK_NAME}: the folder is locked ({who}); a build may be writing it right now")
     for tmp in sorted(folder.glob(".*.tmp")):
         warnings.append(f"{tmp.name}: leftover temporary file of an interrupted write (safe to delete)")
     for split, counts in rep.per_split.items():
