@@ -338,7 +338,6 @@ def models_plot(file, talker, out) -> None:
 @friendly
 def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed) -> None:
     """Simulate the in-ear signal of one outer-microphone file (for trying things by hand)."""
-    import numpy as np
 
     from .align import label_utterance, text_to_phoneme_words
     from .align.labels import segments_to_frame_labels
@@ -448,6 +447,23 @@ def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, max_
     counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
     click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date")
     _failure_note(cfg)
+
+
+@shards.command("verify", context_settings=CONTEXT)
+@click.argument("directory", type=click.Path(file_okay=False, exists=True))
+@click.option("--decode", is_flag=True, help="Also decode every audio field (lengths, finiteness, format).")
+@click.option("--workers", type=int, default=1, help="Shards checked at once (threads).")
+@friendly
+def shards_verify(directory, decode, workers) -> None:
+    """Check shards against their index: count, size, md5, tar structure (truncation), that
+    every sample has all fields, unique keys; with --decode the audio too. Exit status 1 on any
+    problem."""
+    from .stages.verify import format_report, verify_shards
+
+    rep = verify_shards(directory, decode=decode, workers=workers)
+    click.echo(format_report(rep))
+    if not rep.ok:
+        sys.exit(1)
 
 
 @main.group(context_settings=CONTEXT)

@@ -54,7 +54,7 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
     from .resample import resample
     from .simulate import simulate_inear
     from .stages.align import frame_labels
-    from .stages.common import read_mono, rng_for
+    from .stages.common import read_mono
     from .stages.downsample import audio_paths
 
     plt = _pyplot()

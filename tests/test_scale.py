@@ -1,6 +1,5 @@
 """Trustworthy at any scale: same bytes on a Dask cluster, and after being killed and resumed."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -65,3 +64,37 @@ def test_sigkill_at_random_moments_then_resume_gives_identical_shards(toy_models
     keys = [s["__key__"] for t in sorted(got.glob("*.tar")) for s in wds.WebDataset(str(t), shardshuffle=False)]
     assert len(keys) == len(set(keys)) == 12
     assert not [p for p in got.iterdir() if ".tmp" in p.name]
+
+
+def test_second_run_on_the_same_output_is_refused(rp_shards):
+    """While another process holds the output folder, a build refuses and names the holder."""
+    cfg_path, out = rp_shards
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time\nfrom augment.stages.lock import OutputLock\n"
+         f"with OutputLock({str(out)!r}, 'test holder'):\n    print('held', flush=True)\n    time.sleep(30)\n"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--technique", "random_phoneme"])
+        assert r.exit_code == 1 and str(holder.pid) in r.output and "test holder" in r.output, r.output
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder died without releasing: the next run takes the stale lock over
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--technique", "random_phoneme"])
+    assert r.exit_code == 0, r.output
+
+
+def test_shards_verify_cli_reports_a_truncated_shard(rp_shards, tmp_path):
+    import shutil
+
+    _, out = rp_shards
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    r = CliRunner().invoke(main, ["shards", "verify", str(copy), "--decode"])
+    assert r.exit_code == 0 and "OK" in r.output, r.output
+    tar = copy / "train-000000.tar"
+    tar.write_bytes(tar.read_bytes()[: tar.stat().st_size // 2 + 100])
+    r = CliRunner().invoke(main, ["shards", "verify", str(copy)])
+    assert r.exit_code == 1 and "train-000000.tar" in r.output and "truncated" in r.output, r.output

@@ -22,7 +22,6 @@ from augment.io.shards import (
     write_shard,
     write_shard_index,
     write_split_stats,
-    verify_shard_index,
 )
 
 FS = 16000
@@ -174,10 +173,12 @@ def test_shard_writer_rolls_over_and_index_validates(tmp_path):
         assert entry["nsamples"] == n
         total += n
     assert total == len(ids)
-    assert verify_shard_index(index_path) == []
+    from augment.stages.verify import verify_shards
+
+    assert verify_shards(tmp_path).ok
     (tmp_path / urls[0]).write_bytes(b"\0" * 1024)
-    problems = verify_shard_index(index_path)
-    assert problems and urls[0] in problems[0]
+    rep = verify_shards(tmp_path)
+    assert not rep.ok and any(urls[0] in p for p in rep.problems)
 
 
 def test_shard_writer_rolls_over_by_bytes(tmp_path):

@@ -32,7 +32,9 @@ def built_set(toy_root) -> Path:
     from augment.config import load_config
     from augment.stages.shards import build_shards
 
-    cfg_path = write_config(toy_root / "verify.toml", toy_root, "verify")
+    # a small model subset and ground-truth labels keep the build quick; the shards are real ones
+    cfg_path = write_config(toy_root / "verify.toml", toy_root, "verify", estimate={"talkers": 1, "utterances": 1},
+                            align={"backend": "manifest"})
     rep = build_shards(load_config(cfg_path), "random_phoneme", echo=lambda *a: None)
     assert rep.failures == 0
     return Path(rep.out_dir)

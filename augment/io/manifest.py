@@ -28,7 +28,6 @@ No global RNG state is used; all "random" choices are stable blake2b hashes of s
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import gzip
@@ -37,7 +36,6 @@ import json
 import math
 import os
 import re
-import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
@@ -1119,62 +1117,3 @@ def build_speech_manifest(
     if not records:
         raise ManifestError("no audio files found", root)
     return write_manifest(out_path, records)
-
-
-# ----------------------------------------------------------------------------------------------
-# Command line: python -m augment.io.manifest {paired,speech,commonvoice,validate,hash} ...
-# ----------------------------------------------------------------------------------------------
-
-
-def _main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m augment.io.manifest", description="Build and check manifests.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("paired", help="folder of paired outer/in-ear recordings -> OwnVoiceRecording manifest")
-    p.add_argument("root")
-    p.add_argument("out")
-    p.add_argument("--taps", action="store_true", help="TAPS naming pXX_uYY_am/_tm.wav")
-    p.add_argument("--language", default=DEFAULT_LANGUAGE)
-    p.add_argument("--seed", type=int, default=0)
-    s = sub.add_parser("speech", help="folder of speech files -> SpeechRecording manifest")
-    s.add_argument("root")
-    s.add_argument("out")
-    s.add_argument("--split", default="train", choices=SPLITS)
-    s.add_argument("--language", default=DEFAULT_LANGUAGE)
-    c = sub.add_parser("commonvoice", help="CommonVoice release folder -> SpeechRecording manifest")
-    c.add_argument("root")
-    c.add_argument("out")
-    c.add_argument("--fraction", type=float, default=1.0)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--tsv", default="validated.tsv")
-    c.add_argument("--language", default=DEFAULT_LANGUAGE)
-    c.add_argument("--probe", action="store_true", help="read clip headers for sampling_rate/num_samples")
-    v = sub.add_parser("validate", help="check a manifest against its audio files")
-    v.add_argument("manifest")
-    v.add_argument("--no-audio", action="store_true", help="only check that files exist")
-    h = sub.add_parser("hash", help="blake2b of a manifest file")
-    h.add_argument("manifest")
-    a = ap.parse_args(argv)
-    try:
-        if a.cmd == "paired":
-            pattern = "taps" if a.taps else "folders"
-            n = build_paired_manifest(a.root, a.out, pattern=pattern, language=a.language, seed=a.seed)
-        elif a.cmd == "speech":
-            n = build_speech_manifest(a.root, a.out, split=a.split, language=a.language)
-        elif a.cmd == "commonvoice":
-            n = build_commonvoice_manifest(
-                a.root, a.out, a.fraction, a.seed, tsv=a.tsv, language=a.language, probe=a.probe
-            )
-        elif a.cmd == "validate":
-            n = len(validate_manifest(a.manifest, check_audio=not a.no_audio))
-        else:
-            print(manifest_hash(a.manifest))
-            return 0
-    except (ManifestError, AudioValidationError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(f"{n} records")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(_main())

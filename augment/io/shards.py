@@ -55,7 +55,6 @@ __all__ = [
     "ShardWriter",
     "write_shard_index",
     "write_split_stats",
-    "verify_shard_index",
     "shard_index_path",
     "split_stats_path",
 ]
@@ -505,52 +504,4 @@ def write_split_stats(out_dir: PathLike, split: str, stats: Mapping[str, Any]) -
     return path
 
 
-def _count_samples(path: Path) -> int:
-    """Number of distinct consecutive keys (webdataset grouping) in a tar."""
-    n, last = 0, None
-    with tarfile.open(path, "r:") as tf:
-        for member in tf:
-            if not member.isfile():
-                continue
-            base = member.name.rsplit("/", 1)[-1]
-            key = member.name[: len(member.name) - len(base)] + base.split(".", 1)[0]
-            if key != last:
-                n, last = n + 1, key
-    return n
-
-
-def _file_md5(path: Path, chunk_size: int = 1 << 20) -> str:
-    h = hashlib.md5(usedforsecurity=False)
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk_size), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def verify_shard_index(index_path: PathLike) -> list[str]:
-    """Problems found when checking an index against its shard files (empty list: all consistent).
-
-    Checks the wids header, and per entry that the file exists and that its md5, size and sample
-    count equal the recorded ones.
-    """
-    index_path = Path(index_path)
-    problems: list[str] = []
-    index = json.loads(index_path.read_text(encoding="utf-8"))
-    if index.get("__kind__") != _INDEX_KIND or index.get("wids_version") != 1:
-        problems.append(f"{index_path}: not a wids-shard-index-v1 / wids_version 1 file")
-    for entry in index.get("shardlist", []):
-        path = index_path.parent / entry["url"]
-        if not path.is_file():
-            problems.append(f"{path}: missing shard")
-            continue
-        md5 = _file_md5(path)
-        want_md5 = entry.get("md5sum", entry.get("md5"))
-        if md5 != want_md5:
-            problems.append(f"{path}: md5 {md5} != index {want_md5}")
-        if "filesize" in entry and path.stat().st_size != entry["filesize"]:
-            problems.append(f"{path}: size {path.stat().st_size} != index {entry['filesize']}")
-        n = _count_samples(path)
-        if n != entry["nsamples"]:
-            problems.append(f"{path}: {n} samples != index {entry['nsamples']}")
-    return problems
 

@@ -15,7 +15,6 @@ recorded in-ear channel (:mod:`augment.fidelity`).
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 

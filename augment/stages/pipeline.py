@@ -98,10 +98,20 @@ class ModelsReport:
 
 
 def build_models(cfg: dict, echo=print, force: bool = False) -> ModelsReport:
-    """downsample -> align -> estimate -> store for the configuration's paired recordings."""
+    """downsample -> align -> estimate -> store for the configuration's paired recordings.
+
+    Holds the work directory's lock: a second run on the same work directory at the same time
+    is refused with the holder's pid and host."""
+    from .lock import OutputLock
+
     ensure_toy_corpus(cfg, echo)
+    work = Path(cfg["pipeline"]["work_dir"])
+    with OutputLock(work, "ovaug models build"):
+        return _build_models(cfg, work, force)
+
+
+def _build_models(cfg: dict, work: Path, force: bool) -> ModelsReport:
     p = cfg["pipeline"]
-    work = Path(p["work_dir"])
     workers = workers_for(cfg)
     records, mdir, mhash = load_recordings(cfg)
     ds = run_downsample(recording_items(records, mdir), work, failures_for(cfg, "downsample"), workers)

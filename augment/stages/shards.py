@@ -34,9 +34,9 @@ from ..constants import AUDIO_FS, MODEL_FS
 from ..recipe import ModelRTFs, render_sample
 from ..resample import resample
 from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, TECHNIQUES
-from .align import AlignItem, frame_labels, run_align
+from .align import frame_labels, run_align
 from .common import (
-    AudioError, Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash,
+    AudioError, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash,
     workers_for, write_json_atomic,
 )
 from .downsample import AudioItem, audio_paths, run_downsample
@@ -285,7 +285,7 @@ def _shard_job(args):
     except OSError as e:  # e.g. a full disk: nothing partial is left (write_shard is atomic)
         return name, None, [{"id": name, "key": name, "error": "WriteError", "fatal": True,
                              "message": f"cannot write {Path(out_dir) / name}: {e.strerror or e}"}], []
-    info.update({"inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
+    info.update({"mtime_ns": (Path(out_dir) / name).stat().st_mtime_ns, "inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
     write_json_atomic(Path(out_dir) / f"{name}.json", info)
     return name, info, failures, stats
 
@@ -297,7 +297,10 @@ def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
     except (OSError, ValueError):
         return None
     tar = out_dir / name
-    if info.get("inputs_hash") != ihash or not tar.exists() or tar.stat().st_size != info.get("nbytes"):
+    if info.get("inputs_hash") != ihash or not tar.exists():
+        return None
+    st = tar.stat()  # a shard changed after it was written (or copied over) is made again
+    if st.st_size != info.get("nbytes") or st.st_mtime_ns != info.get("mtime_ns"):
         return None
     return info
 
@@ -366,7 +369,7 @@ class ShardPlan:
 def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardPlan:
     """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
     from ..io.model_store import load_models
-    from .pipeline import build_models, failures_for, load_recordings
+    from .pipeline import build_models, load_recordings
 
     technique = technique or cfg["simulate"]["technique"]
     if test_set:
@@ -416,11 +419,20 @@ def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_se
 
 
 def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print) -> ShardsReport:
-    """Build one set of shards (see module docstring)."""
+    """Build one set of shards (see module docstring); a second run on the same output folder
+    at the same time is refused (:class:`augment.stages.lock.OutputLock`)."""
+    from .lock import OutputLock
+
+    plan = plan_set(cfg, technique, test_set, echo)
+    with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
+        return _write_set(cfg, plan)
+
+
+def _write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
+    """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
     from ..io.shards import write_shard_index, write_split_stats
     from .pipeline import failures_for
 
-    plan = plan_set(cfg, technique, test_set, echo)
     ctx, out_dir = plan.ctx, plan.out_dir
     p = cfg["pipeline"]
     workers = workers_for(cfg)
