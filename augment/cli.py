@@ -57,23 +57,27 @@ def friendly(fn):
 
 
 def config_option(f):
-    f = click.option(
-        "--config", "config", type=click.Path(dir_okay=False), default=None,
-        help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus.",
-    )(f)
-    f = click.option("--workers", type=int, default=None, help="Parallel processes (-1 = all cores). [default: from config, 1]")(f)
-    f = click.option("--seed", type=int, default=None, help="Run seed. [default: from config, 0]")(f)
-    f = click.option("--backend", type=click.Choice(["loky", "dask"]), default=None,
-                     help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). [default: loky]")(f)
-    f = click.option("--scheduler", default=None,
-                     help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster.")(f)
-    f = click.option("--max-failure-rate", type=float, default=None,
-                     help="With --fault-tolerant: stop when a larger fraction of a stage's items fails. [default: 0.05]")(f)
-    f = click.option(
-        "--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
-        help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
-        "first one. [default: fast fail, so a bad corpus is noticed before hours of work]",
-    )(f)
+    """The options every stage command shares (listed in this order in --help)."""
+    opts = [
+        click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
+                     help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus."),
+        click.option("--workers", type=int, default=None,
+                     help="Parallel processes (-1 = all cores). [default: from config, 1]"),
+        click.option("--seed", type=int, default=None, help="Run seed. [default: from config, 0]"),
+        click.option("--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
+                     help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
+                     "first one. [default: fast fail, so a bad corpus is noticed before hours of work]"),
+        click.option("--max-failure-rate", type=float, default=None,
+                     help="With --fault-tolerant: stop when a larger fraction of a stage's items fails. "
+                     "[default: 0.05]"),
+        click.option("--backend", type=click.Choice(["loky", "dask"]), default=None,
+                     help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). "
+                     "[default: loky]"),
+        click.option("--scheduler", default=None,
+                     help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
     return f
 
 
@@ -94,8 +98,10 @@ def _load(config, workers=None, seed=None, fault_tolerant=None, backend=None, sc
 def main(verbose: bool) -> None:
     """Own-voice data augmentation for hearables (outer + in-ear microphone).
 
-    Stages: toy (make the embedded corpus) → downsample → align → estimate (models/*.h5).
-    `ovaug models build` runs them all; `make models` calls it.
+    Stages: toy (the embedded corpus) → downsample → align → estimate (models/*.h5) →
+    simulate, spatialize, mix → shards. `ovaug models build` runs the first half (`make models`),
+    `ovaug shards build` everything (`make shards TECHNIQUE=...`). Every stage command takes
+    --config pipelines/X.toml; without it the embedded toy corpus is used.
     """
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(message)s")
 
@@ -238,7 +244,7 @@ def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, ma
 @click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
 @friendly
 def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
-    """Stages 3-4: least-squares RTFs (paper eqs. 5-8) of the train split -> HDF5 model file.
+    """Stages 3-4: least-squares RTFs of the train split (paper eqs 5-8) -> HDF5 model file.
 
     Needs `ovaug downsample` and `ovaug align` first (`ovaug models build` runs all three).
     """
