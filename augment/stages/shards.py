@@ -120,6 +120,11 @@ def _models(path: str, mtime_ns: int):
     return load_models(path)
 
 
+@lru_cache(maxsize=4)
+def _noise_list(path: str) -> list:
+    return json.loads(Path(path).read_text())
+
+
 @lru_cache(maxsize=16)
 def _noise(path: str, mtime_ns: int) -> np.ndarray:
     x, _ = read_mono(path, AUDIO_FS)
@@ -201,7 +206,9 @@ class Context:
     models_path: str
     model_talkers: tuple[str, ...]
     labels: tuple[str, ...]
-    noise: tuple[tuple[str, str], ...]  # (noise id, resampled 16 kHz path)
+    noise_list: str  # JSON file: [[noise id, resampled 16 kHz path], ...] (read once per worker)
+    n_noise: int
+    noise_hash: str  # identity of the noise corpus (ids and file fingerprints)
     hrtf: str
     outer_receiver: str
     inear_receiver: str
@@ -231,8 +238,8 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         if technique in LABEL_TECHNIQUES:
             n5 = len(resample(speech, AUDIO_FS, MODEL_FS))
             labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, Inventory(ctx.labels))
-    noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(len(ctx.noise)))
-    nid, npath = ctx.noise[noise_idx]
+    noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))
+    nid, npath = _noise_list(ctx.noise_list)[noise_idx]
     noise = _noise(npath, os.stat(npath).st_mtime_ns)
     hrtf_path = hrtf_file_for(ctx.hrtf, talker)
     device = load_device(str(hrtf_path), ctx.outer_receiver, ctx.inear_receiver)
@@ -331,6 +338,13 @@ def prepare_speech(cfg: dict, workers, need_labels: bool):
     return ok
 
 
+def _noise_list_changed(path: Path, noise) -> bool:
+    try:
+        return json.loads(path.read_text()) != [list(n) for n in noise]
+    except (OSError, ValueError):
+        return True
+
+
 def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
     from .pipeline import failures_for
 
@@ -387,6 +401,9 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
         speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
     noise = prepare_noise(cfg, workers)
     models = load_models(models_path)
+    noise_list = Path(p["work_dir"]) / "noise" / "noise_list.json"
+    if _noise_list_changed(noise_list, noise):
+        write_json_atomic(noise_list, [list(n) for n in noise])
     seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
     sp = cfg["spatial"]
     ctx = Context(
@@ -394,7 +411,8 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
         snr_range=(float(cfg["mix"]["snr_min_db"]), float(cfg["mix"]["snr_max_db"])),
         fmt=cfg["shards"]["format"], work_dir=p["work_dir"], speech_work_dir=str(Path(p["work_dir"]) / "speech"),
         models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
-        noise=noise, hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
+        noise_list=str(noise_list), n_noise=len(noise),
+        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
         inear_receiver=str(sp["inear_receiver"]),
         config_hash=config_hash(cfg, ("mix", "spatial", "simulate", "estimate", "align", "corpus")),
     )
@@ -443,8 +461,7 @@ def _write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
         for i, group in enumerate(shards):
             name = f"{split}-{i:06d}.tar"
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
-            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs,
-                                [file_fingerprint(n[1]) for n in ctx.noise])
+            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs)
             info = _shard_current(out_dir, name, ihash)
             if info is not None:
                 cached[name] = info
