@@ -325,6 +325,9 @@ def models_plot(file, talker, out) -> None:
     from .plots import plot_models
 
     m = load_models(file)
+    if talker is not None and talker not in m.talkers:
+        raise click.BadParameter(f"talker {talker!r} is not in {file} (talkers: {', '.join(m.talkers)})",
+                                 param_hint="--talker")
     out = out or str(Path(file).with_suffix(".png"))
     plot_models(m, talker or m.talkers[0], out)
     click.echo(f"{out}: written")
@@ -358,6 +361,9 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed)
     x, fs = read_mono(in_wav)
     x16 = resample(x, fs, AUDIO_FS)
     m = load_models(models_file)
+    if talker is not None and talker not in m.talkers:
+        raise click.BadParameter(f"talker {talker!r} is not in {models_file} (talkers: {', '.join(m.talkers)})",
+                                 param_hint="--talker")
     if technique in INDIVIDUAL_TECHNIQUES:
         talker = talker or m.talkers[0]
     else:

@@ -120,3 +120,36 @@ def test_speech_dependent_with_true_labels_reproduces_toy_inear_better_than_si(t
     sd, si = np.mean(rows, axis=0)
     assert sd < si, rows
     assert sd < 3.0, rows
+
+
+def test_simulate_cli_one_file(toy_models, toy_root, tmp_path):
+    """`ovaug simulate` by hand: forced alignment from --text, output as long as the input."""
+    import json
+
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    rec = json.loads((toy_root / "toy/speech.jsonl").read_text().splitlines()[0])
+    src = toy_root / "toy" / rec["source"]
+    out = tmp_path / "sim.wav"
+    models = toy_models["auto"][2].output
+    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(models),
+                                  "--technique", "speech_dependent_individual", "--talker", "t02",
+                                  "--text", rec["text"]])
+    assert r.exit_code == 0, r.output
+    x, fs = sf.read(src)
+    y, fs2 = sf.read(out)
+    assert fs2 == fs and len(y) == len(x)
+    # in-ear: high frequencies strongly attenuated relative to low ones, compared to the input
+    from scipy.signal import welch
+
+    f, px = welch(x, fs, nperseg=1024)
+    _, py = welch(y, fs, nperseg=1024)
+    hi, lo = (f > 3000) & (f < 5000), (f > 100) & (f < 1000)
+    tilt_in = 10 * np.log10(px[hi].sum() / px[lo].sum())
+    tilt_out = 10 * np.log10(py[hi].sum() / py[lo].sum())
+    assert tilt_out < tilt_in - 20, (tilt_in, tilt_out)
+    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(models),
+                                  "--technique", "speech_dependent_individual", "--talker", "nobody"])
+    assert r.exit_code != 0 and "nobody" in r.output

@@ -103,6 +103,7 @@ def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str,
         "method": method,
         "fallback_reason": fallback_reason,
         "phones": _check_inventory(segments, inventory, item.id, origin),
+        "inventory": list(inventory.symbols),  # ordered, index 0 = silence
     }
 
 
