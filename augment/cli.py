@@ -236,25 +236,46 @@ def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, ma
         Path(json_out).write_text(json.dumps({"overall": total, "utterances": rows}, indent=2))
 
 
+def effort_options(f):
+    """--talkers / --utterances / --output / --force of the estimation commands."""
+    opts = [
+        click.option("--talkers", type=int, default=None, help="Recording-effort subset: number of train talkers (0 = all)."),
+        click.option("--utterances", type=int, default=None, help="Recording-effort subset: utterances per talker (0 = all)."),
+        click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]"),
+        click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
+                   utterances, output) -> dict:
+    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
+                estimate__utterances=utterances, estimate__output=output)
+    _subset_output(cfg, talkers, utterances, output)
+    return cfg
+
+
+def _written(path, rebuilt: bool) -> str:
+    return f"{path}: {'written' if rebuilt else 'up to date, nothing to do'}"
+
+
 @main.command(context_settings=CONTEXT)
 @config_option
-@click.option("--talkers", type=int, default=None, help="Recording-effort subset: number of train talkers (0 = all).")
-@click.option("--utterances", type=int, default=None, help="Recording-effort subset: utterances per talker (0 = all).")
-@click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
-@click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
+@effort_options
 @friendly
 def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
     """Stages 3-4: least-squares RTFs of the train split (paper eqs 5-8) -> HDF5 model file.
 
     Needs `ovaug downsample` and `ovaug align` first (`ovaug models build` runs all three).
     """
-    from .stages.pipeline import build_models
+    from .stages.pipeline import estimate_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
-                estimate__utterances=utterances, estimate__output=output)
-    _subset_output(cfg, talkers, utterances, output)
-    rep = build_models(cfg, click.echo, force=force)
-    click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
+    cfg = _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
+                         utterances, output)
+    click.echo(_written(*estimate_models(cfg, force=force)))
+    _failure_note(cfg)
 
 
 @main.group(context_settings=CONTEXT)
@@ -264,10 +285,7 @@ def models() -> None:
 
 @models.command("build", context_settings=CONTEXT)
 @config_option
-@click.option("--talkers", type=int, default=None, help="Recording-effort subset: number of train talkers (0 = all).")
-@click.option("--utterances", type=int, default=None, help="Recording-effort subset: utterances per talker (0 = all).")
-@click.option("--output", type=click.Path(dir_okay=False), default=None, help="Model file. [default: from config]")
-@click.option("--force", is_flag=True, help="Re-estimate even if the model file is up to date.")
+@effort_options
 @friendly
 def models_build(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
     """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
@@ -276,13 +294,12 @@ def models_build(config, workers, seed, fault_tolerant, backend, scheduler, max_
     """
     from .stages.pipeline import build_models
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
-                estimate__utterances=utterances, estimate__output=output)
-    _subset_output(cfg, talkers, utterances, output)
+    cfg = _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
+                         utterances, output)
     rep = build_models(cfg, click.echo, force=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
-    click.echo(f"{rep.output}: {'written' if rep.rebuilt else 'up to date, nothing to do'}")
+    click.echo(_written(rep.output, rep.rebuilt))
     _failure_note(cfg)
 
 

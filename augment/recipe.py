@@ -3,7 +3,7 @@
 Pure: arrays in, arrays and a JSON-ready recipe out. The draw order from ``rng`` is fixed, so the
 same inputs and seed give the same sample whatever process renders it:
 
-1. (random_phoneme only) the random labels, inside the simulation;
+1. (random_phoneme only) the random labels of all frames of the utterance (before the crop);
 2. the speech crop (:func:`augment.mix.choose_segment`);
 3. the noise crop offset (:func:`augment.mix.choose_noise_segment`);
 4. the spatial mode (:func:`augment.spatial.draw_spatial_mode`);
@@ -28,7 +28,8 @@ from .mix import (
     power,
     target_scale,
 )
-from .simulate import simulate_inear
+from .simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
+from .stft import n_frames
 from .spatial import DeviceHRIRs, add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
 
 CLIP_LIMIT = 0.99  # peak limit of the joint rescale (full scale = 1.0)
@@ -75,18 +76,29 @@ def render_sample(
         draws, gains, SNRs and normalization statistics.
     """
     used_labels = None
+    H = None
     if technique == "recorded":
         if inear is None:
             raise ValueError("technique 'recorded' needs the recorded in-ear signal")
         clean_inear_full = np.asarray(inear, float)
+    elif technique == "lowpass":
+        clean_inear_full, used_labels = simulate_inear(speech, technique, fs=fs)
     else:
-        clean_inear_full, used_labels = simulate_inear(
-            speech, technique, rtfs.si if rtfs else None, rtfs.sd if rtfs else None,
-            labels, alpha, rng, fs,
+        # The frame RTFs of the whole utterance (draw 1), then the in-ear signal of the crop only
+        # (simulate_inear_segment: the same samples as simulating everything and cutting).
+        speech = np.asarray(speech, float)
+        H, used_labels = frame_rtfs(
+            technique, rtfs.si if rtfs else None, rtfs.sd if rtfs else None,
+            n_frames(model_length(len(speech), fs)), labels, alpha, rng,
         )
+        if H is None:
+            raise ValueError(f"technique {technique!r} needs the model's RTFs (rtfs)")
     start = choose_segment(speech, seg_len, rng, fs=fs)
     clean = cut_segment(speech, start, seg_len)
-    clean_inear = cut_segment(clean_inear_full, start, seg_len)
+    if H is not None:
+        clean_inear = simulate_inear_segment(speech, H, start, seg_len, fs)
+    else:
+        clean_inear = cut_segment(clean_inear_full, start, seg_len)
     noise_start = choose_noise_segment(noise, seg_len, rng)
     v = cut_segment(noise, noise_start, seg_len, pad="wrap")
     mode = draw_spatial_mode(rng, n_directions=device.n_directions, n_samples=seg_len, fs=fs)

@@ -19,15 +19,25 @@ Techniques (paper Sec. IV-B/C/D, plus a baseline):
 ==============================  ===============================================================
 
 Smoothing starts from the first frame's RTF (``H~(0) = Ĥ_{p(0)}``); α = 0 switches it off.
+
+Cost (the shard stage renders one sample per utterance and keeps a 3 s crop of it):
+:func:`simulate_inear_segment` computes only the part of the chain a crop depends on, a window of
+the input aligned to the 16 kHz / 5 kHz / frame grids plus a margin longer than the resampling
+filters' and the frames' reach, and gives exactly (bit for bit) the samples of
+:func:`simulate_inear` there. The resampling filters are designed once per ratio (the same FIR
+``resample_poly`` designs on every call), and eq. (11) runs as one ``lfilter`` along the frames.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from functools import lru_cache
+from math import gcd
 
-from .constants import AUDIO_FS, MODEL_FS, SMOOTHING_ALPHA
-from .resample import resample
+import numpy as np
+from scipy.signal import butter, firwin, lfilter, resample_poly, sosfiltfilt
+
+from .constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, SMOOTHING_ALPHA
+from .resample import rational_ratio
 from .stft import n_frames, wola_analysis, wola_synthesis
 
 TECHNIQUES = (
@@ -70,12 +80,13 @@ def smooth_rtfs(H: np.ndarray, alpha: float) -> np.ndarray:
         return H.copy()
     out = np.empty_like(H)
     out[0] = H[0]
-    # Runs of equal RTFs could be done in closed form; the loop is over frames only (K-vectors).
-    b = 1.0 - alpha
-    prev = H[0]
-    for l in range(1, len(H)):
-        prev = alpha * prev + b * H[l]
-        out[l] = prev
+    if len(H) > 1:
+        # The recursion as a first-order IIR filter along the frames, started from H~(0) = Ĥ(0):
+        # lfilter computes (1-α) Ĥ(l) + α H~(l-1), the same two products and one sum per element
+        # as the frame loop (bit-identical), in C.
+        b = 1.0 - alpha
+        zi = (alpha * np.asarray(H[0]))[None, ...]
+        out[1:] = lfilter([b], [1.0, -alpha], H[1:], axis=0, zi=zi)[0]
     return out
 
 
@@ -125,6 +136,42 @@ def simulate_inear_5k(x5: np.ndarray, H: np.ndarray) -> np.ndarray:
     if H.ndim == 2 and H.shape[0] != So.shape[1]:
         raise ValueError(f"{H.shape[0]} frame RTFs for {So.shape[1]} frames")
     return wola_synthesis(apply_rtfs(So, H), len(x5))
+
+
+@lru_cache(maxsize=16)
+def _resample_fir(up: int, down: int) -> np.ndarray:
+    """The low-pass FIR that ``scipy.signal.resample_poly`` designs by default for ``up/down``.
+
+    ``firwin(2 * 10 * max(up, down) + 1, 1 / max(up, down), window=("kaiser", 5.0))``, i.e.
+    the filter :func:`augment.resample.resample` uses; passing it as ``window`` gives the same
+    output bit for bit without designing it again (the design costs about as much as the
+    filtering of a few seconds of audio).
+    """
+    m = max(up, down)
+    h = firwin(2 * 10 * m + 1, 1.0 / m, window=("kaiser", 5.0))
+    h.setflags(write=False)
+    return h
+
+
+def _resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None) -> np.ndarray:
+    """:func:`augment.resample.resample` (same arguments and output) with the filter cached."""
+    x = np.asarray(x, dtype=np.float64)
+    up, down = rational_ratio(fs_in, fs_out)
+    y = x if up == down == 1 else resample_poly(x, up, down, axis=-1, window=_resample_fir(up, down))
+    if n_out is not None:
+        if y.shape[-1] >= n_out:
+            y = y[..., :n_out]
+        else:
+            pad = [(0, 0)] * (y.ndim - 1) + [(0, n_out - y.shape[-1])]
+            y = np.pad(y, pad)
+    return y
+
+
+def model_length(n_samples: int, fs: int = AUDIO_FS) -> int:
+    """Samples of an ``n_samples`` signal at ``fs`` after resampling to the model rate:
+    ``ceil(N * MODEL_FS / fs)``, i.e. ``len(resample(x, fs, MODEL_FS))`` without resampling."""
+    up, down = rational_ratio(fs, MODEL_FS)
+    return -(-int(n_samples) * up // down)
 
 
 def lowpass_baseline(x: np.ndarray, fs: int = AUDIO_FS, cutoff_hz: float = LOWPASS_CUTOFF_HZ) -> np.ndarray:
@@ -195,7 +242,68 @@ def simulate_inear(
     x = np.asarray(x, float)
     if technique == "lowpass":
         return lowpass_baseline(x, fs), None
-    x5 = resample(x, fs, MODEL_FS)
+    x5 = _resample(x, fs, MODEL_FS)
     H, used = frame_rtfs(technique, si_rtf, sd_rtfs, n_frames(len(x5)), labels, alpha, rng)
     y5 = simulate_inear_5k(x5, H)
-    return resample(y5, MODEL_FS, fs, n_out=len(x)), used
+    return _resample(y5, MODEL_FS, fs, n_out=len(x)), used
+
+
+def _window_grid(fs: int) -> tuple[int, int]:
+    """``(align, margin)`` in samples at ``fs`` for :func:`simulate_inear_segment`.
+
+    ``align``: input offsets that are multiples of it fall on the 5 kHz grid *and* on a frame
+    boundary of the model STFT (1024 samples = 320 at 5 kHz = 5 hops, at 16 kHz), so a window
+    starting there is resampled and framed exactly like the whole signal. ``margin``: more
+    than the reach of one output sample into the input (down-sampling FIR + one frame + the
+    up-sampling FIR, about 480 samples at 16 kHz).
+    """
+    up, down = rational_ratio(fs, MODEL_FS)
+    align = down * HOP // gcd(up, HOP)
+    half = 10 * max(up, down)  # resample_poly's FIR half-length at the rate fs * up
+    reach_in = -(-half // up) + 1  # input samples (fs) of one 5 kHz sample
+    reach_out = -(-half // down) + 1  # 5 kHz samples of one output sample
+    margin = reach_in + -(-(reach_out + FRAME_LENGTH) * down // up) + 1
+    return align, margin
+
+
+def simulate_inear_segment(
+    x: np.ndarray,
+    H: np.ndarray,
+    start: int,
+    seg_len: int,
+    fs: int = AUDIO_FS,
+) -> np.ndarray:
+    """Samples ``[start, start + seg_len)`` of the simulated in-ear signal, from a window of ``x``.
+
+    Equals ``cut_segment(simulate_inear(x, ...)[0], start, seg_len)`` bit for bit (zeros beyond
+    the end of ``x``): the same chain (resample to 5 kHz, WOLA with the frame RTFs ``H``,
+    resample back) on ``x[o:b]`` with ``o`` on the common grid (:func:`_window_grid`) at least a
+    margin before ``start`` and ``b`` a margin after the segment (or the ends of ``x``).
+
+    Args:
+        x: outer-microphone own voice at ``fs``, the whole utterance, shape (N,).
+        H: RTFs of every frame of the whole utterance, shape (n_frames(model_length(N)), K)
+            (:func:`frame_rtfs`), or one RTF, shape (K,).
+        start, seg_len: the segment, in samples at ``fs``.
+    Returns:
+        shape (seg_len,).
+    """
+    x = np.asarray(x, float)
+    n = x.shape[-1]
+    start, seg_len = int(start), int(seg_len)
+    out = np.zeros(seg_len)
+    stop = min(start + seg_len, n)
+    if stop <= start:
+        return out
+    up, down = rational_ratio(fs, MODEL_FS)
+    align, margin = _window_grid(fs)
+    o = max(0, (start - margin) // align * align)
+    b = min(n, stop + margin)
+    x5 = _resample(x[o:b], fs, MODEL_FS)
+    H = np.asarray(H)
+    if H.ndim == 2:
+        l0 = o * up // down // HOP
+        H = H[l0 : l0 + n_frames(len(x5))]
+    y = _resample(simulate_inear_5k(x5, H), MODEL_FS, fs, n_out=b - o)
+    out[: stop - start] = y[start - o : stop - o]
+    return out

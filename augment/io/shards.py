@@ -34,9 +34,8 @@ from typing import Any, Union
 
 import numpy as np
 import soundfile as sf
-from webdataset import TarWriter
 
-from .manifest import _fsync_dir, atomic_open
+from .atomic import _fsync_dir, atomic_open
 
 __all__ = [
     "AUDIO_FIELDS",
@@ -172,13 +171,19 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
     _ext(fmt)
     if not (isinstance(fs, (int, np.integer)) and 0 < int(fs) <= 655350):
         raise ValueError(f"fs must be an integer in 1..655350 Hz for FLAC, got {fs!r}")
-    peak = float(np.max(np.abs(x))) if x.size else 0.0
+    peak = max(float(x.max()), -float(x.min())) if x.size else 0.0
     if peak > 1.0 and not clip:
         raise ValueError(f"peak {peak:.4g} exceeds full scale 1.0 for 24-bit FLAC (pass clip=True or use fmt='npy')")
-    q = np.clip(np.round(x.astype(np.float64) * 2.0**23), -(2**23), 2**23 - 1).astype(np.int32)
+    # q = clip(round(x * 2**23), -2**23, 2**23 - 1), in place on one temporary; the clip can only
+    # change something when |x| * 2**23 may round beyond 2**23 - 1, so it is skipped otherwise.
+    y = np.multiply(x, 2.0**23, dtype=np.float64)
+    np.rint(y, out=y)  # what np.round(., 0) does: round half to even
+    if peak * 2.0**23 > 2**23 - 1.5:
+        np.clip(y, -(2**23), 2**23 - 1, out=y)
+    q = y.astype(np.int32)
+    q <<= 8  # int32 input with the 24 bits in the high bytes: libsndfile stores them exactly.
     buf = io.BytesIO()
-    # int32 input with the 24 bits in the high bytes: libsndfile stores them exactly.
-    sf.write(buf, q << 8, int(fs), format="FLAC", subtype="PCM_24")
+    sf.write(buf, q, int(fs), format="FLAC", subtype="PCM_24")
     return buf.getvalue()
 
 
@@ -292,6 +297,54 @@ class _HashingWriter:
         self.raw.flush()
 
 
+class _TarStream:
+    """Uncompressed tar writer for encoded samples, without webdataset (whose import pulls in
+    torch when it is installed: about 1 s and 250 MB per worker process).
+
+    Writes byte for byte what ``webdataset.TarWriter(sink, user, group, mode, encoder=False,
+    mtime=mtime, compress=False)`` writes: members ``<key>.<field>`` in sorted field order (fields
+    starting with ``_`` skipped), ``tarfile`` headers in its default format, data padded to 512
+    bytes, and at the end two zero blocks plus padding to a multiple of ``tarfile.RECORDSIZE``, as
+    ``tarfile`` in stream mode (``"w|"``) does; each member goes to the sink in three writes.
+    """
+
+    def __init__(self, sink: Any, user: str, group: str, mode: int, mtime: float = 0):
+        self.sink, self.user, self.group, self.mode, self.mtime = sink, user, group, mode, mtime
+        self.offset = 0
+        self.closed = False
+
+    def write(self, sample: Mapping[str, Any]) -> None:
+        key = sample["__key__"]
+        for k in sorted(sample):
+            if k == "__key__" or k[0] == "_":
+                continue
+            v = sample[k]
+            if isinstance(v, str):
+                v = v.encode("utf-8")
+            ti = tarfile.TarInfo(f"{key}.{k}")
+            ti.size = len(v)
+            ti.mtime = self.mtime
+            ti.mode = self.mode
+            ti.uname = self.user
+            ti.gname = self.group
+            header = ti.tobuf(tarfile.DEFAULT_FORMAT, tarfile.ENCODING, "surrogateescape")
+            pad = -len(v) % _TAR_BLOCK
+            self.sink.write(header)
+            self.sink.write(v)
+            if pad:
+                self.sink.write(bytes(pad))
+            self.offset += len(header) + len(v) + pad
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        end = 2 * _TAR_BLOCK
+        end += -(self.offset + end) % _TAR_RECORD
+        self.sink.write(bytes(end))
+        self.offset += end
+
+
 class _ShardFile:
     """One shard being written to a temporary file; :meth:`commit` publishes it atomically."""
 
@@ -301,9 +354,7 @@ class _ShardFile:
         fd, self.tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
         self.raw = os.fdopen(fd, "wb")
         self.sink = _HashingWriter(self.raw)
-        self.tar = TarWriter(
-            self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE, encoder=False, mtime=0, compress=False
-        )
+        self.tar = _TarStream(self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE, mtime=0)
         self.keys: set[str] = set()
         self.nsamples = 0
         self.size = 2 * _TAR_BLOCK  # end-of-archive blocks

@@ -16,6 +16,8 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 import soundfile as sf
 
+from ..io.atomic import atomic_open
+
 log = logging.getLogger("ovaug")
 
 
@@ -71,32 +73,15 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np
 
 
 def write_audio_atomic(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_24") -> None:
-    """Write FLAC/WAV to a temporary name, fsync and rename (never a partial file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            sf.write(fh, np.clip(x, -1.0, 1.0), fs, subtype=subtype, format=path.suffix[1:].upper())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write FLAC/WAV atomically (never a partial file); the format follows the suffix."""
+    with atomic_open(path, "wb") as fh:
+        sf.write(fh, np.clip(x, -1.0, 1.0), fs, subtype=subtype, format=Path(path).suffix[1:].upper())
 
 
 def write_json_atomic(path: Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, sort_keys=True, ensure_ascii=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write JSON atomically (sorted keys, UTF-8)."""
+    with atomic_open(path, "w") as fh:
+        json.dump(data, fh, sort_keys=True, ensure_ascii=False)
 
 
 def file_fingerprint(path: str | os.PathLike) -> str:

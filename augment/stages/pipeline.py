@@ -111,26 +111,51 @@ def build_models(cfg: dict, echo=print, force: bool = False) -> ModelsReport:
 
 
 def _build_models(cfg: dict, work: Path, force: bool) -> ModelsReport:
-    p = cfg["pipeline"]
     workers = workers_for(cfg)
     records, mdir, mhash = load_recordings(cfg)
     ds = run_downsample(recording_items(records, mdir), work, failures_for(cfg, "downsample"), workers)
     ok = [r for r in records if ds.get(r.id) != "failed"]
-    inventory = inventory_for(cfg)
     a = cfg["align"]
-    al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory,
+    al = run_align(align_items(ok), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
                    failures_for(cfg, "align"), workers)
+    usable = [r for r in ok if al.get(r.id) != "failed"]
+    out, rebuilt = _estimate(cfg, work, usable, mhash, force)
+    return ModelsReport(out, rebuilt, ds, al)
+
+
+def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool) -> tuple[Path, bool]:
+    """Stages 3-4 for the train split of ``records`` (downsampled and labelled already)."""
     by_talker = defaultdict(list)
-    for r in ok:
-        if r.split == "train" and al.get(r.id) != "failed":
+    for r in records:
+        if r.split == "train":
             by_talker[r.speaker].append(r.id)
     if not by_talker:
         raise StageError(f"{cfg['corpus']['recordings']}: no recordings in the train split")
-    e = cfg["estimate"]
-    out, rebuilt = run_estimate(
-        dict(by_talker), work, inventory, Path(e["output"]), failures_for(cfg, "estimate"),
-        n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(p["seed"]),
+    e, a = cfg["estimate"], cfg["align"]
+    return run_estimate(
+        dict(by_talker), work, inventory_for(cfg), Path(e["output"]), failures_for(cfg, "estimate"),
+        n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(cfg["pipeline"]["seed"]),
         manifest_hash=mhash, config={"hash": config_hash(cfg), "align": a, "estimate": e},
-        workers=workers, force=force, estimator=estimator_of(cfg),
+        workers=workers_for(cfg), force=force, estimator=estimator_of(cfg),
     )
-    return ModelsReport(out, rebuilt, ds, al)
+
+
+def estimate_models(cfg: dict, force: bool = False) -> tuple[Path, bool]:
+    """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
+    resampled file or label cache is an error that names the stage to run)."""
+    from .lock import OutputLock
+
+    from .align import label_path
+    from .downsample import audio_paths
+
+    work = Path(cfg["pipeline"]["work_dir"])
+    with OutputLock(work, "ovaug estimate"):
+        records, _, mhash = load_recordings(cfg)
+        for r in records:
+            if r.split != "train":
+                continue
+            if not audio_paths(work, r.id, "inear", "5k").exists():
+                raise StageError(f"{audio_paths(work, r.id, 'inear', '5k')}: not there; run `ovaug downsample` first")
+            if not label_path(work, r.id).exists():
+                raise StageError(f"{label_path(work, r.id)}: no labels for {r.id}; run `ovaug align` first")
+        return _estimate(cfg, work, records, mhash, force)

@@ -1,0 +1,53 @@
+"""Atomic file writes: a temporary file in the same folder, flushed, fsynced, renamed."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+PathLike = str | os.PathLike
+
+
+@contextmanager
+def atomic_open(path: PathLike, mode: str = "wb", file_mode: int = 0o644) -> Iterator[IO[Any]]:
+    """Open a temporary file next to ``path``; on clean exit flush, fsync and ``os.replace`` it.
+
+    The temporary name is ``.<name>.<random>.tmp`` in the same folder (never matches ``*.tar`` or
+    ``*.jsonl``). On an exception the temporary file is removed and ``path`` is left untouched.
+    ``file_mode`` sets the permissions of the final file (mkstemp would leave 0600).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, file_mode)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Persist a rename (best effort; not all platforms allow fsync on a directory)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
