@@ -50,11 +50,15 @@ def _speech_path(ctx, spec) -> str:
 
 def _noise_for(ctx, spec):
     """The noise the pipeline would pick for this sample, through the pipeline's cache."""
+    import augment.stages.shards as S
     from augment.stages.common import rng_for
-    from augment.stages.shards import _noise
 
-    nid, npath = ctx.noise[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(len(ctx.noise)))]
-    return nid, _noise(npath, os.stat(npath).st_mtime_ns)
+    if hasattr(ctx, "noise_list"):  # the noise list lives in a JSON file read once per worker
+        entries, n = S._noise_list(ctx.noise_list), ctx.n_noise
+    else:
+        entries, n = ctx.noise, len(ctx.noise)
+    nid, npath = entries[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(n))]
+    return nid, S._noise(npath, os.stat(npath).st_mtime_ns)
 
 
 def floor_shard_job(args):
