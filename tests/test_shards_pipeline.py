@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -111,9 +112,17 @@ def test_one_key_and_the_config_regenerate_the_sample(rp_shards):
     stored = {s["key"]: s for s in read_back([out / "val-000000.tar"])}
     key = sorted(stored)[1]
     signals, meta = regenerate_sample(load_config(cfg_path), key, "random_phoneme")
-    assert meta["frame_labels"] == stored[key]["meta"]["frame_labels"]
-    assert meta["noise_offset"] == stored[key]["meta"]["noise_offset"]
-    assert abs(meta["snr_db"] - stored[key]["meta"]["snr_db"]) < 1e-12
+    added_by_writer = ("sampling_rate", "audio_format")
+    assert json.loads(json.dumps(meta)) == {k: v for k, v in stored[key]["meta"].items() if k not in added_by_writer}
+    import io
+
+    import soundfile as sf
+    import webdataset as wds
+
+    raw = next(s for s in wds.WebDataset(str(out / "val-000000.tar"), shardshuffle=False) if s["__key__"] == key)
+    for name, x in signals.items():
+        y, _ = sf.read(io.BytesIO(raw[f"{name}.flac"]))
+        assert np.max(np.abs(y - x)) <= 2.0**-23, name  # equal up to the 24-bit quantization
 
 
 @pytest.mark.parametrize("technique", ["speech_dependent_individual", "speech_independent_averaged", "recorded"])
