@@ -292,7 +292,10 @@ def _shard_job(args):
     except OSError as e:  # e.g. a full disk: nothing partial is left (write_shard is atomic)
         return name, None, [{"id": name, "key": name, "error": "WriteError", "fatal": True,
                              "message": f"cannot write {Path(out_dir) / name}: {e.strerror or e}"}], []
-    info.update({"mtime_ns": (Path(out_dir) / name).stat().st_mtime_ns, "inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
+    import resource
+
+    info.update({"worker_peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                 "mtime_ns": (Path(out_dir) / name).stat().st_mtime_ns, "inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
     write_json_atomic(Path(out_dir) / f"{name}.json", info)
     return name, info, failures, stats
 
