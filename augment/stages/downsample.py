@@ -30,6 +30,7 @@ from .common import (
 STAGE_VERSION = 1
 MAX_LENGTH_MISMATCH_S = 0.010  # s, outer/in-ear lengths may differ by at most this much
 RATES = {"16k": AUDIO_FS, "5k": MODEL_FS}
+RESAMPLED_PEAK = 0.999  # peak after the common gain of an utterance whose resampling overshoots
 
 
 def safe_name(item_id: str) -> str:
@@ -99,14 +100,15 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
         desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
         raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
     n = min(lengths)
-    peak = 0.0
-    for channel, x in signals.items():
-        x = x[:n]
-        peak = max(peak, float(np.max(np.abs(x))))
-        for rate in item.rates:
-            fs_out = RATES[rate]
-            write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), resample(x, fs0, fs_out), fs_out)
-    info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak": peak, "fingerprint": _fingerprint(item)}
+    out = {(c, r): resample(x[:n], fs0, RATES[r]) for c, x in signals.items() for r in item.rates}
+    # Resampling can overshoot full scale near a loud input's peaks; rather than clip, all
+    # channels of the utterance get one common gain (keeps the outer/in-ear relation) - recorded.
+    peak = max(float(np.max(np.abs(y))) for y in out.values())
+    gain = 1.0 if peak <= 1.0 else RESAMPLED_PEAK / peak
+    for (channel, rate), y in out.items():
+        write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), gain * y, RATES[rate])
+    info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak_resampled": peak, "gain": gain,
+            "fingerprint": _fingerprint(item)}
     write_json_atomic(_stamp(work_dir, item), info)
     return info
 
