@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
 
 from ..constants import FRAME_LENGTH, HOP, MODEL_FS, WINDOW
 from ..io.model_store import ModelFileError, read_attrs, save_models
@@ -140,8 +139,3 @@ def run_estimate(
         models = models.with_estimator(estimator["name"], **{k: v for k, v in estimator.items() if k != "name"})
     save_models(output, models)
     return output, True
-
-
-def frames_per_label_table(models: RTFModelSet) -> np.ndarray:
-    """Frames per (talker, label), shape (T, P), in ``models.talkers`` order."""
-    return np.stack([models.sums[t].frames for t in models.talkers])
