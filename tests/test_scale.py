@@ -38,15 +38,17 @@ def test_sigkill_at_random_moments_then_resume_gives_identical_shards(toy_models
     no key lost or doubled, no temporary file left behind."""
     import webdataset as wds
 
-    cfg = write_config(toy_root / "kill.toml", toy_root, "auto", shards={"max_count": 1})
+    cfg = write_config(toy_root / "kill.toml", toy_root, "auto", shards={"max_count": 1, "samples_per_utterance": 3})
     ref_dir, kill_dir = toy_root / "shards" / "kill_ref", toy_root / "shards" / "kill"
     subprocess.run(_shard_cmd(cfg, ref_dir), check=True, capture_output=True)
     ref = md5s(ref_dir / "random_phoneme")
-    assert len(ref) == 12
+    assert len(ref) == 36
     rng = np.random.default_rng(7)
     got = kill_dir / "random_phoneme"
     kills = 0
-    for extra in rng.uniform(0.0, 0.15, size=6):
+    for extra in rng.uniform(0.0, 0.05, size=15):
+        if kills >= 6:
+            break
         # kill at a random moment shortly after the run has made progress (one more shard)
         before = len(list(got.glob("*.tar"))) if got.exists() else 0
         p = subprocess.Popen(_shard_cmd(cfg, kill_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -62,7 +64,7 @@ def test_sigkill_at_random_moments_then_resume_gives_identical_shards(toy_models
     assert r.returncode == 0, r.stdout + r.stderr
     assert md5s(got) == ref
     keys = [s["__key__"] for t in sorted(got.glob("*.tar")) for s in wds.WebDataset(str(t), shardshuffle=False)]
-    assert len(keys) == len(set(keys)) == 12
+    assert len(keys) == len(set(keys)) == 36
     assert not [p for p in got.iterdir() if ".tmp" in p.name]
 
 
