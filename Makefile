@@ -12,7 +12,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep test clean
+.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test clean
 
 all: models
 
@@ -65,3 +65,8 @@ sweep: $(OVAUG)
 shards-real: $(OVAUG)
 	$(OVAUG) manifest speech ../shared/data/speech_de/fleurs work/real/fleurs.jsonl
 	$(OVAUG) shards build --config pipelines/shared_real.toml $(if $(TECHNIQUE),--technique $(TECHNIQUE))
+
+# Speed and memory benchmarks (not part of the tests): bench/README.md
+bench: $(OVAUG)
+	$(BIN)/python bench/bench.py --out bench/results.json
+	$(BIN)/python bench/memory_flat.py --out bench/memory.json

@@ -56,13 +56,8 @@ def _as_1d(x, name: str) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _active_samples(x: np.ndarray, frame_len: int, threshold_db: float) -> np.ndarray:
-    """(N,) bool: sample lies in an active frame.
-
-    Frames: non-overlapping, ``frame_len`` samples (the last may be shorter). A frame is active
-    when its mean-square energy is >= the utterance's peak frame energy + ``threshold_db``.
-    All-zero signals have no active frame.
-    """
+def _active_frames(x: np.ndarray, frame_len: int, threshold_db: float) -> np.ndarray:
+    """(ceil(N / frame_len),) bool: frame is active (see :func:`_active_samples`)."""
     n = x.size
     n_fr = -(-n // frame_len)
     padded = np.zeros(n_fr * frame_len)
@@ -72,9 +67,18 @@ def _active_samples(x: np.ndarray, frame_len: int, threshold_db: float) -> np.nd
     e = np.sum(padded.reshape(n_fr, frame_len) ** 2, axis=1) / counts
     peak = float(e.max())
     if peak <= 0.0:
-        return np.zeros(n, dtype=bool)
-    active = e >= peak * 10.0 ** (threshold_db / 10.0)
-    return np.repeat(active, frame_len)[:n]
+        return np.zeros(n_fr, dtype=bool)
+    return e >= peak * 10.0 ** (threshold_db / 10.0)
+
+
+def _active_samples(x: np.ndarray, frame_len: int, threshold_db: float) -> np.ndarray:
+    """(N,) bool: sample lies in an active frame.
+
+    Frames: non-overlapping, ``frame_len`` samples (the last may be shorter). A frame is active
+    when its mean-square energy is >= the utterance's peak frame energy + ``threshold_db``.
+    All-zero signals have no active frame.
+    """
+    return np.repeat(_active_frames(x, frame_len, threshold_db), frame_len)[: x.size]
 
 
 def active_fraction_per_start(
@@ -95,11 +99,16 @@ def active_fraction_per_start(
     if x.size == 0:
         return np.zeros(1)
     frame_len = max(1, int(round(frame_s * fs)))
-    act = _active_samples(x, frame_len, active_threshold_db).astype(np.int64)
+    act = _active_samples(x, frame_len, active_threshold_db)
     if x.size <= seg_len:
-        return np.array([act.sum() / seg_len])
-    c = np.concatenate([[0], np.cumsum(act)])
-    return (c[seg_len:] - c[:-seg_len]) / seg_len
+        return np.array([np.count_nonzero(act) / seg_len])
+    # cum[m] = active samples in [0, m]; a crop [s, s + seg_len) holds cum[s+seg_len-1] - cum[s-1]
+    cum = np.cumsum(act, dtype=np.int64 if x.size >= 2**31 else np.int32)
+    n_starts = x.size - seg_len + 1
+    lo = np.empty(n_starts, dtype=cum.dtype)
+    lo[0] = 0
+    lo[1:] = cum[: n_starts - 1]
+    return (cum[seg_len - 1 :] - lo) / seg_len
 
 
 def choose_segment(
@@ -163,6 +172,8 @@ def cut_segment(x, start: int, seg_len: int, pad: str = "zeros") -> np.ndarray:
     if n == 0:
         raise ValueError("cannot cut a segment from an empty signal")
     if pad == "wrap":
+        if 0 <= start and start + seg_len <= n:  # no wrap-around: a plain slice (same values)
+            return a[..., start : start + seg_len].copy()
         idx = (start + np.arange(seg_len)) % n
         return a[..., idx]
     if pad != "zeros":
@@ -249,7 +260,7 @@ def joint_clipping_rescale(signals: Mapping[str, Any], limit: float = 0.99) -> t
     """
     if not 0.0 < limit:
         raise ValueError(f"limit must be positive, got {limit}")
-    peaks = [float(np.max(np.abs(v))) for v in signals.values() if isinstance(v, np.ndarray) and v.size]
+    peaks = [max(float(v.max()), -float(v.min())) for v in signals.values() if isinstance(v, np.ndarray) and v.size]
     peak = max(peaks, default=0.0)
     factor = float(limit / peak) if peak > limit else 1.0
     out = {

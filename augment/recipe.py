@@ -9,10 +9,16 @@ same inputs and seed give the same sample whatever process renders it:
 4. the spatial mode (:func:`augment.spatial.draw_spatial_mode`);
 5. the white-noise level and the white noise (:mod:`augment.spatial`);
 6. the SNR, uniform in ``snr_range`` (skipped when a fixed SNR is given).
+
+Only the crop is simulated (:func:`augment.simulate.simulate_inear_segment`, the same samples as
+simulating the whole utterance). The first call in a process also applies
+:func:`tune_allocator` (glibc), which changes no result.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,10 +35,43 @@ from .mix import (
     target_scale,
 )
 from .simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
-from .stft import n_frames
 from .spatial import DeviceHRIRs, add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
+from .stft import n_frames
 
 CLIP_LIMIT = 0.99  # peak limit of the joint rescale (full scale = 1.0)
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
+MMAP_THRESHOLD = 32 << 20  # bytes; glibc's upper limit for the dynamic threshold on 64-bit
+TRIM_THRESHOLD = 128 << 20  # bytes of free heap kept before memory goes back to the OS
+_allocator_tuned: bool | None = None
+
+
+def tune_allocator() -> bool:
+    """Let glibc keep freed buffers instead of returning them to the OS (once per process).
+
+    Rendering one sample allocates and frees dozens of 48000-sample float64 arrays (384 KB).
+    glibc's defaults serve blocks of that size with fresh pages (``mmap`` above a threshold of
+    128 KB, and the heap is trimmed once 2x the threshold is free at its top), so every page is
+    faulted in and zeroed again: about 9000 page faults per sample, a quarter of the time of
+    rendering and encoding it (bench/README.md). ``M_MMAP_THRESHOLD`` = 32 MiB and
+    ``M_TRIM_THRESHOLD`` = 128 MiB keep those buffers in the heap; the resident size stays that of
+    the peak use. No effect on any result. Linux with glibc only; ``OVAUG_TUNE_MALLOC=0`` turns
+    it off. Returns whether the settings are in effect.
+    """
+    global _allocator_tuned
+    if _allocator_tuned is None:
+        _allocator_tuned = False
+        if sys.platform.startswith("linux") and os.environ.get("OVAUG_TUNE_MALLOC", "1") != "0":
+            try:
+                import ctypes
+
+                libc = ctypes.CDLL(None)
+                ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+                ok = libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1 and ok
+                _allocator_tuned = ok
+            except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+                pass
+    return _allocator_tuned
 
 
 @dataclass(frozen=True)
@@ -75,6 +114,7 @@ def render_sample(
         ``clean_inear``, ``noise_outer``, ``noise_inear`` (each shape (seg_len,)); ``recipe`` the
         draws, gains, SNRs and normalization statistics.
     """
+    tune_allocator()
     used_labels = None
     H = None
     if technique == "recorded":

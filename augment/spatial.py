@@ -332,8 +332,12 @@ def _circular_filter(x: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Circular convolution of x (N,) with each row of g (M, N): one rfft of x, one of g, irfft."""
     n = x.size
     X = np.fft.rfft(x)
-    G = np.fft.rfft(g, axis=-1)
-    return np.fft.irfft(G * X[None, :], n=n, axis=-1)
+    # Row by row: the same transforms bit for bit, but numpy's batched FFT of long rows is ~30 %
+    # slower than looping over them (two rows here).
+    out = np.empty(g.shape[:-1] + (n,))
+    for m in range(g.shape[0]):
+        out[m] = np.fft.irfft(np.fft.rfft(g[m]) * X, n=n)
+    return out
 
 
 def point_source_noise(noise, device: DeviceHRIRs, direction_index: int) -> tuple[np.ndarray, np.ndarray]:

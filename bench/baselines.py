@@ -61,10 +61,19 @@ def _noise_for(ctx, spec):
     return nid, S._noise(npath, os.stat(npath).st_mtime_ns)
 
 
+def _same_process_settings():
+    """Whatever per-process setting the pipeline applies to itself, for a like-for-like run."""
+    import augment.recipe as recipe
+
+    if hasattr(recipe, "tune_allocator"):
+        recipe.tune_allocator()
+
+
 def floor_shard_job(args):
     from augment.io.shards import make_sample, write_shard
     from augment.stages.common import read_mono, write_json_atomic
 
+    _same_process_settings()
     split, index, specs, ctx, out_dir = args
     name = f"{split}-{index:06d}.tar"
     seg = ctx.seg_len
@@ -74,7 +83,7 @@ def floor_shard_job(args):
         nid, noise = _noise_for(ctx, spec)
         s = np.zeros(seg)
         s[: min(seg, len(speech))] = speech[:seg]
-        v = noise[np.arange(seg) % len(noise)]
+        v = noise[:seg] if len(noise) >= seg else np.resize(noise, seg)
         signals = {
             "outer": 0.5 * (s + v), "inear": 0.25 * s + 0.1 * v, "clean": 0.5 * s,
             "clean_inear": 0.25 * s, "noise_outer": 0.5 * v, "noise_inear": 0.1 * v,
@@ -248,6 +257,7 @@ def _peer_encode(key, sig, meta):
 def chain_shard_job(args):
     from augment.stages.common import rng_for
 
+    _same_process_settings()
     split, index, specs, ctx, out_dir = args
     name = f"{split}-{index:06d}.tar"
     path = Path(out_dir) / name

@@ -10,6 +10,7 @@ under cProfile and prints the functions with the largest own time and the wall t
 from __future__ import annotations
 
 import argparse
+import os
 import cProfile
 import pstats
 import shutil
@@ -38,7 +39,7 @@ def main(argv=None) -> int:
     work = Path(a.work)
     out = work / "out" / f"profile_{a.impl}"
     shutil.rmtree(out, ignore_errors=True)
-    cfg = load_config(work / "bench.toml", {"pipeline": {"workers": 1}, "shards": {"out_dir": str(out)}})
+    cfg = load_config(work / os.environ.get("BENCH_TOML", "bench.toml"), {"pipeline": {"workers": 1}, "shards": {"out_dir": str(out)}})
     plan = S.plan_set(cfg, echo=lambda *x: None)
     groups = [(split, i, g) for split, sh in plan.shards.items() for i, g in enumerate(sh)][: a.shards]
     if a.impl == "pipeline":

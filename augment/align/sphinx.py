@@ -59,6 +59,10 @@ TIME_SHIFT_S = 0.0128  # half a 25.6 ms analysis window
 NOISE_DBFS = -50.0  # white-noise floor added for decoding only
 NOISE_SEED = 0
 _WIDE_BEAM = 1e-300
+# Beams tried in turn: 1e-80 first (about 1.4x faster: 38.7x vs 26.9x real time on 40 toy
+# recordings, 38 of 40 segmentations identical, no failure), the very wide 1e-300 of
+# ALIGNMENT.md only when the narrower search finds no path through the transcript.
+FORCED_BEAMS = (1e-80, _WIDE_BEAM)
 _ALLPHONE_SEARCH = "allphone_loop"
 _DEVNULL = os.devnull
 
@@ -72,7 +76,7 @@ class _Decoders:
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self._forced = None
+        self._forced = {}
         self._loop = None
 
     @staticmethod
@@ -89,17 +93,17 @@ class _Decoders:
             logfn=_DEVNULL,
         )
 
-    def forced(self):
-        """Decoder for forced alignment (wide beams, no best-path rescoring)."""
-        if self._forced is None:
+    def forced(self, beam: float = _WIDE_BEAM):
+        """Decoder for forced alignment with all beams at ``beam``, no best-path rescoring."""
+        if beam not in self._forced:
             from pocketsphinx import Decoder
 
-            beams = {k: _WIDE_BEAM for k in ("beam", "wbeam", "pbeam", "lpbeam", "lponlybeam")}
+            beams = {k: beam for k in ("beam", "wbeam", "pbeam", "lpbeam", "lponlybeam")}
             try:
-                self._forced = Decoder(**self._base_kwargs(), bestpath=False, **beams)
+                self._forced[beam] = Decoder(**self._base_kwargs(), bestpath=False, **beams)
             except (RuntimeError, ValueError) as exc:
                 raise AlignmentError(f"cannot create PocketSphinx decoder: {exc}") from exc
-        return self._forced
+        return self._forced[beam]
 
     def loop(self):
         """Decoder with a uniform allphone loop (no phone LM) as its active search."""
@@ -273,9 +277,18 @@ def align_forced(
     if not words:
         raise AlignmentError("transcript has no phonemes to align")
     pcm = _to_pcm(audio, noise_seed)
+    for beam in FORCED_BEAMS[:-1]:
+        try:
+            return _align_with_beam(pcm, words, beam)
+        except AlignmentError:
+            continue  # no path with this beam: retry wider
+    return _align_with_beam(pcm, words, FORCED_BEAMS[-1])
+
+
+def _align_with_beam(pcm: bytes, words, beam: float) -> list[Segment]:
     n_phones = sum(len(arpa) for word in words for _, arpa in word)
     with _DECODERS.lock:
-        dec = _DECODERS.forced()
+        dec = _DECODERS.forced(beam)
         names = _register_words(dec, words)
         try:
             dec.set_align_text(" ".join(names))

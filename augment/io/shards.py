@@ -297,54 +297,6 @@ class _HashingWriter:
         self.raw.flush()
 
 
-class _TarStream:
-    """Uncompressed tar writer for encoded samples, without webdataset (whose import pulls in
-    torch when it is installed: about 1 s and 250 MB per worker process).
-
-    Writes byte for byte what ``webdataset.TarWriter(sink, user, group, mode, encoder=False,
-    mtime=mtime, compress=False)`` writes: members ``<key>.<field>`` in sorted field order (fields
-    starting with ``_`` skipped), ``tarfile`` headers in its default format, data padded to 512
-    bytes, and at the end two zero blocks plus padding to a multiple of ``tarfile.RECORDSIZE``, as
-    ``tarfile`` in stream mode (``"w|"``) does; each member goes to the sink in three writes.
-    """
-
-    def __init__(self, sink: Any, user: str, group: str, mode: int, mtime: float = 0):
-        self.sink, self.user, self.group, self.mode, self.mtime = sink, user, group, mode, mtime
-        self.offset = 0
-        self.closed = False
-
-    def write(self, sample: Mapping[str, Any]) -> None:
-        key = sample["__key__"]
-        for k in sorted(sample):
-            if k == "__key__" or k[0] == "_":
-                continue
-            v = sample[k]
-            if isinstance(v, str):
-                v = v.encode("utf-8")
-            ti = tarfile.TarInfo(f"{key}.{k}")
-            ti.size = len(v)
-            ti.mtime = self.mtime
-            ti.mode = self.mode
-            ti.uname = self.user
-            ti.gname = self.group
-            header = ti.tobuf(tarfile.DEFAULT_FORMAT, tarfile.ENCODING, "surrogateescape")
-            pad = -len(v) % _TAR_BLOCK
-            self.sink.write(header)
-            self.sink.write(v)
-            if pad:
-                self.sink.write(bytes(pad))
-            self.offset += len(header) + len(v) + pad
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        end = 2 * _TAR_BLOCK
-        end += -(self.offset + end) % _TAR_RECORD
-        self.sink.write(bytes(end))
-        self.offset += end
-
-
 class _ShardFile:
     """One shard being written to a temporary file; :meth:`commit` publishes it atomically."""
 
@@ -354,7 +306,12 @@ class _ShardFile:
         fd, self.tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
         self.raw = os.fdopen(fd, "wb")
         self.sink = _HashingWriter(self.raw)
-        self.tar = _TarStream(self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE, mtime=0)
+        import webdataset  # imported here: it imports torch when torch is installed (~1 s once)
+
+        # fields are encoded already (encoder=False); mtime=0 and fixed owner/mode make the bytes
+        # depend on the samples only
+        self.tar = webdataset.TarWriter(self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE,
+                                        mtime=0, encoder=False, compress=False)
         self.keys: set[str] = set()
         self.nsamples = 0
         self.size = 2 * _TAR_BLOCK  # end-of-archive blocks

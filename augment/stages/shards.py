@@ -30,10 +30,9 @@ import numpy as np
 
 from .. import __version__
 from ..config import config_hash
-from ..constants import AUDIO_FS, MODEL_FS
+from ..constants import AUDIO_FS
 from ..recipe import ModelRTFs, render_sample
-from ..resample import resample
-from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, TECHNIQUES
+from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, TECHNIQUES, model_length
 from .align import frame_labels, run_align
 from .common import (
     AudioError, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash,
@@ -236,7 +235,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
             model = models.model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
             rtfs = ModelRTFs(model.si, model.sd)
         if technique in LABEL_TECHNIQUES:
-            n5 = len(resample(speech, AUDIO_FS, MODEL_FS))
+            n5 = model_length(len(speech))
             labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, Inventory(ctx.labels))
     noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))
     nid, npath = _noise_list(ctx.noise_list)[noise_idx]
