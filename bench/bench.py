@@ -516,7 +516,7 @@ def task_dsp(args: dict) -> dict:
     parts_render = ("simulate_inear", "frame_rtfs", "simulate_inear_segment", "spatialize", "add_white_noise",
                     "choose_segment", "mix_sample", "joint_clipping_rescale")
     for mod, name in [(recipe, n) for n in parts_render if hasattr(recipe, n)] + [
-            (S, "render_sample"), (S, "frame_labels"), (S, "resample")]:
+            (S, "render_sample"), (S, "frame_labels")] + [(S, n) for n in ("resample",) if hasattr(S, n)]:
         StageTimer(mod, name, log)
     t = time.perf_counter()
     pipeline_times()
