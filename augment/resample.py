@@ -13,9 +13,10 @@ time-aligned with the input (no group delay to compensate).
 from __future__ import annotations
 
 from fractions import Fraction
+from functools import lru_cache
 
 import numpy as np
-from scipy.signal import resample_poly
+from scipy.signal import firwin, resample_poly
 
 MIN_FS = 8000  # Hz, lowest input rate accepted by the pipeline
 MAX_FS = 48000  # Hz, highest input rate accepted by the pipeline
@@ -27,6 +28,17 @@ def rational_ratio(fs_in: int, fs_out: int) -> tuple[int, int]:
         raise ValueError(f"sampling rates must be positive integers, got {fs_in} and {fs_out}")
     r = Fraction(int(fs_out), int(fs_in))
     return r.numerator, r.denominator
+
+
+@lru_cache(maxsize=16)
+def _lowpass_fir(up: int, down: int) -> np.ndarray:
+    """The FIR ``resample_poly`` designs by default for ``up/down`` (Kaiser, beta 5, 10 zero
+    crossings per side); designed once per ratio and passed as ``window`` (same output bit for
+    bit; the design costs about as much as filtering a few seconds of audio)."""
+    m = max(up, down)
+    h = firwin(2 * 10 * m + 1, 1.0 / m, window=("kaiser", 5.0))
+    h.setflags(write=False)
+    return h
 
 
 def resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None) -> np.ndarray:
@@ -41,7 +53,7 @@ def resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None) -
     """
     x = np.asarray(x, dtype=np.float64)
     up, down = rational_ratio(fs_in, fs_out)
-    y = x if up == down == 1 else resample_poly(x, up, down, axis=-1)
+    y = x if up == down == 1 else resample_poly(x, up, down, axis=-1, window=_lowpass_fir(up, down))
     if n_out is not None:
         if y.shape[-1] >= n_out:
             y = y[..., :n_out]

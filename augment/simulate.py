@@ -30,14 +30,13 @@ filters' and the frames' reach, and gives exactly (bit for bit) the samples of
 
 from __future__ import annotations
 
-from functools import lru_cache
 from math import gcd
 
 import numpy as np
-from scipy.signal import butter, firwin, lfilter, resample_poly, sosfiltfilt
+from scipy.signal import butter, lfilter, sosfiltfilt
 
 from .constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, SMOOTHING_ALPHA
-from .resample import rational_ratio
+from .resample import rational_ratio, resample
 from .stft import n_frames, wola_analysis, wola_synthesis
 
 TECHNIQUES = (
@@ -138,35 +137,6 @@ def simulate_inear_5k(x5: np.ndarray, H: np.ndarray) -> np.ndarray:
     return wola_synthesis(apply_rtfs(So, H), len(x5))
 
 
-@lru_cache(maxsize=16)
-def _resample_fir(up: int, down: int) -> np.ndarray:
-    """The low-pass FIR that ``scipy.signal.resample_poly`` designs by default for ``up/down``.
-
-    ``firwin(2 * 10 * max(up, down) + 1, 1 / max(up, down), window=("kaiser", 5.0))``, i.e.
-    the filter :func:`augment.resample.resample` uses; passing it as ``window`` gives the same
-    output bit for bit without designing it again (the design costs about as much as the
-    filtering of a few seconds of audio).
-    """
-    m = max(up, down)
-    h = firwin(2 * 10 * m + 1, 1.0 / m, window=("kaiser", 5.0))
-    h.setflags(write=False)
-    return h
-
-
-def _resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None) -> np.ndarray:
-    """:func:`augment.resample.resample` (same arguments and output) with the filter cached."""
-    x = np.asarray(x, dtype=np.float64)
-    up, down = rational_ratio(fs_in, fs_out)
-    y = x if up == down == 1 else resample_poly(x, up, down, axis=-1, window=_resample_fir(up, down))
-    if n_out is not None:
-        if y.shape[-1] >= n_out:
-            y = y[..., :n_out]
-        else:
-            pad = [(0, 0)] * (y.ndim - 1) + [(0, n_out - y.shape[-1])]
-            y = np.pad(y, pad)
-    return y
-
-
 def model_length(n_samples: int, fs: int = AUDIO_FS) -> int:
     """Samples of an ``n_samples`` signal at ``fs`` after resampling to the model rate:
     ``ceil(N * MODEL_FS / fs)``, i.e. ``len(resample(x, fs, MODEL_FS))`` without resampling."""
@@ -242,10 +212,10 @@ def simulate_inear(
     x = np.asarray(x, float)
     if technique == "lowpass":
         return lowpass_baseline(x, fs), None
-    x5 = _resample(x, fs, MODEL_FS)
+    x5 = resample(x, fs, MODEL_FS)
     H, used = frame_rtfs(technique, si_rtf, sd_rtfs, n_frames(len(x5)), labels, alpha, rng)
     y5 = simulate_inear_5k(x5, H)
-    return _resample(y5, MODEL_FS, fs, n_out=len(x)), used
+    return resample(y5, MODEL_FS, fs, n_out=len(x)), used
 
 
 def _window_grid(fs: int) -> tuple[int, int]:
@@ -299,11 +269,11 @@ def simulate_inear_segment(
     align, margin = _window_grid(fs)
     o = max(0, (start - margin) // align * align)
     b = min(n, stop + margin)
-    x5 = _resample(x[o:b], fs, MODEL_FS)
+    x5 = resample(x[o:b], fs, MODEL_FS)
     H = np.asarray(H)
     if H.ndim == 2:
         l0 = o * up // down // HOP
         H = H[l0 : l0 + n_frames(len(x5))]
-    y = _resample(simulate_inear_5k(x5, H), MODEL_FS, fs, n_out=b - o)
+    y = resample(simulate_inear_5k(x5, H), MODEL_FS, fs, n_out=b - o)
     out[: stop - start] = y[start - o : stop - o]
     return out
