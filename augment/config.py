@@ -61,7 +61,8 @@ DEFAULTS: dict = {
     },
     "spatial": {
         # device receivers by name or index in the SOFA files; "" = head HRIRs: receiver 0 is
-        # the outer mic and the in-ear mic is derived with the insertion-loss filter
+        # the outer mic and the in-ear mic is derived with the insertion-loss filter.
+        # The toy sets have device receivers "outer" and "inear" (set for toy = true).
         "outer_receiver": "",
         "inear_receiver": "",
     },
@@ -132,6 +133,9 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         c["speech"] = c["speech"] or f"{toy}/speech.jsonl"
         c["noise"] = c["noise"] or f"{toy}/noise"
         c["hrtf"] = c["hrtf"] or f"{toy}/hrtf"
+        sp = cfg["spatial"]
+        if c["hrtf"] == f"{toy}/hrtf" and not (sp["outer_receiver"] or sp["inear_receiver"]):
+            sp["outer_receiver"], sp["inear_receiver"] = "outer", "inear"  # the toy device sets
     return cfg
 
 

@@ -13,7 +13,8 @@ writes, in a few seconds:
 ``noise/*.flac``
     noise corpus at 16 kHz: pink, babble (summed synthetic talkers), hum, modulated brown noise.
 ``hrtf/<talker>.sofa``
-    one synthetic spherical-head HRIR set per talker (see :mod:`augment.toy_hrtf`).
+    one synthetic device HRIR set per talker: a spherical-head model (:mod:`augment.toy_hrtf`)
+    with receivers ``outer`` (left ear), ``inear`` (see :func:`toy_device_hrirs`), ``left``, ``right``.
 ``ground_truth.json``
     the parameters of the ground-truth transfer, so tests can check estimation against it.
 
@@ -44,7 +45,7 @@ from .constants import AUDIO_FS
 from .resample import resample
 from .stft import n_frames, wola_analysis, wola_synthesis
 
-TOY_VERSION = 3
+TOY_VERSION = 4
 GT_FRAME = 256  # samples at 16 kHz, frame of the ground-truth transfer
 GT_HOP = 128
 MIC_NOISE_DBFS = -70.0  # dBFS, white noise floor added to the outer channel
@@ -304,17 +305,45 @@ def _noise(out: Path, sentences, seed: int) -> list[str]:
     return names
 
 
+LEAK_GAIN = 0.5  # relative weight of the contralateral path in the toy in-ear noise receiver
+
+
+def toy_device_hrirs(head):
+    """A toy *device* set (receivers ``outer``, ``inear``, ``left``, ``right``) from a head set.
+
+    ``outer`` is the left ear. ``inear`` is the insertion-loss filter (:mod:`augment.spatial`)
+    applied to the left ear plus, with weight :data:`LEAK_GAIN`, the right ear: sound that
+    reaches the occluded canal along other paths than the canal entrance (earpiece housing,
+    vent, head), whose share depends on the direction. So, unlike an in-ear receiver derived
+    from the outer one alone, the outer/in-ear transfer varies with direction, and
+    pseudo-diffuse noise is less coherent between the microphones than a point source — as
+    with measured device HRTFs. A stand-in, not a measurement.
+    """
+    from scipy.signal import lfilter
+
+    from .io.sofa import HRIRSet
+    from .spatial import design_insertion_loss_fir
+
+    il = design_insertion_loss_fir(fs=head.fs)
+    left, right = head.ir[:, 0], head.ir[:, 1]
+    inear = lfilter(il, 1.0, left + LEAK_GAIN * right, axis=-1)
+    ir = np.stack([left, inear, left, right], axis=1)
+    return HRIRSet(ir=ir, fs=head.fs, azimuth_deg=head.azimuth_deg, elevation_deg=head.elevation_deg,
+                   distance_m=head.distance_m, receivers=("outer", "inear", "left", "right"),
+                   source=head.source, meta=dict(head.meta))
+
+
 def _hrtfs(out: Path) -> list[str]:
     from .io.sofa import write_sofa
     from .toy_hrtf import synthetic_head_hrirs
 
     paths = []
-    for i, talker in enumerate(list(RECORDED_TALKERS) + list(CORPUS_TALKERS)):
+    for talker in list(RECORDED_TALKERS) + list(CORPUS_TALKERS):
         rng = np.random.default_rng(_stable_seed("toy-hrtf", talker))
-        hrirs = synthetic_head_hrirs(head_radius_m=float(rng.uniform(0.08, 0.095)), rng=rng)
+        head = synthetic_head_hrirs(head_radius_m=float(rng.uniform(0.08, 0.095)), rng=rng)
         p = out / "hrtf" / f"{talker}.sofa"
         p.parent.mkdir(parents=True, exist_ok=True)
-        write_sofa(p, hrirs)
+        write_sofa(p, toy_device_hrirs(head))
         paths.append(f"hrtf/{talker}.sofa")
     return paths
 

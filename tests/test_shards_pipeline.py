@@ -73,6 +73,7 @@ def test_shards_read_back_with_plain_webdataset(rp_shards):
         assert abs(s["snr_from_audio"] - m["snr_db"]) < 0.01  # also on the decoded 24-bit audio
         assert s["mix_residual"] < 1e-6  # noisy = clean + noise, as stored
         assert m["spatial"]["mode"] in ("point", "diffuse")
+        assert m["inear_noise_path_derived"] is False  # the toy sets have an in-ear receiver
         assert m["white_noise_db"] is None or m["white_noise_db"] <= -60
 
 

@@ -126,3 +126,26 @@ def test_cli_reports_user_errors_without_traceback(tmp_path):
     assert "Traceback" not in r.output
     r = CliRunner().invoke(main, ["models", "inspect", str(tmp_path / "none.h5")])
     assert r.exit_code == 1 and "not found" in r.output
+
+
+def test_toy_device_noise_is_less_coherent_between_the_mics_when_diffuse(toy_root):
+    """The toy device sets have a measured-like in-ear receiver: the outer/in-ear coherence of
+    pseudo-diffuse noise is clearly below that of a point source (paper Sec. V-A-4)."""
+    from scipy.signal import coherence
+
+    from augment.io.sofa import read_sofa
+    from augment.spatial import device_from_receivers, draw_spatial_mode, point_source_noise, pseudo_diffuse_noise
+
+    dev = device_from_receivers(read_sofa(toy_root / "toy/hrtf/t02.sofa"), outer="outer", inear="inear")
+    assert not dev.inear_derived
+    rng = np.random.default_rng(3)
+    v = rng.standard_normal(48000)
+    mode = draw_spatial_mode(rng, p_point=0.0)
+
+    def msc(o, i):
+        f, c = coherence(o, i, 16000, nperseg=512)
+        return c[(f > 100) & (f < 2000)].mean()
+
+    point = min(msc(*point_source_noise(v, dev, d)) for d in range(dev.n_directions))
+    diffuse = msc(*pseudo_diffuse_noise(v, dev, mode["shifts_samples"]))
+    assert point > 0.95 and diffuse < point - 0.1, (point, diffuse)
