@@ -56,7 +56,7 @@ evaluate-taps: $(OVAUG)
 # Recording-effort sweep (paper Sec. V-B): one model file per number of talkers / utterances
 SWEEP_CONFIG     ?= pipelines/effort_sweep.toml
 SWEEP_TALKERS    ?= 1 2 3
-SWEEP_UTTERANCES ?= 1 2
+SWEEP_UTTERANCES ?= 1 3 6 12
 sweep: $(OVAUG)
 	for t in $(SWEEP_TALKERS); do $(OVAUG) models build --config $(SWEEP_CONFIG) --talkers $$t || exit 1; done
 	for u in $(SWEEP_UTTERANCES); do $(OVAUG) models build --config $(SWEEP_CONFIG) --utterances $$u || exit 1; done

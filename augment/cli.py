@@ -109,9 +109,11 @@ def main(verbose: bool) -> None:
 @main.command(context_settings=CONTEXT)
 @click.option("--out", type=click.Path(file_okay=False), default="data/toy", help="Output folder.")
 @click.option("--seed", type=int, default=0, help="Generator seed.")
+@click.option("--utterances-per-talker", type=click.IntRange(min=1), default=2,
+              help="Paired recordings per talker (5 talkers); more for recording-effort studies.")
 @click.option("--force", is_flag=True, help="Regenerate even if a complete corpus is there.")
 @friendly
-def toy(out: str, seed: int, force: bool) -> None:
+def toy(out: str, seed: int, utterances_per_talker: int, force: bool) -> None:
     """Generate the embedded toy corpus (speech, paired recordings, noise, HRTF sets).
 
     German sentences are synthesized with espeak-ng; the in-ear channel of the paired
@@ -120,10 +122,10 @@ def toy(out: str, seed: int, force: bool) -> None:
     """
     from .toy import generate_toy_corpus, toy_corpus_ready
 
-    if toy_corpus_ready(out, seed) and not force:
+    if toy_corpus_ready(out, seed, utterances_per_talker) and not force:
         click.echo(f"{out}: toy corpus is up to date (use --force to regenerate)")
         return
-    generate_toy_corpus(out, seed=seed)
+    generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
     click.echo(f"{out}: toy corpus written")
 
 

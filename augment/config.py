@@ -30,6 +30,7 @@ DEFAULTS: dict = {
     "corpus": {
         "toy": True,  # generate and use the embedded toy corpus in toy_dir
         "toy_dir": "data/toy",
+        "toy_utterances": 2,  # paired recordings per toy talker (5 talkers)
         "recordings": "",  # JSONL manifest of paired own-voice recordings (toy: toy_dir/recordings.jsonl)
         "speech": "",  # JSONL manifest of the single-channel speech corpus
         "noise": "",  # folder of noise files (recursive)

@@ -202,12 +202,12 @@ def _write_jsonl(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def _recordings(out: Path, sentences, seed: int) -> list[dict]:
+def _recordings(out: Path, sentences, seed: int, per_talker: int) -> list[dict]:
     rows = []
     k = 0
     for talker, spec in RECORDED_TALKERS.items():
         params = talker_transfer(talker)
-        for j in range(UTTERANCES_PER_TALKER):
+        for j in range(per_talker):
             text = sentences[k % len(sentences)]
             k += 1
             uid = f"{talker}_u{j:02d}"
@@ -348,10 +348,16 @@ def _hrtfs(out: Path) -> list[str]:
     return paths
 
 
-def generate_toy_corpus(out: str | os.PathLike, seed: int = 0, with_hrtf: bool = True) -> Path:
+def generate_toy_corpus(
+    out: str | os.PathLike, seed: int = 0, with_hrtf: bool = True,
+    utterances_per_talker: int = UTTERANCES_PER_TALKER,
+) -> Path:
     """Write the whole toy corpus below ``out`` (see module docstring); returns ``out``.
 
-    The result depends only on ``seed`` and this package's version of the generator.
+    ``utterances_per_talker`` paired recordings per talker (2 by default: 10 in all, for CI;
+    more for recording-effort studies; sentences repeat after the 42 of
+    :mod:`augment.align.sentences_de`). The result depends only on the arguments and this
+    package's version of the generator.
     """
     import shutil
 
@@ -361,7 +367,9 @@ def generate_toy_corpus(out: str | os.PathLike, seed: int = 0, with_hrtf: bool =
     for sub in ("recordings", "speech", "noise", "hrtf"):  # no leftovers of an older version
         shutil.rmtree(out / sub, ignore_errors=True)
     sentences = _sentences()
-    recordings = _recordings(out, sentences, seed)
+    if utterances_per_talker < 1:
+        raise ValueError(f"utterances_per_talker must be >= 1, got {utterances_per_talker}")
+    recordings = _recordings(out, sentences, seed, utterances_per_talker)
     speech = _speech(out, sentences)
     noise = _noise(out, sentences, seed)
     hrtf = _hrtfs(out) if with_hrtf else []
@@ -379,14 +387,18 @@ def generate_toy_corpus(out: str | os.PathLike, seed: int = 0, with_hrtf: bool =
         "hrtf": hrtf,
     }
     (out / "ground_truth.json").write_text(json.dumps(gt, indent=2, sort_keys=True))
-    (out / "DONE").write_text(json.dumps({"toy_version": TOY_VERSION, "seed": seed}))
+    (out / "DONE").write_text(json.dumps(_done_record(seed, utterances_per_talker)))
     return out
 
 
-def toy_corpus_ready(out: str | os.PathLike, seed: int = 0) -> bool:
-    """Whether ``out`` holds a complete toy corpus of this generator version and seed."""
+def _done_record(seed: int, per_talker: int) -> dict:
+    return {"toy_version": TOY_VERSION, "seed": seed, "utterances_per_talker": per_talker}
+
+
+def toy_corpus_ready(out: str | os.PathLike, seed: int = 0, utterances_per_talker: int = UTTERANCES_PER_TALKER) -> bool:
+    """Whether ``out`` holds a complete toy corpus of this generator version and arguments."""
     done = Path(out) / "DONE"
     try:
-        return json.loads(done.read_text()) == {"toy_version": TOY_VERSION, "seed": seed}
+        return json.loads(done.read_text()) == _done_record(seed, utterances_per_talker)
     except (OSError, ValueError):
         return False

@@ -23,10 +23,10 @@ def ensure_toy_corpus(cfg: dict, echo=print) -> None:
         return
     from ..toy import generate_toy_corpus, toy_corpus_ready
 
-    seed = cfg["pipeline"]["seed"]
-    if not toy_corpus_ready(c["toy_dir"], seed):
+    seed, n = cfg["pipeline"]["seed"], int(c["toy_utterances"])
+    if not toy_corpus_ready(c["toy_dir"], seed, n):
         echo(f"generating the toy corpus in {c['toy_dir']} …")
-        generate_toy_corpus(c["toy_dir"], seed=seed)
+        generate_toy_corpus(c["toy_dir"], seed=seed, utterances_per_talker=n)
 
 
 def inventory_for(cfg: dict):
