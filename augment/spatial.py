@@ -208,6 +208,18 @@ def _selected(hrirs: HRIRSet, fs: int, n: int, step_deg: float, max_deviation_de
     return h, idx
 
 
+def _device_meta(hrirs: HRIRSet, h: HRIRSet, idx, outer: str, inear: str | None, **extra) -> dict:
+    """Provenance of a device set: source, receivers, selected directions."""
+    return {
+        "source": hrirs.source,
+        "outer_receiver": outer,
+        "inear_receiver": inear,
+        "selected_indices": [int(i) for i in idx],
+        "elevation_deg": [float(e) for e in h.elevation_deg[idx]],
+        **extra,
+    }
+
+
 def device_from_head_hrirs(
     hrirs: HRIRSet,
     outer_receiver: int | str = 0,
@@ -255,14 +267,7 @@ def device_from_head_hrirs(
         azimuth_deg=h.azimuth_deg[idx],
         inear_derived=True,
         fs=fs,
-        meta={
-            "source": hrirs.source,
-            "outer_receiver": hrirs.receivers[r],
-            "inear_receiver": None,
-            "selected_indices": [int(i) for i in idx],
-            "elevation_deg": [float(e) for e in h.elevation_deg[idx]],
-            "insertion_loss": il_desc,
-        },
+        meta=_device_meta(hrirs, h, idx, hrirs.receivers[r], None, insertion_loss=il_desc),
     )
 
 
@@ -291,13 +296,7 @@ def device_from_receivers(
         azimuth_deg=h.azimuth_deg[idx],
         inear_derived=False,
         fs=fs,
-        meta={
-            "source": hrirs.source,
-            "outer_receiver": hrirs.receivers[ro],
-            "inear_receiver": hrirs.receivers[ri],
-            "selected_indices": [int(i) for i in idx],
-            "elevation_deg": [float(e) for e in h.elevation_deg[idx]],
-        },
+        meta=_device_meta(hrirs, h, idx, hrirs.receivers[ro], hrirs.receivers[ri]),
     )
 
 

@@ -50,6 +50,18 @@ class SofaError(ValueError):
     """A SOFA file (or an HRIR set from one) cannot be used; the message names file and cause."""
 
 
+def check_ir(ir: np.ndarray, what: str) -> None:
+    """Raise :class:`SofaError` (message starting with ``what``) unless ``ir`` is a finite
+    (M, R, N) array with M, R, N > 0."""
+    if ir.ndim != 3:
+        raise SofaError(f"{what} must have shape (M, R, N), got {ir.shape}")
+    for size, name in zip(ir.shape, ("directions (M = 0)", "receivers (R = 0)", "taps (N = 0)")):
+        if size == 0:
+            raise SofaError(f"{what} has zero {name}")
+    if not np.all(np.isfinite(ir)):
+        raise SofaError(f"{what} contains {int(np.count_nonzero(~np.isfinite(ir)))} NaN/inf values")
+
+
 @dataclass(frozen=True, eq=False)
 class HRIRSet:
     """Head-related (or device-related) impulse responses of one listener.
@@ -77,18 +89,8 @@ class HRIRSet:
 
     def __post_init__(self) -> None:
         ir = np.array(self.ir, dtype=np.float64)
-        if ir.ndim != 3:
-            raise SofaError(f"{self.source or 'HRIRSet'}: ir must have shape (M, R, N), got {ir.shape}")
+        check_ir(ir, f"{self.source or 'HRIRSet'}: impulse responses")
         m, r, n = ir.shape
-        if m == 0:
-            raise SofaError(f"{self.source or 'HRIRSet'}: zero directions (M = 0)")
-        if r == 0:
-            raise SofaError(f"{self.source or 'HRIRSet'}: zero receivers (R = 0)")
-        if n == 0:
-            raise SofaError(f"{self.source or 'HRIRSet'}: zero taps (N = 0)")
-        if not np.all(np.isfinite(ir)):
-            bad = int(np.count_nonzero(~np.isfinite(ir)))
-            raise SofaError(f"{self.source or 'HRIRSet'}: {bad} NaN/inf values in the impulse responses")
         fs = int(round(float(self.fs)))
         if fs <= 0 or abs(fs - float(self.fs)) > 1e-6:
             raise SofaError(f"{self.source or 'HRIRSet'}: sampling rate must be a positive integer, got {self.fs}")
@@ -307,18 +309,8 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
             ir = np.asarray(h5["Data.IR"][()], dtype=np.float64)
             if ir.ndim == 4 and ir.shape[2] == 1:  # GeneralFIR-E with a single emitter: MREN
                 ir = ir[:, :, 0, :]
-            if ir.ndim != 3:
-                raise SofaError(f"{where}: Data.IR must be (M, R, N), got shape {ir.shape}")
+            check_ir(ir, f"{where}: Data.IR")
             m, r, n = ir.shape
-            if m == 0:
-                raise SofaError(f"{where}: Data.IR has zero directions (M = 0)")
-            if r == 0:
-                raise SofaError(f"{where}: Data.IR has zero receivers (R = 0)")
-            if n == 0:
-                raise SofaError(f"{where}: Data.IR has zero taps (N = 0)")
-            if not np.all(np.isfinite(ir)):
-                bad = int(np.count_nonzero(~np.isfinite(ir)))
-                raise SofaError(f"{where}: Data.IR contains {bad} NaN/inf values")
             if "Data.SamplingRate" not in h5:
                 raise SofaError(f"{where}: missing variable Data.SamplingRate")
             fs_all = np.asarray(h5["Data.SamplingRate"][()], dtype=np.float64).reshape(-1)
