@@ -13,7 +13,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test clean
-.PHONY: install-train train compare
+.PHONY: install-train train compare golden
 
 all: models
 
@@ -109,3 +109,7 @@ compare: install-train
 	for t in $(COMPARE_TECHNIQUES); do $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t || exit 1; done
 	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --out $(COMPARE_OUT) $(COMPARE_OPTS)
+
+# Byte-identical shards (tests/golden_shards.py): rewrite the recorded md5s after an intended DSP change
+golden: $(OVAUG)
+	$(BIN)/python tests/golden_shards.py --write
