@@ -410,7 +410,7 @@ def _inspect_labels(labels, mod) -> None:
     the largest per-bin gain over the SI RTF, and what the guard did (issue #8)."""
     import numpy as np
 
-    from .guard import max_gain_db
+    from augment.dsp.guard import max_gain_db
 
     gain = max_gain_db(mod.sd, mod.si)
     mean_frame = float(np.sum(mod.energy)) / max(int(np.sum(mod.frames)), 1)
@@ -434,7 +434,7 @@ def _inspect_labels(labels, mod) -> None:
 def models_plot(file, talker, out) -> None:
     """Write a PNG of |H| in dB per label for one talker and for the talker average."""
     from .io.model_store import load_models
-    from .plots import plot_models
+    from augment.stages.plots import plot_models
 
     m = load_models(file)
     if talker is not None and talker not in m.talkers:
@@ -473,10 +473,16 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed,
     from .align.labels import segments_to_frame_labels
     from .constants import AUDIO_FS, MODEL_FS, SMOOTHING_ALPHA
     from .io.model_store import load_models
-    from .models import AVERAGE
-    from .resample import resample
-    from .simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, random_label_pool, simulate_inear
-    from .stages.common import read_mono, rng_for, write_audio_atomic
+    from augment.dsp.models import AVERAGE
+    from augment.dsp.resample import resample
+    from augment.dsp.simulate import (
+        INDIVIDUAL_TECHNIQUES,
+        LABEL_TECHNIQUES,
+        random_label_pool,
+        simulate_inear,
+    )
+    from augment.io.audio import read_mono, write_audio_atomic
+    from augment.io.hashing import rng_for
     from .align.inventory import Inventory
     from .errors import OvaugError
 
@@ -621,7 +627,7 @@ def shards_verify(directory, decode, workers) -> None:
     """Check shards against their index: count, size, md5, tar structure (truncation), that
     every sample has all fields, unique keys; with --decode the audio too. Exit status 1 on any
     problem."""
-    from .stages.verify import format_report, verify_shards
+    from augment.io.shards.verify import format_report, verify_shards
 
     rep = verify_shards(directory, decode=decode, workers=workers)
     click.echo(format_report(rep))
@@ -663,7 +669,8 @@ def manifest() -> None:
 @friendly
 def manifest_validate(file, no_audio) -> None:
     """Check a paired-recordings manifest: fields, files, rates, lengths, channels, duplicates."""
-    from .io.manifest import read_manifest, validate_recordings
+    from augment.io.manifest.jsonl import read_manifest
+    from augment.io.manifest.validate import validate_recordings
 
     recs = validate_recordings(read_manifest(file), Path(file).parent, check_audio=not no_audio)
     splits = Counter(r.split for r in recs)
@@ -679,7 +686,7 @@ def manifest_validate(file, no_audio) -> None:
 @friendly
 def manifest_paired(root, out, taps, language, seed) -> None:
     """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
-    from .io.manifest import build_paired_manifest
+    from augment.recipes.paired import build_paired_manifest
 
     n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed)
     click.echo(f"{out}: {n} recordings")
@@ -694,7 +701,7 @@ def manifest_paired(root, out, taps, language, seed) -> None:
 @friendly
 def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
     """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
-    from .io.manifest import build_commonvoice_manifest
+    from augment.recipes.commonvoice import build_commonvoice_manifest
 
     n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv)
     click.echo(f"{out}: {n} utterances")
@@ -725,7 +732,7 @@ def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -
     Hidden and Python folders (.venv, __pycache__), hidden and macOS ._* files
     and dangling symlinks are skipped and counted. Nothing is written on error.
     """
-    from .io.manifest import build_speech_manifest
+    from augment.recipes.folder import build_speech_manifest
 
     if talker_regex is not None and talker_per_file:
         raise click.UsageError("--talker-from-name and --talker-per-file exclude each other; choose one")

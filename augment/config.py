@@ -271,9 +271,10 @@ def _range(lo=None, hi=None, integer=False, lo_open=False, hi_open=False):
 
 
 def _schema() -> dict:
-    from .estimators import ESTIMATORS, PRIORS
-    from .resample import RESAMPLERS
-    from .spatial import DERIVED_INEAR_MODELS, DIFFUSE_COPIES
+    from augment.dsp.estimators import ESTIMATORS, PRIORS
+    from augment.dsp.resample import RESAMPLERS
+    from augment.dsp.hrir import DERIVED_INEAR_MODELS
+    from augment.dsp.spatial import DIFFUSE_COPIES
     from .constants import TECHNIQUES
 
     return {

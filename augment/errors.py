@@ -59,3 +59,11 @@ def output_error(err: OSError, path: object | None = None, doing: str = "write")
     e.errno = err.errno
     e.filename = os.fspath(path) if path is not None else err.filename
     return e
+
+
+class StageError(OvaugError, RuntimeError):
+    """A stage cannot go on; the message says which input and why (no traceback for users)."""
+
+
+class SofaError(OvaugError, ValueError):
+    """A SOFA file (or an HRIR set from one) cannot be used; the message names file and cause."""

@@ -54,7 +54,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from .io.shards import AUDIO_FIELDS, shard_index_paths
+from augment.io.shards.write import AUDIO_FIELDS
+from augment.io.shards.index import shard_index_paths
 
 __all__ = ["ShardSet", "collate", "normalize_sample", "epoch_indices"]
 

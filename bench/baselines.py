@@ -4,8 +4,8 @@
     The codec floor: decode the inputs the pipeline decodes (the 16 kHz speech file of each
     sample, the noise file through the same per-process cache), derive the six fields with
     trivial arithmetic, and encode them exactly as the pipeline does (six 24-bit FLAC fields +
-    json with :func:`augment.io.shards.make_sample`, one tar per shard with
-    :func:`augment.io.shards.write_shard`, plus the sidecar json). No DSP at all.
+    json with :func:`augment.io.shards.write.make_sample`, one tar per shard with
+    :func:`augment.io.shards.write.write_shard`, plus the sidecar json). No DSP at all.
 
 ``chain_shard_job``
     A straightforward peer-style chain, the way DNS-Challenge's synthesizer and
@@ -43,7 +43,7 @@ FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear"
 
 
 def _speech_path(ctx, spec) -> str:
-    from augment.stages.downsample import audio_paths
+    from augment.io.workdir import audio_paths
 
     return str(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"))
 
@@ -51,7 +51,7 @@ def _speech_path(ctx, spec) -> str:
 def _noise_for(ctx, spec):
     """The noise the pipeline would pick for this sample, through the pipeline's cache."""
     import augment.stages.shards as S
-    from augment.stages.common import rng_for
+    from augment.io.hashing import rng_for
 
     if hasattr(ctx, "noise_list"):  # the noise list lives in a JSON file read once per worker
         entries, n = S._noise_list(ctx.noise_list), ctx.n_noise
@@ -63,15 +63,16 @@ def _noise_for(ctx, spec):
 
 def _same_process_settings():
     """Whatever per-process setting the pipeline applies to itself, for a like-for-like run."""
-    import augment.recipe as recipe
+    import augment.dsp.recipe as recipe
 
     if hasattr(recipe, "tune_allocator"):
         recipe.tune_allocator()
 
 
 def floor_shard_job(args):
-    from augment.io.shards import make_sample, write_shard
-    from augment.stages.common import read_mono, write_json_atomic
+    from augment.io.shards.write import make_sample, write_shard
+    from augment.io.audio import read_mono
+    from augment.io.atomic import write_json_atomic
 
     _same_process_settings()
     split, index, specs, ctx, out_dir = args
@@ -193,7 +194,7 @@ def peer_spatialize(v, device, rng):
 
 def peer_dsp(speech, noise, spec, ctx, rng):
     """Everything between decoding and encoding for one sample (label file included): (signals, meta)."""
-    from augment.stages.align import label_path
+    from augment.io.workdir import label_path
     from augment.stages.shards import hrtf_file_for, load_device
 
     phones = None
@@ -255,7 +256,7 @@ def _peer_encode(key, sig, meta):
 
 
 def chain_shard_job(args):
-    from augment.stages.common import rng_for
+    from augment.io.hashing import rng_for
 
     _same_process_settings()
     split, index, specs, ctx, out_dir = args
@@ -285,7 +286,7 @@ def chain_shard_job(args):
 
 def time_chain_dsp(specs, ctx, inputs) -> list[float]:
     """Seconds of ``peer_dsp`` per sample; ``inputs[key] = (speech, noise)`` pre-decoded."""
-    from augment.stages.common import rng_for
+    from augment.io.hashing import rng_for
 
     out = []
     for spec in specs:

@@ -179,8 +179,8 @@ def _warm(_):
     """Import what a shard job needs (in a worker), so that timings exclude interpreter start-up."""
     import time as _t
 
-    import augment.io.shards  # noqa: F401
-    import augment.recipe  # noqa: F401
+    import augment.io.shards.write
+    import augment.dsp.recipe
     import augment.stages.shards  # noqa: F401
     import baselines  # noqa: F401
     import h5py  # noqa: F401
@@ -251,7 +251,7 @@ def task_align(args: dict) -> dict:
     from augment.align.inventory import GERMAN_INVENTORY
     from augment.stages.align import run_align
     from augment.stages.common import Failures
-    from augment.stages.downsample import audio_paths
+    from augment.io.workdir import audio_paths
     from augment.stages.pipeline import align_items, load_recordings
 
     cfg = load_cfg(args)
@@ -293,8 +293,8 @@ def _align_breakdown(work: Path, records) -> dict:
     try:
         from augment.align import sphinx as S
         from augment.align import text_to_phoneme_words
-        from augment.stages.common import read_mono
-        from augment.stages.downsample import audio_paths
+        from augment.io.audio import read_mono
+        from augment.io.workdir import audio_paths
 
         t = dict.fromkeys(("read", "g2p", "pcm", "decode_pass1_words", "decode_pass2_phones", "segments"), 0.0)
         audio = 0.0
@@ -334,9 +334,9 @@ def task_estimate_replicated(args: dict) -> dict:
     the real recordings are symlinked under new ids (utterance j of a talker -> its recording
     j mod n), so the estimator reads, analyses and accumulates T*U real utterances."""
     from augment.align.inventory import GERMAN_INVENTORY
-    from augment.stages.align import label_path
+    from augment.io.workdir import label_path
     from augment.stages.common import Failures
-    from augment.stages.downsample import audio_paths
+    from augment.io.workdir import audio_paths
     from augment.stages.estimate import run_estimate
     from augment.stages.pipeline import load_recordings
 
@@ -465,10 +465,10 @@ def task_dsp(args: dict) -> dict:
     chain's ``peer_dsp`` on the same decoded inputs. Plus the pipeline's breakdown."""
     import numpy as np
 
-    import augment.recipe as recipe
+    import augment.dsp.recipe as recipe
     import augment.stages.shards as S
     import baselines
-    from augment.stages.common import read_mono
+    from augment.io.audio import read_mono
 
     cfg = load_cfg(args, pipeline={"workers": 1})
     plan = S.plan_set(cfg, echo=lambda *a: None)
@@ -533,7 +533,7 @@ def task_dsp(args: dict) -> dict:
               "render_other": "render_other"}
     res["pipeline_breakdown_ms"] = {rename.get(k, k): v for k, v in per.items()}
     # encode cost of the six fields (what the floor does per sample), for the table
-    from augment.io.shards import make_sample
+    from augment.io.shards.write import make_sample
 
     sig, meta = S._sample(specs[0], ctx)
     t = time.perf_counter()

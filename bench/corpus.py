@@ -14,8 +14,8 @@ pause), chosen with a seeded generator, so ~20 minutes cost a few seconds. Trans
 synthesizer's phoneme timings (``alignment.phones``) are carried along.
 
 Recordings: every talker speaks its own sentences with its own voice; the in-ear channel is the
-toy ground-truth transfer (:func:`augment.toy.apply_ground_truth` with
-:func:`augment.toy.talker_transfer`) plus body noise, exactly as in the toy corpus.
+toy ground-truth transfer (:func:`augment.recipes.toy.apply_ground_truth` with
+:func:`augment.recipes.toy.talker_transfer`) plus body noise, exactly as in the toy corpus.
 """
 
 from __future__ import annotations
@@ -30,7 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from augment.constants import AUDIO_FS
-from augment.toy import MIC_NOISE_DBFS, _body_noise, _stable_seed, _write_audio, apply_ground_truth, talker_transfer
+from augment.recipes.toy import (
+    MIC_NOISE_DBFS,
+    _body_noise,
+    _stable_seed,
+    _write_audio,
+    apply_ground_truth,
+    talker_transfer,
+)
 
 SPEECH_VOICES = (
     ("de+m1", 160, 50, 50), ("de+f3", 170, 55, 60), ("de+klatt4", 150, 45, 50), ("de+m4", 165, 40, 45),
@@ -141,7 +148,7 @@ def _speech(out: Path, spec: CorpusSpec, sentences, threads: int) -> dict:
 
 
 def _recordings(out: Path, spec: CorpusSpec, sentences, threads: int) -> dict:
-    from augment.resample import resample
+    from augment.dsp.resample import resample
 
     talkers = [f"t{i + 1:02d}" for i in range(spec.talkers)]
     jobs, ids = [], []
@@ -195,7 +202,7 @@ def _noise(out: Path, spec: CorpusSpec) -> dict:
                         [1, -2.494956002, 2.017265875, -0.522189400], w)
         elif kind == "babble":
             import soundfile as sf
-            from augment.resample import resample
+            from augment.dsp.resample import resample
 
             x = np.zeros(n)
             for s in range(6):
@@ -225,7 +232,7 @@ def _noise(out: Path, spec: CorpusSpec) -> dict:
 
 def _hrtfs(out: Path, talkers) -> None:
     from augment.io.sofa import write_sofa
-    from augment.toy_hrtf import synthetic_head_hrirs
+    from augment.recipes.toy_hrtf import synthetic_head_hrirs
 
     (out / "hrtf").mkdir(parents=True, exist_ok=True)
     for t in talkers:

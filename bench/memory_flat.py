@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     args = ap.parse_args()
-    from augment.toy import generate_toy_corpus
+    from augment.recipes.toy import generate_toy_corpus
 
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)

@@ -8,7 +8,7 @@ head-only sets with each derived in-ear model, toy device sets with their measur
 receiver), white noise at 16 kHz, the magnitude-squared coherence (Welch, 512-sample sqrt-free Hann
 frames, 50 % overlap, i.e. the 16 kHz grid of augment/fidelity.py) between the outer and in-ear
 noise, averaged over 100 Hz - 2 kHz. Point: a 12 s white noise through each of the 8 directions,
-the mean (and the minimum) over the directions. Diffuse: :func:`augment.spatial.pseudo_diffuse_noise_from_file`
+the mean (and the minimum) over the directions. Diffuse: :func:`augment.dsp.spatial.pseudo_diffuse_noise_from_file`
 with 8 disjoint 12 s parts of a 96 s white-noise file. No white in-ear floor (it changes MSC by
 < 5e-4 at the paper's <= -60 dB). Deterministic (fixed seeds).
 
@@ -31,10 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from augment.constants import AUDIO_FS  # noqa: E402
 from augment.io.sofa import read_sofa  # noqa: E402
-from augment.spatial import (  # noqa: E402
-    DERIVED_INEAR_MODELS, device_from_head_hrirs, device_from_receivers,
-    point_source_noise, pseudo_diffuse_noise_from_file,
-)
+from augment.dsp.hrir import DERIVED_INEAR_MODELS, device_from_head_hrirs, device_from_receivers
+from augment.dsp.spatial import point_source_noise, pseudo_diffuse_noise_from_file
 
 BAND_HZ = (100.0, 2000.0)
 SECONDS = 12
@@ -97,7 +95,7 @@ def main(paths: list[str]) -> None:
               + ", ".join(f"{lo:+.0f} to {hi:+.0f} deg (fitted {k}; min {m:.1f} dB in between)"
                           for k, (lo, hi, m) in span.items()))
     with tempfile.TemporaryDirectory() as tmp:
-        from augment.toy import _hrtfs
+        from augment.recipes.toy import _hrtfs
 
         for rel in _hrtfs(Path(tmp)):
             if rel.endswith(("t01.sofa", "t02.sofa", "t03.sofa", "t04.sofa", "t05.sofa")):

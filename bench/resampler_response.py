@@ -1,12 +1,12 @@
 """The 5 kHz path's resampler: round-trip response, folding and imaging rejection, and the sum of
-the high-band crossover, for each design of :mod:`augment.resample` (issue #8, item 7).
+the high-band crossover, for each design of :mod:`augment.dsp.resample` (issue #8, item 7).
 
     .venv/bin/python bench/resampler_response.py        # ~10 s; prints a markdown table
 
 Measured with tones (one per frequency, 2 s at 16 kHz, the level of the tone's own frequency in
 the steady-state middle of the output, so leakage and aliases do not bias it):
 
-* round trip 16 -> 5 -> 16 kHz (``resample`` twice, as :func:`augment.simulate.simulate_inear`);
+* round trip 16 -> 5 -> 16 kHz (``resample`` twice, as :func:`augment.dsp.simulate.simulate_inear`);
 * the same through the whole chain with unity RTFs and a unity high-band transfer
   (``simulate_inear(..., hb_rtf=1)``): the crossover's sum ``L·R + W`` (should be 0 dB);
 * folding: a tone at f > 2.5 kHz downsampled to 5 kHz, its alias at 5 kHz - f re the tone;
@@ -27,9 +27,9 @@ from scipy.signal import freqz
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from augment.constants import AUDIO_FS, MODEL_FS, N_BINS  # noqa: E402
-from augment.high_band import HB_BINS  # noqa: E402
-from augment.resample import RESAMPLERS, rational_ratio, resample, resampling_fir  # noqa: E402
-from augment.simulate import simulate_inear  # noqa: E402
+from augment.dsp.high_band import HB_BINS  # noqa: E402
+from augment.dsp.resample import RESAMPLERS, rational_ratio, resample, resampling_fir  # noqa: E402
+from augment.dsp.simulate import simulate_inear  # noqa: E402
 
 ROUND_TRIP_HZ = (1000.0, 2000.0, 2100.0, 2200.0, 2300.0, 2350.0, 2400.0)
 FOLD_HZ = (2600.0, 2700.0, 2800.0, 3000.0)

@@ -41,7 +41,7 @@ def write_config(path: Path, root: Path, name: str, **sections) -> Path:
 @pytest.fixture(scope="session")
 def toy_root(tmp_path_factory) -> Path:
     """A session directory with the generated toy corpus in ``toy/``."""
-    from augment.toy import generate_toy_corpus
+    from augment.recipes.toy import generate_toy_corpus
 
     root = tmp_path_factory.mktemp("toyrun")
     generate_toy_corpus(root / "toy", seed=0)

@@ -41,7 +41,7 @@ def build_all(root: Path, toy_dir: Path | None = None) -> dict:
 
     from augment.cli import main
     from augment.constants import SHARD_TECHNIQUES
-    from augment.toy import generate_toy_corpus
+    from augment.recipes.toy import generate_toy_corpus
     if toy_dir is None:
         generate_toy_corpus(root / "toy", seed=0)
     else:

@@ -31,7 +31,7 @@ from augment.align import (
     write_textgrid,
 )
 from augment.constants import HOP, MODEL_FS
-from augment.stft import n_frames
+from augment.dsp.stft import n_frames
 
 SENTENCE = "Der schnelle Zug fährt um acht Uhr ab, Ärger über Öfen. Wir essen zu Hause!"
 VOICES = ("de+m3", "de+f2", "de+klatt3")

@@ -156,7 +156,7 @@ def test_empty_speech_corpus(corpus):
 
 def test_label_missing_from_inventory(corpus):
     from augment.align.textgrid import write_textgrid
-    from augment.io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
 
     root, cfg0 = corpus
     tg = root / "textgrids"
@@ -197,7 +197,7 @@ def test_model_file_of_another_schema_version(toy_models, tmp_path):
 
 
 def test_full_disk_while_writing_a_shard(corpus, monkeypatch):
-    import augment.io.shards as shards_io
+    import augment.io.shards.write as shards_io
 
     root, cfg = corpus
 

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from augment.cli import main
 from augment.config import DEFAULTS, config_hash, load_config
 from augment.stages.card import CARD_NAME, CONFIG_NAME, config_toml, public_config
-from augment.stages.verify import verify_shards
+from augment.io.shards.verify import verify_shards
 
 from conftest import md5s, write_config
 

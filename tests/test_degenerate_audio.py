@@ -13,7 +13,7 @@ import soundfile as sf
 
 from augment.align import AlignmentError, align_forced, align_phone_loop, text_to_phoneme_words
 from augment.constants import AUDIO_FS, MIN_NOISE_SECONDS, MIN_PAIRED_SECONDS, MIN_SPEECH_SECONDS
-from augment.stages.common import AudioError, read_mono
+from augment.io.audio import AudioError, read_mono
 
 from conftest import write_config
 from test_bad_input import corpus, expect_error, inear, outer, run  # noqa: F401, F811
@@ -139,7 +139,7 @@ def _cfg(path):
 
 
 def test_short_speech_utterance(corpus):
-    from augment.stages.common import StageError
+    from augment.errors import StageError
     from augment.stages.shards import prepare_speech
 
     root, cfg = corpus
@@ -155,7 +155,7 @@ def test_short_speech_utterance(corpus):
 
 
 def test_short_noise_recording(corpus):
-    from augment.stages.common import StageError
+    from augment.errors import StageError
     from augment.stages.shards import prepare_noise
 
     root, cfg = corpus
@@ -204,8 +204,9 @@ def test_decoder_failures_are_alignment_errors(n):
 def _labelled(tmp_path, audio, text=None, language="de", backend="phone_loop", fault_tolerant=True):
     from augment.align import GERMAN_INVENTORY
     from augment.stages.align import AlignItem, run_align
-    from augment.stages.common import Failures, write_audio_atomic
-    from augment.stages.downsample import audio_paths
+    from augment.stages.common import Failures
+    from augment.io.audio import write_audio_atomic
+    from augment.io.workdir import audio_paths
 
     work = tmp_path / "work"
     path = audio_paths(work, "u1", "outer", "16k")
@@ -216,7 +217,7 @@ def _labelled(tmp_path, audio, text=None, language="de", backend="phone_loop", f
 
 
 def test_too_short_audio_for_the_decoder_is_a_logged_failure(tmp_path):
-    from augment.stages.common import StageError
+    from augment.errors import StageError
 
     st, fl, path, work = _labelled(tmp_path, noise(0.02))
     assert st == {"u1": "failed"}
@@ -266,7 +267,7 @@ def _written_audio(root):
 
 
 def test_full_disk_in_soundfile_is_an_output_error(corpus, monkeypatch):
-    import augment.stages.common as common
+    import augment.io.audio as common
 
     root, cfg = corpus
 
@@ -280,7 +281,7 @@ def test_full_disk_in_soundfile_is_an_output_error(corpus, monkeypatch):
 
 
 def test_no_space_left_is_an_output_error(corpus, monkeypatch):
-    import augment.stages.common as common
+    import augment.io.audio as common
 
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full")

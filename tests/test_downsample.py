@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from augment.stages.downsample import AudioItem, audio_paths, resample_item
+from augment.stages.downsample import AudioItem, resample_item
+from augment.io.workdir import audio_paths
 
 
 @pytest.mark.parametrize("fs", [8000, 11025, 22050, 44100, 48000])

@@ -7,10 +7,10 @@ import pytest
 from click.testing import CliRunner
 
 from augment.cli import main
-from augment.estimators import power_matched_rtf, shrinkage_rtf
+from augment.dsp.estimators import power_matched_rtf, shrinkage_rtf
 from augment.io.model_store import load_models, save_models
-from augment.models import RTFModelSet
-from augment.rtf import accumulate_spectra, speech_dependent_rtf
+from augment.dsp.models import RTFModelSet
+from augment.dsp.rtf import accumulate_spectra, speech_dependent_rtf
 
 
 def _sums(noise=0.0, seed=0, P=5, L=400):

@@ -10,13 +10,21 @@ import soundfile as sf
 from click.testing import CliRunner
 
 from augment.constants import AUDIO_FS, MODEL_FS
-from augment.high_band import (
-    CROSSOVER_HIGH_HZ, CROSSOVER_LOW_HZ, HB_BINS, MAX_GAIN_DB, HighBandSums,
-    crossover_weights, hb_freqs, high_band_rtf, high_band_spectra, join_high_band,
+from augment.dsp.high_band import (
+    CROSSOVER_HIGH_HZ,
+    CROSSOVER_LOW_HZ,
+    HB_BINS,
+    MAX_GAIN_DB,
+    HighBandSums,
+    crossover_weights,
+    hb_freqs,
+    high_band_rtf,
+    high_band_spectra,
+    join_high_band,
 )
-from augment.resample import resample
-from augment.simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
-from augment.stft import n_frames
+from augment.dsp.resample import resample
+from augment.dsp.simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
+from augment.dsp.stft import n_frames
 
 from conftest import md5s, write_config
 
@@ -131,7 +139,7 @@ def test_segment_fast_path_equals_the_whole_utterance_with_the_high_band():
 def _held_out_toy(toy_root, models):
     from augment.align.inventory import Inventory
     from augment.align.labels import segments_to_frame_labels
-    from augment.io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
 
     inv = Inventory(tuple(models.labels))
     for r in read_manifest(toy_root / "toy/recordings.jsonl"):
@@ -147,7 +155,7 @@ def test_toy_inear_4k_octave_level_within_6_db_on_held_out_talkers(toy_models, t
     """Acceptance of #13 on the toy ground truth, talker split (models from t01-t03, evaluated on
     t04 and t05): the 4 kHz octave level of the simulated in-ear own voice is within ±6 dB of the
     recorded one with the high band, and far too low (the give-away) without it."""
-    from augment.fidelity import octave_level_errors
+    from augment.dsp.fidelity import octave_level_errors
     from augment.io.model_store import load_models
 
     models = load_models(toy_models["gt"][2].output)

@@ -19,7 +19,8 @@ from click.testing import CliRunner
 
 from augment.cli import main
 from augment.io.lhotse import LhotseError, lhotse_available
-from augment.io.manifest import OwnVoiceRecording, read_manifest
+from augment.io.manifest.records import OwnVoiceRecording
+from augment.io.manifest.jsonl import read_manifest
 
 needs_lhotse = pytest.mark.skipif(not lhotse_available(),
                                   reason="lhotse is not installed (optional: pip install 'ovaug[lhotse]')")
@@ -202,7 +203,7 @@ def test_import_refuses_what_our_manifest_cannot_hold(exported, toy_root, tmp_pa
 def test_paired_import_without_split_uses_the_talker_split(exported, tmp_path):
     import lhotse
 
-    from augment.io.manifest import talker_splits
+    from augment.io.manifest.splits import talker_splits
 
     _, out = exported
     cuts = lhotse.CutSet.from_cuts(
@@ -233,7 +234,7 @@ def test_missing_lhotse_is_one_clear_error(monkeypatch, tmp_path):
 
 def test_reserved_custom_keys_are_refused(tmp_path):
     from augment.io.lhotse import _custom
-    from augment.io.manifest import SpeechRecording
+    from augment.io.manifest.records import SpeechRecording
 
     rec = SpeechRecording(id="a", split="train", source="a.wav", custom={"split": "x"})
     with pytest.raises(LhotseError, match="custom key"):

@@ -1,4 +1,4 @@
-"""`augment.stages.lock.OutputLock`: one run per output folder, across processes."""
+"""`augment.io.lock.OutputLock`: one run per output folder, across processes."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from augment.stages.common import StageError
-from augment.stages.lock import LOCK_NAME, LockError, OutputLock, read_lock
+from augment.errors import StageError
+from augment.io.lock import LOCK_NAME, LockError, OutputLock, read_lock
 
 from conftest import REPO
 
@@ -26,10 +26,10 @@ CHILD = textwrap.dedent(
     r"""
     import os, sys, time
     from pathlib import Path
-    from augment.stages.lock import LockError, OutputLock
+    from augment.io.lock import LockError, OutputLock
     folder, start, done = sys.argv[1:4]
     if len(sys.argv) > 4:  # widen the window between judging a lock and acting on it
-        import augment.stages.lock as lk
+        import augment.io.lock as lk
         alive = lk._pid_alive
         lk._pid_alive = lambda pid: (time.sleep(float(sys.argv[4])), alive(pid))[1]
     while not Path(start).exists():
@@ -195,7 +195,7 @@ def test_foreign_host_lock_refuses(tmp_path):
 
 
 def test_unreadable_lock_refuses(tmp_path, monkeypatch):
-    import augment.stages.lock as lk
+    import augment.io.lock as lk
 
     monkeypatch.setattr(lk, "_READ_WAIT_S", 0.05)
     (tmp_path / LOCK_NAME).write_text("garbage")

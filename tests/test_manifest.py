@@ -1,4 +1,4 @@
-"""Tests of augment.io.manifest: schema round trip, lazy reading, errors, validation, builders."""
+"""Tests of augment.io.manifest.records: schema round trip, lazy reading, errors, validation, builders."""
 
 from __future__ import annotations
 
@@ -11,25 +11,20 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from augment.io.manifest import (
+from augment.io.manifest.records import (
     AlignmentItem,
     AudioValidationError,
     ManifestError,
     OwnVoiceRecording,
     SpeechRecording,
-    build_commonvoice_manifest,
-    build_paired_manifest,
-    build_speech_manifest,
-    manifest_hash,
-    read_commonvoice,
-    read_manifest,
     resolve,
-    talker_splits,
-    unit_hash,
-    validate_manifest,
-    validate_recordings,
-    write_manifest,
 )
+from augment.recipes.commonvoice import build_commonvoice_manifest, read_commonvoice
+from augment.recipes.paired import build_paired_manifest
+from augment.recipes.folder import build_speech_manifest
+from augment.io.manifest.jsonl import manifest_hash, read_manifest, unit_hash, write_manifest
+from augment.io.manifest.splits import talker_splits
+from augment.io.manifest.validate import validate_manifest, validate_recordings
 
 FS = 16000
 TAPS_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "paired_body" / "taps"

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from augment.io.model_store import SCHEMA_VERSION, ModelFileError, load_models, load_rtfs, read_attrs, save_models
-from augment.models import RTFModelSet
-from augment.rtf import accumulate_spectra
+from augment.dsp.models import RTFModelSet
+from augment.dsp.rtf import accumulate_spectra
 
 
 def _model_set(seed=0, talkers=("t1", "t2"), P=5):

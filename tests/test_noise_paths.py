@@ -8,11 +8,14 @@ import pytest
 from scipy.signal import coherence
 
 from augment.constants import AUDIO_FS
-from augment.spatial import (
-    DeviceHRIRs, device_from_head_hrirs, device_from_receivers, draw_spatial_mode, insertion_loss_db,
-    point_source_noise, pseudo_diffuse_noise, pseudo_diffuse_noise_from_file,
+from augment.dsp.hrir import DeviceHRIRs, device_from_head_hrirs, device_from_receivers, insertion_loss_db
+from augment.dsp.spatial import (
+    draw_spatial_mode,
+    point_source_noise,
+    pseudo_diffuse_noise,
+    pseudo_diffuse_noise_from_file,
 )
-from augment.toy_hrtf import synthetic_head_hrirs
+from augment.recipes.toy_hrtf import synthetic_head_hrirs
 
 ARI = Path(__file__).resolve().parents[2] / "shared" / "data" / "hrtf" / "hrtf_c_nh898.sofa"
 N3S = 3 * AUDIO_FS
@@ -80,7 +83,7 @@ def test_leakage_model_diffuse_level_follows_the_insertion_loss_curve(head):
 
 def test_leakage_model_needs_a_contralateral_ear_and_is_a_checked_setting(head, tmp_path):
     from augment.config import ConfigError, load_config
-    from augment.io.sofa import HRIRSet
+    from augment.dsp.hrir import HRIRSet
 
     one = HRIRSet(ir=head.ir[:, :1], fs=head.fs, azimuth_deg=head.azimuth_deg, elevation_deg=head.elevation_deg,
                   distance_m=head.distance_m, receivers=("mic",), source="one-ear")
@@ -190,7 +193,7 @@ def test_short_noise_files_wrap_with_the_copies_as_far_apart_as_the_file_allows(
 
 
 def _render(noise, key_seed, copies, device, technique="lowpass"):
-    from augment.recipe import render_sample
+    from augment.dsp.recipe import render_sample
 
     rng = np.random.default_rng(key_seed)
     speech = 0.1 * np.random.default_rng(99).standard_normal(4 * AUDIO_FS)
@@ -199,7 +202,7 @@ def _render(noise, key_seed, copies, device, technique="lowpass"):
 
 
 def test_recipe_records_the_offsets_and_the_point_source_is_unchanged(head):
-    from augment.spatial import add_white_noise, draw_white_noise_level_db
+    from augment.dsp.spatial import add_white_noise, draw_white_noise_level_db
 
     dev = device_from_head_hrirs(head, outer_receiver="left")
     noise = np.random.default_rng(5).standard_normal(30 * AUDIO_FS)
@@ -222,7 +225,7 @@ def test_recipe_records_the_offsets_and_the_point_source_is_unchanged(head):
         np.testing.assert_allclose(new_s["noise_outer"], g * o, rtol=1e-9, atol=1e-12)
         rng = np.random.default_rng(seed)  # replay the draws: white noise from the same stream
         mode = None
-        from augment.mix import choose_noise_segment, choose_segment
+        from augment.dsp.mix import choose_noise_segment, choose_segment
 
         choose_segment(0.1 * np.random.default_rng(99).standard_normal(4 * AUDIO_FS), N3S, rng)
         choose_noise_segment(noise, N3S, rng)

@@ -8,21 +8,29 @@ import pytest
 from click.testing import CliRunner
 
 from augment.cli import main
-from augment.coherence import (
-    complex_normals, draw_incoherent, incoherent_spectrum, leakage_matrix, precompensate,
+from augment.dsp.coherence import (
+    complex_normals,
+    draw_incoherent,
+    incoherent_spectrum,
+    leakage_matrix,
+    precompensate,
 )
 from augment.constants import AUDIO_FS, MODEL_FS
-from augment.fidelity import BAND_HZ, log_spectral_distance, octave_coherence
-from augment.guard import MAX_GAIN_DB, MIN_FRAMES, GuardParams, guarded_rtf, max_gain_db, residual_power
-from augment.high_band import high_band_spectra
+from augment.dsp.fidelity import BAND_HZ, log_spectral_distance, octave_coherence
+from augment.dsp.guard import MAX_GAIN_DB, MIN_FRAMES, GuardParams, guarded_rtf, max_gain_db, residual_power
+from augment.dsp.high_band import high_band_spectra
 from augment.io.model_store import ModelFileError, load_models, save_models
-from augment.models import RTFModelSet
-from augment.resample import resample
-from augment.rtf import SpectraSums, accumulate_spectra, speech_dependent_rtf, speech_independent_rtf
-from augment.simulate import (
-    frame_rtfs, model_length, random_label_pool, simulate_inear, simulate_inear_segment,
+from augment.dsp.models import RTFModelSet
+from augment.dsp.resample import resample
+from augment.dsp.rtf import SpectraSums, accumulate_spectra, speech_dependent_rtf, speech_independent_rtf
+from augment.dsp.simulate import (
+    frame_rtfs,
+    model_length,
+    random_label_pool,
+    simulate_inear,
+    simulate_inear_segment,
 )
-from augment.stft import n_frames, wola_analysis
+from augment.dsp.stft import n_frames, wola_analysis
 
 from conftest import SHARED_DATA
 
@@ -137,7 +145,7 @@ def test_residual_power_from_the_sums_equals_the_sum_over_frames(tmp_path):
 
 
 def test_leakage_precompensation_gives_the_requested_power_after_synthesis():
-    from augment.stft import wola_synthesis
+    from augment.dsp.stft import wola_synthesis
 
     q = np.ones(K)
     q[18:23] = [2, 4, 8, 4, 2]  # a resonance and a notch 10 dB deep (a coherent band of the pair)
@@ -194,7 +202,7 @@ def test_coherence_matched_simulation_has_the_coherence_and_level_of_the_pair():
         assert 0.15 < truth[c] < 0.85, truth  # a pair of middling coherence
         assert abs(got[c] - truth[c]) < 0.05, (c, got[c], truth[c])
         assert ls_only[c] > truth[c] + 0.1  # least squares alone: too coherent
-    from augment.fidelity import octave_level_errors
+    from augment.dsp.fidelity import octave_level_errors
 
     lev = octave_level_errors(y, sim, x)
     assert all(abs(lev[c]) < 1.0 for c in (250.0, 500.0, 1000.0, 2000.0, 4000.0)), lev

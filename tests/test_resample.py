@@ -6,12 +6,18 @@ import pytest
 from scipy.signal import resample_poly
 
 from augment.constants import AUDIO_FS, MODEL_FS, N_BINS
-from augment.high_band import HB_BINS
-from augment.resample import (
-    PASS_HZ, RESAMPLERS, STOP_HZ, fir_half_length, rational_ratio, resample, resampling_fir,
+from augment.dsp.high_band import HB_BINS
+from augment.dsp.resample import (
+    PASS_HZ,
+    RESAMPLERS,
+    STOP_HZ,
+    fir_half_length,
+    rational_ratio,
+    resample,
+    resampling_fir,
 )
-from augment.simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
-from augment.stft import n_frames
+from augment.dsp.simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
+from augment.dsp.stft import n_frames
 
 INPUT_RATES = (8000, 11025, 16000, 22050, 32000, 44100, 48000)
 
@@ -153,7 +159,8 @@ def test_resampler_setting_is_checked_and_selects_the_work_files(tmp_path):
     import soundfile as sf
 
     from augment.config import ConfigError, load_config
-    from augment.stages.downsample import AudioItem, audio_paths, is_current, resample_item
+    from augment.stages.downsample import AudioItem, is_current, resample_item
+    from augment.io.workdir import audio_paths
 
     assert load_config()["simulate"]["resampler"] == "sharp"
     with pytest.raises(ConfigError, match="resampler"):

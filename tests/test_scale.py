@@ -73,7 +73,7 @@ def test_second_run_on_the_same_output_is_refused(rp_shards):
     cfg_path, out = rp_shards
     holder = subprocess.Popen(
         [sys.executable, "-c",
-         "import sys, time\nfrom augment.stages.lock import OutputLock\n"
+         "import sys, time\nfrom augment.io.lock import OutputLock\n"
          f"with OutputLock({str(out)!r}, 'test holder'):\n    print('held', flush=True)\n    time.sleep(30)\n"],
         stdout=subprocess.PIPE, text=True)
     try:

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from augment.cli import main
 from augment.io.scan import ScanResult, scan_audio
 from augment.stages import shards as shards_stage
-from augment.stages.common import StageError
+from augment.errors import StageError
 from augment.stages.shards import noise_files
 
 FS = 16000

@@ -1,4 +1,4 @@
-"""Tests of augment.io.shards. Shards are read back with plain webdataset/tarfile/soundfile only."""
+"""Tests of augment.io.shards.write. Shards are read back with plain webdataset/tarfile/soundfile only."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 import soundfile as sf
 import webdataset as wds
 
-from augment.io.shards import (
+from augment.io.shards.write import (
     AUDIO_FIELDS,
     ShardWriter,
     encode_audio,
@@ -20,9 +20,8 @@ from augment.io.shards import (
     plan_shards,
     sanitize_key,
     write_shard,
-    write_shard_index,
-    write_split_stats,
 )
+from augment.io.shards.index import write_shard_index, write_split_stats
 
 FS = 16000
 
@@ -173,7 +172,7 @@ def test_shard_writer_rolls_over_and_index_validates(tmp_path):
         assert entry["nsamples"] == n
         total += n
     assert total == len(ids)
-    from augment.stages.verify import verify_shards
+    from augment.io.shards.verify import verify_shards
 
     assert verify_shards(tmp_path).ok
     (tmp_path / urls[0]).write_bytes(b"\0" * 1024)

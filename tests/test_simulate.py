@@ -5,9 +5,9 @@ import pytest
 import soundfile as sf
 
 from augment.constants import AUDIO_FS, MODEL_FS, N_BINS
-from augment.resample import resample
-from augment.simulate import TECHNIQUES, rtf_sequence, simulate_inear, simulate_inear_5k, smooth_rtfs
-from augment.stft import n_frames, wola_analysis
+from augment.dsp.resample import resample
+from augment.dsp.simulate import TECHNIQUES, rtf_sequence, simulate_inear, simulate_inear_5k, smooth_rtfs
+from augment.dsp.stft import n_frames, wola_analysis
 
 
 def _rtfs(P=6, seed=0):
@@ -99,7 +99,7 @@ def test_speech_dependent_with_true_labels_reproduces_toy_inear_better_than_si(t
     """On the toy corpus's recorded pairs, the SD-individual simulation (ground-truth labels,
     talker's own model) is close to the recorded in-ear channel and closer than SI."""
     from augment.align.labels import segments_to_frame_labels
-    from augment.io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
     from augment.io.model_store import load_models
     from augment.align.inventory import Inventory
 

@@ -11,8 +11,10 @@ import pytest
 from scipy import signal, stats
 
 from augment.constants import AUDIO_FS, DIRECTION_STEP_DEG, N_DIRECTIONS, WHITE_NOISE_MAX_DB
-from augment.io.sofa import HRIRSet, SofaError, read_sofa, resample_hrirs, select_directions, write_sofa
-from augment.mix import (
+from augment.dsp.hrir import HRIRSet, resample_hrirs, select_directions
+from augment.errors import SofaError
+from augment.io.sofa import read_sofa, write_sofa
+from augment.dsp.mix import (
     active_fraction_per_start,
     choose_noise_segment,
     choose_segment,
@@ -23,18 +25,16 @@ from augment.mix import (
     snr_gain,
     target_scale,
 )
-from augment.spatial import (
+from augment.dsp.spatial import (
     add_white_noise,
-    device_from_head_hrirs,
-    device_from_receivers,
     draw_spatial_mode,
     draw_white_noise_level_db,
-    insertion_loss_db,
     point_source_noise,
     pseudo_diffuse_noise,
     spatialize,
 )
-from augment.toy_hrtf import synthetic_head_hrirs
+from augment.dsp.hrir import device_from_head_hrirs, device_from_receivers, insertion_loss_db
+from augment.recipes.toy_hrtf import synthetic_head_hrirs
 
 # real SOFA files beside the checkout (../shared/data/hrtf); OVAUG_HRTF_DIR overrides the place
 HRTF_DIR = Path(os.environ.get("OVAUG_HRTF_DIR", Path(__file__).resolve().parents[2] / "shared" / "data" / "hrtf"))

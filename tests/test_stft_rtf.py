@@ -5,8 +5,8 @@ import pytest
 from scipy.signal import firwin2, lfilter
 
 from augment.constants import FRAME_LENGTH, HOP, MODEL_FS, N_BINS
-from augment.models import RTFModelSet
-from augment.rtf import (
+from augment.dsp.models import RTFModelSet
+from augment.dsp.rtf import (
     SILENCE_INDEX,
     SpectraSums,
     accumulate_spectra,
@@ -15,7 +15,7 @@ from augment.rtf import (
     speech_dependent_rtf,
     speech_independent_rtf,
 )
-from augment.stft import frame_centres, n_frames, wola_analysis, wola_synthesis
+from augment.dsp.stft import frame_centres, n_frames, wola_analysis, wola_synthesis
 
 
 @pytest.mark.parametrize("n", [1, 63, 64, 65, 128, 1000, 5001])

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from augment.stages.lock import LOCK_NAME, LockError, OutputLock
+from augment.io.lock import LOCK_NAME, LockError, OutputLock
 
 from conftest import REPO
 
@@ -25,7 +25,7 @@ def tree_md5(folder: Path) -> dict[str, str]:
 
 
 def test_two_concurrent_toy_runs_generate_once(toy_root, tmp_path):
-    from augment.toy import toy_corpus_ready
+    from augment.recipes.toy import toy_corpus_ready
 
     out = tmp_path / "toy"
     procs = [subprocess.Popen([sys.executable, "-c", CLI, "toy", "--out", str(out)], cwd=REPO,
@@ -43,7 +43,7 @@ HOLDER = textwrap.dedent(
     r"""
     import sys, time
     from pathlib import Path
-    from augment.stages.lock import OutputLock
+    from augment.io.lock import OutputLock
     folder, hold = sys.argv[1], float(sys.argv[2])
     with OutputLock(folder, "holder"):
         print("HELD", flush=True)
@@ -92,7 +92,7 @@ def test_waiting_lock_times_out_with_a_clear_message(tmp_path):
 
 def test_ensure_toy_corpus_finds_a_corpus_made_while_waiting(tmp_path, monkeypatch):
     """The waiter re-checks under the lock and does not generate again."""
-    import augment.toy as toy
+    import augment.recipes.toy as toy
     from augment.stages.pipeline import generate_toy_locked
 
     calls = []

@@ -7,7 +7,7 @@ from click.testing import CliRunner
 
 from augment.cli import main
 from augment.io.model_store import load_models, read_attrs
-from augment.toy import PHONEME_CLASSES, ground_truth_rtf, phoneme_class, talker_transfer
+from augment.recipes.toy import PHONEME_CLASSES, ground_truth_rtf, phoneme_class, talker_transfer
 
 
 def test_toy_corpus_contents(toy_root):
@@ -23,7 +23,7 @@ def test_toy_corpus_contents(toy_root):
 
 
 def test_toy_corpus_is_deterministic(toy_root, tmp_path):
-    from augment.toy import generate_toy_corpus
+    from augment.recipes.toy import generate_toy_corpus
 
     generate_toy_corpus(tmp_path / "again", seed=0)
     for rel in ("recordings.jsonl", "speech.jsonl", "recordings/t01/t01_u00_inear.flac", "noise/babble.flac", "hrtf/t01.sofa"):
@@ -134,7 +134,8 @@ def test_toy_device_noise_is_less_coherent_between_the_mics_when_diffuse(toy_roo
     from scipy.signal import coherence
 
     from augment.io.sofa import read_sofa
-    from augment.spatial import device_from_receivers, draw_spatial_mode, point_source_noise, pseudo_diffuse_noise
+    from augment.dsp.hrir import device_from_receivers
+    from augment.dsp.spatial import draw_spatial_mode, point_source_noise, pseudo_diffuse_noise
 
     dev = device_from_receivers(read_sofa(toy_root / "toy/hrtf/t02.sofa"), outer="outer", inear="inear")
     assert not dev.inear_derived

@@ -1,4 +1,4 @@
-"""`augment.stages.verify`: a real toy shard set verifies; every kind of damage is reported, precisely
+"""`augment.io.shards.verify`: a real toy shard set verifies; every kind of damage is reported, precisely
 and without an exception."""
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from augment.io.shards import AUDIO_FIELDS, encode_audio, encode_json, write_shard, write_shard_index
-from augment.stages.verify import VerifyReport, check_shard, format_report, verify_shards
+from augment.io.shards.write import AUDIO_FIELDS, encode_audio, encode_json, write_shard
+from augment.io.shards.index import write_shard_index
+from augment.io.shards.verify import VerifyReport, check_shard, format_report, verify_shards
 
 from conftest import write_config
 
@@ -243,7 +244,7 @@ def test_flipped_byte_is_an_md5_mismatch(shard_set):
 
 
 def test_locked_folder_is_a_warning(shard_set):
-    from augment.stages.lock import OutputLock
+    from augment.io.lock import OutputLock
 
     with OutputLock(shard_set, "shards build random_phoneme"):
         rep = verify_shards(shard_set)

@@ -1,6 +1,6 @@
 """Segments -> frame labels on the model grid, accuracy, and the utterance labeller.
 
-Model grid (see :mod:`augment.stft`): frame ``l`` is centred at ``l * HOP / MODEL_FS`` seconds
+Model grid (see :mod:`augment.dsp.stft`): frame ``l`` is centred at ``l * HOP / MODEL_FS`` seconds
 (12.8 ms steps) and a signal of ``N`` samples at 5 kHz has ``n_frames(N)`` frames. A frame gets
 the label of the segment that contains its centre, silence (index 0) where none does.
 """
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..constants import HOP, MODEL_FS
-from ..stft import n_frames
+from augment.dsp.stft import n_frames
 from .inventory import Inventory
 from .sphinx import AlignmentError, align_forced, align_phone_loop
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+from augment.errors import output_error
 
 PathLike = str | os.PathLike
 
@@ -51,3 +54,12 @@ def _fsync_dir(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def write_json_atomic(path: Path, data) -> None:
+    """Write JSON atomically (sorted keys, UTF-8); a failing write is an ``OutputError``."""
+    try:
+        with atomic_open(path, "w") as fh:
+            json.dump(data, fh, sort_keys=True, ensure_ascii=False)
+    except OSError as e:
+        raise output_error(e, path) from None

@@ -37,18 +37,16 @@ from typing import Any
 import soundfile as sf
 
 from ..errors import OvaugError
-from .manifest import (
+from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,
     SPLITS,
     AlignmentItem,
     OwnVoiceRecording,
     Record,
     SpeechRecording,
-    read_manifest,
-    resolve,
-    talker_splits,
-    write_manifest,
 )
+from augment.io.manifest.jsonl import read_manifest, write_manifest
+from augment.io.manifest.splits import talker_splits
 
 __all__ = ["LhotseError", "CHANNEL_ROLES", "to_lhotse", "export_lhotse", "records_from_lhotse",
            "from_lhotse", "lhotse_available"]
@@ -87,7 +85,7 @@ def _lhotse():
 
 
 def _label_file(work_dir: Path, rec: Record) -> Path:
-    from ..stages.downsample import safe_name
+    from augment.io.workdir import safe_name
 
     sub = Path(work_dir) if isinstance(rec, OwnVoiceRecording) else Path(work_dir) / "speech"
     return sub / "labels" / f"{safe_name(rec.id)}.json"

@@ -1,4 +1,4 @@
-"""HDF5 store of an :class:`~augment.models.RTFModelSet` (one file per model set).
+"""HDF5 store of an :class:`~augment.dsp.models.RTFModelSet` (one file per model set).
 
 Layout (schema version 3; documented in the README):
 
@@ -7,10 +7,10 @@ Layout (schema version 3; documented in the README):
     ``hop`` (samples), ``window``, ``estimator``, ``fallback_rule``, ``package_version``,
     ``manifest_hash``, ``inputs_hash``, ``config`` (JSON), ``seed``, ``selection`` (JSON: how
     talkers/utterances were chosen), ``label_method`` (JSON: utterance id -> labeller used);
-    the high band (:mod:`augment.high_band`, beyond the paper): ``high_band`` (bool),
+    the high band (:mod:`augment.dsp.high_band`, beyond the paper): ``high_band`` (bool),
     ``hb_fs`` (Hz), ``hb_frame_length``, ``hb_hop``, ``hb_window``, ``hb_crossover_hz``
     ([low, high]), ``hb_min_auto_db``, ``hb_max_gain_db``, ``hb_rule``; the guard
-    (:mod:`augment.guard`, beyond the paper): ``guard_min_frames``, ``guard_min_energy_frames``,
+    (:mod:`augment.dsp.guard`, beyond the paper): ``guard_min_frames``, ``guard_min_energy_frames``,
     ``guard_max_gain_db``, ``guard_support_z``, ``guard_support_min_utterances``, ``guard_rule``
     (the thresholds; they act only with ``estimator`` = "guarded").
 ``/labels``
@@ -22,7 +22,7 @@ Layout (schema version 3; documented in the README):
     ``inear_auto`` (P, K) float64 = Σ |Yi|², and ``utterances`` (ids used).
     The average group's RTFs are recomputed from the pooled talker sums.
     Every group also holds the residual in-ear power of its transfers (schema 3; the
-    coherence-matched model, :mod:`augment.coherence`): ``residual`` (P, K) float64 =
+    coherence-matched model, :mod:`augment.dsp.coherence`): ``residual`` (P, K) float64 =
     Σ |Yi − H_p Yo|² over each label's frames with the stored ``sd_rtf``, ``residual_frames`` (P,)
     int64 (the frames summed), ``si_residual`` (K,) = the same over all frames with ``si_rtf``,
     ``outer_energy`` (P,) = Σ_k Σ_l |Yo|² per label (in ``/average/``: the talkers' own
@@ -53,11 +53,11 @@ import numpy as np
 
 from .. import __version__
 from ..constants import FRAME_LENGTH, HOP, MODEL_FS, WINDOW
-from .. import guard
-from .. import high_band as hbm
+from augment.dsp import guard
+from augment.dsp import high_band as hbm
 from ..errors import OvaugError, output_error
-from ..models import AVERAGE, RTFModelSet
-from ..rtf import FALLBACK_RULE, SpectraSums
+from augment.dsp.models import AVERAGE, RTFModelSet
+from augment.dsp.rtf import FALLBACK_RULE, SpectraSums
 
 FORMAT = "ovaug-rtf-models"
 SCHEMA_VERSION = 3  # 3: residuals + guard (issue #8); 2: the high band (issue #13); 1: the paper's 5 kHz models only

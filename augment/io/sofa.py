@@ -19,124 +19,19 @@ Receiver names: ``ReceiverDescriptions`` when present; for two-receiver head set
 data decide (the ear that is louder for sources on the left, azimuth ~90 deg, is "left"), because
 ``ReceiverPosition`` is filled inconsistently across databases (FHK_HRIR_L2354 puts receiver 0 at
 -y although it holds the left ear). This assumes the SOFA azimuth convention; a file with
-clockwise azimuths *and* no ``clockwise_azimuth=True`` would get mirrored names.
-"""
+clockwise azimuths *and* no ``clockwise_azimuth=True`` would get mirrored names."""
 
 from __future__ import annotations
 
-import math
 import os
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..constants import DIRECTION_STEP_DEG, N_DIRECTIONS
-from ..errors import OvaugError
-
-__all__ = [
-    "SofaError",
-    "HRIRSet",
-    "read_sofa",
-    "write_sofa",
-    "resample_hrirs",
-    "select_directions",
-    "great_circle_deg",
-]
+from augment.dsp.hrir import HRIRSet, check_ir
+from augment.errors import SofaError
 
 SUPPORTED_CONVENTIONS = ("SimpleFreeFieldHRIR", "GeneralFIR", "GeneralFIR-E")
-
-
-class SofaError(OvaugError, ValueError):
-    """A SOFA file (or an HRIR set from one) cannot be used; the message names file and cause."""
-
-
-def check_ir(ir: np.ndarray, what: str) -> None:
-    """Raise :class:`SofaError` (message starting with ``what``) unless ``ir`` is a finite
-    (M, R, N) array with M, R, N > 0."""
-    if ir.ndim != 3:
-        raise SofaError(f"{what} must have shape (M, R, N), got {ir.shape}")
-    for size, name in zip(ir.shape, ("directions (M = 0)", "receivers (R = 0)", "taps (N = 0)")):
-        if size == 0:
-            raise SofaError(f"{what} has zero {name}")
-    if not np.all(np.isfinite(ir)):
-        raise SofaError(f"{what} contains {int(np.count_nonzero(~np.isfinite(ir)))} NaN/inf values")
-
-
-@dataclass(frozen=True, eq=False)
-class HRIRSet:
-    """Head-related (or device-related) impulse responses of one listener.
-
-    Attributes
-    ----------
-    ir : (M, R, N) float64, M directions, R receivers, N taps. Read-only array.
-    fs : int, sampling rate in Hz.
-    azimuth_deg : (M,) float64 in [0, 360), counter-clockwise from the front (SOFA).
-    elevation_deg : (M,) float64 in [-90, 90].
-    distance_m : (M,) float64.
-    receivers : tuple of R names (e.g. ``("left", "right")``).
-    source : where the set came from (file path, or a description for synthetic sets).
-    meta : free-form metadata (SOFA global attributes and the like).
-    """
-
-    ir: np.ndarray
-    fs: int
-    azimuth_deg: np.ndarray
-    elevation_deg: np.ndarray
-    distance_m: np.ndarray
-    receivers: tuple[str, ...]
-    source: str = ""
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        ir = np.array(self.ir, dtype=np.float64)
-        check_ir(ir, f"{self.source or 'HRIRSet'}: impulse responses")
-        m, r, n = ir.shape
-        fs = int(round(float(self.fs)))
-        if fs <= 0 or abs(fs - float(self.fs)) > 1e-6:
-            raise SofaError(f"{self.source or 'HRIRSet'}: sampling rate must be a positive integer, got {self.fs}")
-        arrays = {}
-        for name in ("azimuth_deg", "elevation_deg", "distance_m"):
-            a = np.array(getattr(self, name), dtype=np.float64).reshape(-1)
-            if a.shape != (m,):
-                raise SofaError(f"{self.source or 'HRIRSet'}: {name} must have shape ({m},), got {a.shape}")
-            arrays[name] = a
-        arrays["azimuth_deg"] = np.mod(arrays["azimuth_deg"], 360.0)
-        arrays["azimuth_deg"][arrays["azimuth_deg"] >= 360.0] = 0.0  # mod of tiny negatives
-        receivers = tuple(str(s) for s in self.receivers)
-        if len(receivers) != r:
-            raise SofaError(f"{self.source or 'HRIRSet'}: {len(receivers)} receiver names for R = {r}")
-        ir.setflags(write=False)
-        for a in arrays.values():
-            a.setflags(write=False)
-        object.__setattr__(self, "ir", ir)
-        object.__setattr__(self, "fs", fs)
-        object.__setattr__(self, "receivers", receivers)
-        object.__setattr__(self, "meta", dict(self.meta))
-        for k, a in arrays.items():
-            object.__setattr__(self, k, a)
-
-    @property
-    def n_directions(self) -> int:
-        return self.ir.shape[0]
-
-    @property
-    def n_taps(self) -> int:
-        return self.ir.shape[2]
-
-    def subset(self, indices) -> HRIRSet:
-        """The set restricted to the given direction indices, shape (len(indices), R, N)."""
-        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        return HRIRSet(
-            ir=self.ir[idx],
-            fs=self.fs,
-            azimuth_deg=self.azimuth_deg[idx],
-            elevation_deg=self.elevation_deg[idx],
-            distance_m=self.distance_m[idx],
-            receivers=self.receivers,
-            source=self.source,
-            meta={**self.meta, "subset_of_indices": [int(i) for i in idx]},
-        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -154,7 +49,6 @@ def _attr_str(value: Any) -> str:
     if isinstance(value, (bytes, np.bytes_)):
         return value.decode("utf-8", errors="replace")
     return str(value)
-
 
 def _positions_to_spherical(pos: np.ndarray, ptype: str, units: str, where: str) -> np.ndarray:
     """(M, 3) positions -> (M, 3) azimuth deg, elevation deg, distance m.
@@ -181,7 +75,6 @@ def _positions_to_spherical(pos: np.ndarray, ptype: str, units: str, where: str)
         return out
     raise SofaError(f"{where}: unsupported position type {ptype!r} (expected spherical or cartesian)")
 
-
 def _lateral_receiver_names(ir: np.ndarray, az: np.ndarray, el: np.ndarray) -> tuple[str, str] | None:
     """("left", "right") or ("right", "left") for a 2-receiver head set, from the data.
 
@@ -204,7 +97,6 @@ def _lateral_receiver_names(ir: np.ndarray, az: np.ndarray, el: np.ndarray) -> t
     if dl < -3.0 and dr > 3.0:
         return ("right", "left")
     return None
-
 
 def _receiver_names(h5, r: int, where: str, ir=None, sph=None, meta=None) -> tuple[str, ...]:
     """Receiver names, in this order of trust:
@@ -241,7 +133,6 @@ def _receiver_names(h5, r: int, where: str, ir=None, sph=None, meta=None) -> tup
         return by_pos
     return tuple(f"r{i}" for i in range(r))
 
-
 def _receiver_names_from_positions(h5, r: int, where: str) -> tuple[str, ...] | None:
     """left/right from the y sign of ``ReceiverPosition`` for 2 receivers, else None."""
     if "ReceiverPosition" in h5:
@@ -261,7 +152,6 @@ def _receiver_names_from_positions(h5, r: int, where: str) -> tuple[str, ...] | 
         except Exception:  # noqa: BLE001
             pass
     return None
-
 
 def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HRIRSet:
     """Read a SOFA HRIR file with h5py.
@@ -372,7 +262,6 @@ def read_sofa(path: str | os.PathLike, *, clockwise_azimuth: bool = False) -> HR
         meta=meta,
     )
 
-
 # --------------------------------------------------------------------------------------------
 # writing
 # --------------------------------------------------------------------------------------------
@@ -387,7 +276,7 @@ def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = N
     ``ListenerPosition``/``ListenerView``/``ListenerUp`` (I, C), ``ReceiverPosition`` (R, C, I)
     (left +y / right -y at 0.0875 m when the receivers are named so, else zero),
     ``EmitterPosition`` (E, C, I), and ``ReceiverDescriptions`` (R, S) holding the receiver names.
-    Used to store the synthetic toy HRTF sets (``augment.toy_hrtf``).
+    Used to store the synthetic toy HRTF sets (``augment.recipes.toy_hrtf``).
     """
     import h5py
 
@@ -456,88 +345,3 @@ def write_sofa(path: str | os.PathLike, hrirs: HRIRSet, *, title: str | None = N
             h5.create_dataset("ReceiverDescriptions", data=desc, track_times=False)
     except OSError as exc:
         raise SofaError(f"{where}: cannot write ({exc})") from exc
-
-
-# --------------------------------------------------------------------------------------------
-# resampling and direction selection
-# --------------------------------------------------------------------------------------------
-
-
-def resample_hrirs(hrirs: HRIRSet, fs_out: int) -> HRIRSet:
-    """Resample every IR to ``fs_out`` with ``scipy.signal.resample_poly`` (exact ratio).
-
-    ratio = fs_out / fs reduced by their gcd (48 k -> 16 k: up 1, down 3; 44.1 k -> 16 k: up 160,
-    down 441). Taps: ceil(N * up / down). The result is multiplied by fs / fs_out so that the
-    *transfer function* is kept (an IR is a filter, not a waveform: a unit impulse at 48 kHz, a
-    flat 0 dB filter, must stay a flat 0 dB filter at 16 kHz; plain ``resample_poly`` would give
-    -9.5 dB). So the power gain for any signal band-limited below the new Nyquist frequency is
-    unchanged; content above fs_out / 2 is removed by the anti-aliasing filter.
-    """
-    from scipy.signal import resample_poly
-
-    fs_out = int(fs_out)
-    if fs_out <= 0:
-        raise ValueError(f"fs_out must be positive, got {fs_out}")
-    if fs_out == hrirs.fs:
-        return hrirs
-    g = math.gcd(hrirs.fs, fs_out)
-    up, down = fs_out // g, hrirs.fs // g
-    ir = resample_poly(hrirs.ir, up, down, axis=-1) * (hrirs.fs / fs_out)
-    return HRIRSet(
-        ir=ir,
-        fs=fs_out,
-        azimuth_deg=hrirs.azimuth_deg,
-        elevation_deg=hrirs.elevation_deg,
-        distance_m=hrirs.distance_m,
-        receivers=hrirs.receivers,
-        source=hrirs.source,
-        meta={**hrirs.meta, "resampled_from_hz": hrirs.fs},
-    )
-
-
-def great_circle_deg(az1, el1, az2, el2) -> np.ndarray:
-    """Great-circle angle in degrees between directions (broadcasting, all inputs in degrees)."""
-    a1, e1, a2, e2 = (np.radians(np.asarray(v, dtype=np.float64)) for v in (az1, el1, az2, el2))
-    c = np.sin(e1) * np.sin(e2) + np.cos(e1) * np.cos(e2) * np.cos(a1 - a2)
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def select_directions(
-    hrirs: HRIRSet,
-    n: int = N_DIRECTIONS,
-    step_deg: float = DIRECTION_STEP_DEG,
-    *,
-    max_deviation_deg: float = 30.0,
-) -> np.ndarray:
-    """Indices of the measured directions nearest to the paper's horizontal targets.
-
-    Paper Sec. V-A-4: 8 directions in 45 degree steps on the horizontal plane. Targets are
-    azimuth ``k * step_deg`` (k = 0 .. n-1), elevation 0; for each, the measured direction with
-    the smallest great-circle angle is taken (ties: the lowest index). Distance is ignored.
-
-    Returns
-    -------
-    (n,) int64 indices into ``hrirs.ir``.
-
-    Raises
-    ------
-    SofaError if the nearest direction of some target is more than ``max_deviation_deg`` away
-    (e.g. a set without horizontal directions), naming the source and the target.
-    """
-    if n <= 0:
-        raise ValueError(f"n must be positive, got {n}")
-    targets = np.arange(n) * float(step_deg)
-    d = great_circle_deg(
-        targets[:, None], 0.0, hrirs.azimuth_deg[None, :], hrirs.elevation_deg[None, :]
-    )  # (n, M)
-    idx = np.argmin(d, axis=1)
-    dev = d[np.arange(n), idx]
-    worst = int(np.argmax(dev))
-    if dev[worst] > max_deviation_deg:
-        raise SofaError(
-            f"{hrirs.source or 'HRIRSet'}: no measured direction within {max_deviation_deg:g} deg of "
-            f"azimuth {targets[worst]:g} deg on the horizontal plane (nearest is {dev[worst]:.1f} deg "
-            f"away, at azimuth {hrirs.azimuth_deg[idx[worst]]:.1f}, elevation "
-            f"{hrirs.elevation_deg[idx[worst]]:.1f})"
-        )
-    return idx.astype(np.int64)

@@ -14,8 +14,7 @@ Backends (``[align] backend``):
 Labels are cached per utterance in ``<work_dir>/labels/<name>.json`` as segments
 ``[symbol, start_s, duration_s]`` in the label inventory, with the method used; the frame-wise
 sequence on the 5 kHz grid is derived from them where it is needed
-(:func:`augment.align.labels.segments_to_frame_labels`).
-"""
+(:func:`augment.align.labels.segments_to_frame_labels`)."""
 
 from __future__ import annotations
 
@@ -25,18 +24,21 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.io.atomic import write_json_atomic
+from augment.io.audio import read_mono
+from augment.io.hashing import file_fingerprint, stable_hash
+from augment.io.workdir import audio_paths, label_path
+from augment.stages.common import Failures, progress_map
+
 from ..constants import AUDIO_FS
 from ..errors import OutputError, OvaugError
-from .common import Failures, file_fingerprint, progress_map, read_mono, stable_hash, write_json_atomic
-from .downsample import audio_paths, safe_name
 
 STAGE_VERSION = 1
-BACKENDS = ("auto", "forced", "phone_loop", "textgrid", "manifest")
 
+BACKENDS = ("auto", "forced", "phone_loop", "textgrid", "manifest")
 
 class LabelError(OvaugError, ValueError):
     """Labels that cannot be produced or used; the message names the utterance and cause."""
-
 
 @dataclass(frozen=True)
 class AlignItem:
@@ -47,11 +49,6 @@ class AlignItem:
     language: str
     manifest_phones: tuple | None = None
 
-
-def label_path(work_dir: Path, item_id: str) -> Path:
-    return Path(work_dir) / "labels" / f"{safe_name(item_id)}.json"
-
-
 def _fingerprint(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> str:
     audio = audio_paths(work_dir, item.id, "outer", "16k")
     extra = ""
@@ -61,7 +58,6 @@ def _fingerprint(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: st
         STAGE_VERSION, file_fingerprint(audio), item.text, item.language, backend, extra,
         item.manifest_phones if backend == "manifest" else None, list(inventory.symbols),
     )
-
 
 def _check_inventory(segments, inventory, item_id: str, origin: str) -> list:
     from ..align.inventory import normalize_symbol
@@ -76,7 +72,6 @@ def _check_inventory(segments, inventory, item_id: str, origin: str) -> list:
             )
         out.append([s, float(start), float(dur)])
     return out
-
 
 def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> dict:
     """Labels of one utterance with the configured backend (see module docstring)."""
@@ -119,7 +114,6 @@ def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str,
         "inventory": list(inventory.symbols),  # ordered, index 0 = silence
     }
 
-
 def _job(args):
     item, work_dir, backend, tg_dir, inventory = args
     try:
@@ -132,7 +126,6 @@ def _job(args):
     except OvaugError as e:  # bad input: recorded per item; anything else is a bug and propagates
         return item, None, e
 
-
 def is_current(item: AlignItem, work_dir: Path, backend: str, tg_dir: str, inventory) -> bool:
     try:
         data = json.loads(label_path(work_dir, item.id).read_text())
@@ -141,7 +134,6 @@ def is_current(item: AlignItem, work_dir: Path, backend: str, tg_dir: str, inven
         return data.get("fingerprint") == _fingerprint(item, work_dir, backend, tg_dir, inventory)
     except (OSError, ValueError):
         return False
-
 
 def run_align(
     items: list[AlignItem], work_dir: Path, backend: str, textgrid_dir: str, inventory,
@@ -165,7 +157,6 @@ def run_align(
     failures.check(len(items))
     return status
 
-
 def load_labels(work_dir: Path, item_id: str) -> dict:
     """The cached labels of an utterance (``phones``, ``method``, ``fallback_reason``)."""
     p = label_path(work_dir, item_id)
@@ -173,7 +164,6 @@ def load_labels(work_dir: Path, item_id: str) -> dict:
         return json.loads(p.read_text())
     except OSError:
         raise LabelError(f"{p}: no labels for utterance {item_id}; run `ovaug align` first") from None
-
 
 def frame_labels(work_dir: Path, item_id: str, n_samples_5k: int, inventory) -> np.ndarray:
     """Frame-wise labels p(l) of a cached utterance on the 5 kHz model grid, shape (n_frames,)."""

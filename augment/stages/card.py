@@ -135,7 +135,7 @@ def config_toml(cfg: dict, header: str = "") -> str:
 
 def _manifest_licences(path: str) -> list[str]:
     """Distinct ``custom.license`` / ``custom.licence`` values of a manifest (empty if none)."""
-    from ..io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
 
     found: set[str] = set()
     try:

@@ -56,7 +56,7 @@ def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counte
     """Header checks of every record (problems appended); returns total seconds and rates."""
     import soundfile as sf
 
-    from ..io.manifest import check_recording
+    from augment.io.manifest.validate import check_recording
 
     seconds, rates = 0.0, Counter()
     for r in records:
@@ -74,7 +74,7 @@ def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counte
 def _manifest(cfg: dict, key: str, what: str, rep: CheckReport):
     """``(path, records, seconds, rates, talkers per split)`` of ``[corpus] <key>``, or None
     (the problem appended) when it is unset, missing or malformed."""
-    from ..io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
 
     try:
         path = corpus_source(cfg, key, f"the JSONL manifest of the {what}")
@@ -275,8 +275,8 @@ def _stand_in_rtfs(cfg: dict):
     import numpy as np
 
     from ..constants import N_BINS
-    from ..high_band import HB_BINS
-    from ..recipe import ModelRTFs
+    from augment.dsp.high_band import HB_BINS
+    from augment.dsp.recipe import ModelRTFs
     from .pipeline import inventory_for
 
     n_labels = len(inventory_for(cfg).symbols)
@@ -293,15 +293,16 @@ def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
 
     import numpy as np
 
-    from ..simulate import LABEL_TECHNIQUES, model_length
-    from ..stft import n_frames
+    from augment.dsp.simulate import LABEL_TECHNIQUES, model_length
+    from augment.dsp.stft import n_frames
 
     from ..constants import AUDIO_FS
-    from ..io.manifest import resolve
-    from ..io.shards import make_sample
-    from ..recipe import render_sample
-    from ..resample import resample
-    from .common import read_mono, rng_for
+    from augment.io.manifest.records import resolve
+    from augment.io.shards.write import make_sample
+    from augment.dsp.recipe import render_sample
+    from augment.dsp.resample import resample
+    from augment.io.audio import read_mono
+    from augment.io.hashing import rng_for
     from .shards import hrtf_file_for, load_device, scan_noise
 
     try:
@@ -348,7 +349,7 @@ def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = Fal
     """``ovaug shards plan``: per split the samples, hours of audio, shards and bytes a set will
     have, and an estimate of the time (from a small measured render); builds no models and
     writes nothing."""
-    from ..io.manifest import read_manifest
+    from augment.io.manifest.jsonl import read_manifest
     from ..constants import SHARD_TECHNIQUES
     from .shards import plan_samples, shards_per_split
 

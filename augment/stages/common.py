@@ -1,10 +1,8 @@
 """Shared machinery of the batch stages: audio I/O with clear errors, atomic writes,
-input fingerprints, failure handling, and parallel maps with a progress bar.
-"""
+input fingerprints, failure handling, and parallel maps with a progress bar."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -12,181 +10,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-import numpy as np
-import soundfile as sf
-
-from ..constants import SILENCE_PEAK_DBFS
-from ..errors import OvaugError, output_error
-from ..io.atomic import atomic_open
+from augment.errors import StageError
 
 log = logging.getLogger("ovaug")
-
-
-CLIP_LEVEL = 0.9999  # |x| at or above this counts as a clipped sample (full scale = 1)
-CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an input unusable
-
-
-class StageError(OvaugError, RuntimeError):
-    """A stage cannot go on; the message says which input and why (no traceback for users)."""
-
-
-class AudioError(OvaugError, ValueError):
-    """An audio file that cannot be used; the message names the file and the cause."""
-
-
-def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np.ndarray, int]:
-    """Read a mono audio file as float64 with checks that name the file and the cause.
-
-    Raises:
-        AudioError: missing, unreadable or truncated file (also a WAV whose ``data`` chunk
-            promises more bytes than the file holds), more than one channel, empty, NaN/Inf,
-            all-zero, silent (peak below ``SILENCE_PEAK_DBFS``), constant (DC only) or clipped
-            audio (> 0.1 % of the samples at full scale), or a sampling rate other than ``expect_fs``.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise AudioError(f"{p}: audio file not found")
-    if p.suffix.lower() == ".wav":
-        _check_wav_data_size(p)
-    try:
-        with sf.SoundFile(p) as f:
-            declared, fs = f.frames, f.samplerate
-            x = f.read(dtype="float64", always_2d=True)
-    except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
-        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
-    if 0 < declared and len(x) < declared:
-        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {len(x)} could be read")
-    if x.shape[1] != 1:
-        raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
-    x = x[:, 0]
-    if expect_fs is not None and fs != expect_fs:
-        raise AudioError(f"{p}: sampling rate {fs} Hz, expected {expect_fs} Hz")
-    if x.size == 0:
-        raise AudioError(f"{p}: audio file is empty")
-    if not np.all(np.isfinite(x)):
-        raise AudioError(f"{p}: audio contains NaN or Inf samples")
-    if not np.any(x):
-        raise AudioError(f"{p}: audio is all zeros")
-    floor = 10.0 ** (SILENCE_PEAK_DBFS / 20)
-    peak = float(np.max(np.abs(x)))
-    if peak < floor:
-        raise AudioError(
-            f"{p}: silent input: peak {20 * np.log10(peak):.1f} dBFS, below the {SILENCE_PEAK_DBFS:g} dBFS minimum"
-        )
-    if float(np.max(np.abs(x - np.mean(x)))) < floor:
-        raise AudioError(
-            f"{p}: constant (DC-only) signal: every sample is {np.mean(x):.4f} "
-            f"(variation below {SILENCE_PEAK_DBFS:g} dBFS)"
-        )
-    clipped = np.count_nonzero(np.abs(x) >= CLIP_LEVEL)
-    if clipped > CLIP_MAX_FRACTION * len(x) and clipped >= 3:
-        raise AudioError(
-            f"{p}: clipped input: {clipped} samples ({100 * clipped / len(x):.2f} %) at full scale "
-            f"(more than {100 * CLIP_MAX_FRACTION:g} % allowed)"
-        )
-    return x, int(fs)
-
-
-def _check_wav_data_size(p: Path) -> None:
-    """AudioError if the RIFF ``data`` chunk of WAV ``p`` declares more bytes than the file holds.
-
-    libsndfile silently reads a truncated WAV as a shorter one, so the header is parsed here.
-    A size of 0 or 0xFFFFFFFF (streaming writers that never patch the header) is not truncation.
-    Files that are not little-endian RIFF/WAVE (RF64, RIFX, ...) are left to libsndfile.
-    """
-    import struct
-
-    try:
-        with open(p, "rb") as fh:
-            head = fh.read(12)
-            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-                return
-            size_on_disk = os.fstat(fh.fileno()).st_size
-            block_align = 0
-            while True:
-                chunk = fh.read(8)
-                if len(chunk) < 8:
-                    return
-                cid, csize = chunk[:4], struct.unpack("<I", chunk[4:])[0]
-                if cid == b"fmt " and csize >= 16:
-                    fmt = fh.read(16)
-                    if len(fmt) < 16:
-                        return
-                    block_align = struct.unpack("<H", fmt[12:14])[0]
-                    fh.seek(csize - 16 + (csize & 1), os.SEEK_CUR)
-                elif cid == b"data":
-                    present = size_on_disk - fh.tell()
-                    if csize in (0, 0xFFFFFFFF) or csize <= present:
-                        return
-                    if block_align:
-                        raise AudioError(
-                            f"{p}: truncated audio: the WAV header declares {csize // block_align} samples "
-                            f"({csize} bytes), the file holds {max(present, 0) // block_align}"
-                        )
-                    raise AudioError(
-                        f"{p}: truncated audio: the WAV header declares {csize} bytes of samples, "
-                        f"the file holds {max(present, 0)}"
-                    )
-                else:
-                    fh.seek(csize + (csize & 1), os.SEEK_CUR)
-    except OSError as e:
-        raise AudioError(f"{p}: unreadable audio ({e.strerror or e})") from None
-
-
-def write_audio_atomic(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_24") -> None:
-    """Write FLAC/WAV atomically (never a partial file); the format follows the suffix.
-
-    The file is encoded in memory and then written, so a failing write (a full disk) raises a
-    plain ``OSError`` here rather than inside libsndfile's callbacks (where soundfile turns it
-    into an ``AssertionError`` or ignores it); either becomes an
-    :class:`~augment.errors.OutputError` naming ``path``.
-    """
-    import errno
-    import io
-
-    try:
-        buf = io.BytesIO()
-        try:
-            sf.write(buf, np.clip(x, -1.0, 1.0), fs, subtype=subtype, format=Path(path).suffix[1:].upper())
-        except AssertionError:  # soundfile's check that every frame was written
-            raise OSError(errno.EIO, "short write: fewer samples written than given") from None
-        with atomic_open(path, "wb") as fh:
-            fh.write(buf.getbuffer())
-    except OSError as e:
-        raise output_error(e, path) from None
-
-
-def write_json_atomic(path: Path, data) -> None:
-    """Write JSON atomically (sorted keys, UTF-8); a failing write is an ``OutputError``."""
-    try:
-        with atomic_open(path, "w") as fh:
-            json.dump(data, fh, sort_keys=True, ensure_ascii=False)
-    except OSError as e:
-        raise output_error(e, path) from None
-
-
-def file_fingerprint(path: str | os.PathLike) -> str:
-    """Cheap identity of a file: resolved path, size and modification time (ns)."""
-    p = Path(path)
-    st = p.stat()
-    return f"{p.resolve()}:{st.st_size}:{st.st_mtime_ns}"
-
-
-def stable_hash(*parts: object, digest_size: int = 8) -> str:
-    """blake2b over the JSON of ``parts`` (hex); stable across processes and runs."""
-    blob = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":")).encode()
-    return hashlib.blake2b(blob, digest_size=digest_size).hexdigest()
-
-
-def stable_seed(*parts: object) -> int:
-    """A 64-bit integer seed from ``parts`` (never Python's salted ``hash()``)."""
-    return int(stable_hash(*parts), 16)
-
-
-def rng_for(seed: int, key: str) -> np.random.Generator:
-    """The generator of one work item: ``SeedSequence([seed, blake2b(key)])``."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), stable_seed(key)]))
-
 
 @dataclass
 class Failures:
@@ -234,9 +60,7 @@ class Failures:
                 f"({len(self.items) / total:.1%} > {self.max_rate:.1%}); see {self.log_path}"
             )
 
-
 _RUN_FAILURES: dict[str, list[dict]] = {}  # run id -> the failures recorded in this process in that run
-
 
 def new_run_id() -> str:
     """A fresh run id: local time, pid and a random tag (unique across processes and within one)."""
@@ -245,11 +69,9 @@ def new_run_id() -> str:
 
     return f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{secrets.token_hex(3)}"
 
-
 def run_failures(run: str) -> list[dict]:
     """The failures recorded (fault-tolerant skips) in run ``run`` by this process, each once."""
     return list(_RUN_FAILURES.get(run, ())) if run else []
-
 
 def logged_failures(path: Path | None) -> list[dict]:
     """The entries of a ``failures.jsonl`` (each failure is logged once, across reruns too)."""
@@ -263,7 +85,6 @@ def logged_failures(path: Path | None) -> list[dict]:
             continue
     return out
 
-
 @dataclass(frozen=True)
 class Workers:
     """How a stage runs its jobs: ``n`` joblib workers on the ``loky`` backend (processes on this
@@ -274,11 +95,9 @@ class Workers:
     backend: str = "loky"
     scheduler: str = ""
 
-
 def workers_for(cfg: dict) -> Workers:
     p = cfg["pipeline"]
     return Workers(int(p["workers"]), str(p.get("backend", "loky")), str(p.get("scheduler", "")))
-
 
 def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], None] = lambda i: None) -> list:
     """``[fn(i) for i in items]`` on a Dask cluster, in input order; ``done(index)`` is called as
@@ -302,10 +121,9 @@ def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], N
     finally:
         client.close()
 
-
 PARENT_POLL_S = 0.5  # how often a worker checks that the process that started it is still there
-_watched_parent: int | None = None  # in a worker: the pid its watchdog watches (one watchdog per process)
 
+_watched_parent: int | None = None  # in a worker: the pid its watchdog watches (one watchdog per process)
 
 def _watch_parent(parent_pid: int) -> None:
     """Loky worker initializer: end this worker (``os._exit``) within ``PARENT_POLL_S`` of the death
@@ -349,7 +167,6 @@ def _watch_parent(parent_pid: int) -> None:
 
     threading.Thread(target=watch, name="ovaug-parent-watchdog", daemon=True).start()
 
-
 def _loky_parallel(n: int):
     """The ``joblib.Parallel`` of :func:`progress_map`'s loky backend: workers that end with their
     parent (see :func:`_watch_parent`); the only place that starts loky workers."""
@@ -357,7 +174,6 @@ def _loky_parallel(n: int):
 
     return Parallel(n_jobs=n, backend="loky", return_as="generator",
                     initializer=_watch_parent, initargs=(os.getpid(),))
-
 
 def _quiet_early_exit() -> None:
     """Silence what joblib and loky print when a fast-fail error stops a run while jobs are in
@@ -380,7 +196,6 @@ def _quiet_early_exit() -> None:
 
     hook._ovaug = True
     threading.excepthook = hook
-
 
 def progress_map(
     fn: Callable, items: list, workers: "int | Workers" = 1, label: str = "", show: bool | None = None,

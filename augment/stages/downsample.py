@@ -4,44 +4,32 @@ rate, each with an exact rational ratio from the original rate (paper Sec. V-A-3
 Outputs below ``<work_dir>/audio/``: ``16k/<name>.<channel>.flac`` and ``5k/<name>.<channel>.flac``
 (24-bit FLAC) plus ``<name>.json`` stamps with the input fingerprints. An item whose stamp
 matches its inputs is skipped, so a rerun with unchanged inputs does no work. The 5 kHz copies use
-the item's ``resampler`` (``[simulate] resampler``, :mod:`augment.resample`), which is part of the
-stamp (except ``"scipy-default"``, the filter of the stamps written before it was a setting).
-"""
+the item's ``resampler`` (``[simulate] resampler``, :mod:`augment.dsp.resample`), which is part of the
+stamp (except ``"scipy-default"``, the filter of the stamps written before it was a setting)."""
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from augment.dsp.resample import DEFAULT_RESAMPLER, resample
+from augment.io.atomic import write_json_atomic
+from augment.io.audio import AudioError, read_mono, write_audio_atomic
+from augment.io.hashing import file_fingerprint, stable_hash
+from augment.io.workdir import audio_paths, safe_name
+from augment.stages.common import Failures, progress_map
+
 from ..constants import AUDIO_FS, MAX_FS, MIN_FS, MODEL_FS
-from ..resample import DEFAULT_RESAMPLER, resample
-from .common import (
-    AudioError,
-    Failures,
-    file_fingerprint,
-    progress_map,
-    read_mono,
-    stable_hash,
-    write_audio_atomic,
-    write_json_atomic,
-)
 
 STAGE_VERSION = 1
+
 MAX_LENGTH_MISMATCH_S = 0.010  # s, outer/in-ear lengths may differ by at most this much
+
 RATES = {"16k": AUDIO_FS, "5k": MODEL_FS}
+
 RESAMPLED_PEAK = 0.999  # peak after the common gain of an utterance whose resampling overshoots
-
-
-def safe_name(item_id: str) -> str:
-    """A file-name-safe, unique version of an id: ``[A-Za-z0-9_-]`` plus a hash if changed."""
-    clean = re.sub(r"[^A-Za-z0-9_-]", "_", item_id)
-    if clean != item_id:
-        clean = f"{clean}-{stable_hash(item_id, digest_size=4)}"
-    return clean
-
 
 @dataclass(frozen=True)
 class AudioItem:
@@ -61,22 +49,14 @@ class AudioItem:
     def name(self) -> str:
         return safe_name(self.id)
 
-
-def audio_paths(work_dir: Path, item_id: str, channel: str, rate: str = "16k") -> Path:
-    """Path of a resampled channel of an utterance below the work directory."""
-    return Path(work_dir) / "audio" / rate / f"{safe_name(item_id)}.{channel}.flac"
-
-
 def _stamp(work_dir: Path, item: AudioItem) -> Path:
     return Path(work_dir) / "audio" / "stamps" / f"{item.name}.json"
-
 
 def _fingerprint(item: AudioItem) -> str:
     parts = [STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates]
     if "5k" in item.rates and item.resampler != "scipy-default":  # the filter of the stamps before #8
         parts.append(item.resampler)
     return stable_hash(*parts)
-
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
     """Whether the item's outputs exist and were made from its current inputs."""
@@ -91,7 +71,6 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
     return ok and all(
         audio_paths(work_dir, item.id, c, r).exists() for c, _ in item.channels for r in item.rates
     )
-
 
 def resample_item(item: AudioItem, work_dir: Path) -> dict:
     """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
@@ -127,14 +106,12 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
     write_json_atomic(_stamp(work_dir, item), info)
     return info
 
-
 def _job(args):
     item, work_dir = args
     try:
         return item, resample_item(item, work_dir), None
     except AudioError as e:
         return item, None, e
-
 
 def run_downsample(
     items: list[AudioItem], work_dir: Path, failures: Failures, workers: int = 1,

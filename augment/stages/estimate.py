@@ -1,9 +1,9 @@
 """Stage 3/4, estimate and store: RTF models from the train split's paired recordings.
 
 One pass over the 5 kHz audio: per utterance, WOLA analysis of both channels and the per-label
-cross/auto sums (:func:`augment.rtf.accumulate_spectra`); per talker the sums are added, and the
+cross/auto sums (:func:`augment.dsp.rtf.accumulate_spectra`); per talker the sums are added, and the
 model file keeps them (:mod:`augment.io.model_store`). The same pass reads the 16 kHz pair and
-accumulates the high-band sums (:func:`augment.high_band.high_band_spectra`; beyond the paper).
+accumulates the high-band sums (:func:`augment.dsp.high_band.high_band_spectra`; beyond the paper).
 Recording-effort subsets (paper Sec. V-B): ``talkers = N`` train talkers and ``utterances = M``
 per talker, drawn reproducibly from the run seed (sorted ids, then a seeded choice); the chosen
 ids are stored in the file.
@@ -17,14 +17,18 @@ from pathlib import Path
 
 from ..constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, WINDOW
 from ..errors import OutputError, OvaugError
-from ..high_band import HighBandSums, high_band_spectra
+from augment.dsp.high_band import HighBandSums, high_band_spectra
 from ..io.model_store import ModelFileError, read_attrs, save_models
-from ..models import RTFModelSet
-from ..rtf import SpectraSums, accumulate_spectra
-from ..stft import wola_analysis
-from .align import frame_labels, label_path, load_labels
-from .common import Failures, StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash
-from .downsample import audio_paths
+from augment.dsp.models import RTFModelSet
+from augment.dsp.rtf import SpectraSums, accumulate_spectra
+from augment.dsp.stft import wola_analysis
+from augment.stages.align import frame_labels, load_labels
+from augment.io.workdir import label_path
+from augment.stages.common import Failures, progress_map
+from augment.errors import StageError
+from augment.io.hashing import file_fingerprint, rng_for, stable_hash
+from augment.io.audio import read_mono
+from augment.io.workdir import audio_paths
 
 
 def select_subset(

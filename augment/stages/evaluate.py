@@ -10,13 +10,13 @@ Paired recordings are split into an estimation part and a held-out part:
 
 For every held-out utterance the in-ear channel is simulated from its recorded outer channel with
 each technique, the low-pass baseline, and the unprocessed outer signal, and compared with the
-recorded in-ear channel (:mod:`augment.fidelity`). With ``[simulate] high_band`` on, the model
-techniques include the high band (:mod:`augment.high_band`) and each is also evaluated without
+recorded in-ear channel (:mod:`augment.dsp.fidelity`). With ``[simulate] high_band`` on, the model
+techniques include the high band (:mod:`augment.dsp.high_band`) and each is also evaluated without
 it, as ``"<technique> [no high band]"`` (the paper's chain).
 
 Rows without a bracket use the paper's least-squares estimate (eqs. (5)–(8)); ``--estimators``
 adds every model technique again as ``"<technique> [<estimator>]"``, and ``"<estimator>+coherence"``
-with the coherence-matched model (:mod:`augment.coherence`). ``random_phoneme`` draws as
+with the coherence-matched model (:mod:`augment.dsp.coherence`). ``random_phoneme`` draws as
 ``[simulate] random_labels`` says; with ``"seen"`` the paper's draw over all labels is the row
 ``"random_phoneme [all labels]"``. The row ``recorded`` is the recorded in-ear signal itself: its
 ``msc_outer`` figures are the outer↔in-ear coherence the simulations should have.
@@ -30,12 +30,16 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import AUDIO_FS, MODEL_FS
-from ..fidelity import BAND_HZ, FULL_BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
-from ..resample import resample
-from ..simulate import TECHNIQUES, simulate_inear
+from augment.dsp.fidelity import BAND_HZ, FULL_BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
+from augment.dsp.resample import resample
+from augment.dsp.simulate import TECHNIQUES, simulate_inear
 from .align import frame_labels
-from .common import StageError, read_mono, rng_for, workers_for, write_json_atomic
-from .downsample import audio_paths
+from augment.errors import StageError
+from augment.io.audio import read_mono
+from augment.io.hashing import rng_for
+from augment.stages.common import workers_for
+from augment.io.atomic import write_json_atomic
+from augment.io.workdir import audio_paths
 from .estimate import run_estimate
 
 ROWS = TECHNIQUES + ("unprocessed",)
@@ -84,7 +88,7 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
     high band, and (``compare_high_band``) each also without it (:data:`NO_HIGH_BAND`);
     ``resampler``: the 5 kHz path's low-pass (``[simulate] resampler``); ``random_labels``: the
     random_phoneme draw (``[simulate] random_labels``)."""
-    from ..simulate import random_label_pool
+    from augment.dsp.simulate import random_label_pool
 
     xo, _ = read_mono(audio_paths(work, rec.id, "outer", "16k"), AUDIO_FS)
     xi, _ = read_mono(audio_paths(work, rec.id, "inear", "16k"), AUDIO_FS)
@@ -138,7 +142,7 @@ def _mean(rows: list[dict]) -> dict:
 
 
 def _variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
-    from ..estimators import ESTIMATORS
+    from augment.dsp.estimators import ESTIMATORS
 
     out = []
     for name in estimators:
@@ -206,7 +210,7 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     write_json_atomic(out / "fidelity.json", report)
     (out / "fidelity.md").write_text(markdown_table(report))
     try:
-        from ..plots import plot_fidelity
+        from augment.stages.plots import plot_fidelity
 
         plot_fidelity(work, test[0], models, inv, float(cfg["simulate"]["alpha"]), int(cfg["pipeline"]["seed"]),
                       out / "fidelity.png", mode)
@@ -249,7 +253,7 @@ def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int,
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "effort.json", report)
     try:
-        from ..plots import plot_effort
+        from augment.stages.plots import plot_effort
 
         plot_effort(report, out / "effort.png")
     except RuntimeError as e:

@@ -10,7 +10,8 @@ from pathlib import Path
 from ..config import config_hash
 from ..constants import MIN_PAIRED_SECONDS
 from .align import AlignItem, run_align
-from .common import Failures, StageError, workers_for
+from augment.stages.common import Failures, workers_for
+from augment.errors import StageError
 from .downsample import AudioItem, run_downsample
 from .estimate import run_estimate
 
@@ -29,8 +30,8 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
     default :data:`TOY_LOCK_WAIT_S`; then a :class:`LockError` names the holder) and then find the
     corpus ready. A run killed mid-generation leaves a stale lock and no ``DONE``: the next run
     takes the lock over and generates again."""
-    from ..toy import generate_toy_corpus, toy_corpus_ready
-    from .lock import OutputLock
+    from augment.recipes.toy import generate_toy_corpus, toy_corpus_ready
+    from augment.io.lock import OutputLock
 
     if not force and toy_corpus_ready(out, seed, utterances_per_talker):
         return False
@@ -75,7 +76,8 @@ def failures_for(cfg: dict, stage: str) -> Failures:
 
 def load_recordings(cfg: dict):
     """The validated paired-recording records of the configuration, and the manifest hash."""
-    from ..io.manifest import manifest_hash, read_manifest, validate_recordings
+    from augment.io.manifest.jsonl import manifest_hash, read_manifest
+    from augment.io.manifest.validate import validate_recordings
 
     from ..config import corpus_source
 
@@ -91,7 +93,7 @@ def load_recordings(cfg: dict):
 def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
     """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
     copies' low-pass, ``[simulate] resampler``)."""
-    from ..io.manifest import resolve
+    from augment.io.manifest.records import resolve
 
     return [
         AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
@@ -116,7 +118,7 @@ def align_items(records, language: str = "de") -> list[AlignItem]:
 def estimator_of(cfg: dict) -> dict:
     """The configured RTF estimator and its parameters."""
     from ..config import ConfigError
-    from ..estimators import ESTIMATORS, PRIORS
+    from augment.dsp.estimators import ESTIMATORS, PRIORS
 
     e = cfg["estimate"]
     if e["estimator"] not in ESTIMATORS:
@@ -146,7 +148,7 @@ def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = F
     recordings is refused (:mod:`augment.io.origin`) unless ``overwrite``; ``force``
     re-estimates even when the model file is up to date."""
     from ..io.origin import claim_folder, output_origin
-    from .lock import OutputLock
+    from augment.io.lock import OutputLock
 
     ensure_toy_corpus(cfg, echo)
     work = Path(cfg["pipeline"]["work_dir"])
@@ -208,10 +210,10 @@ def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool, overwrite
 def estimate_models(cfg: dict, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
     resampled file or label cache is an error that names the stage to run)."""
-    from .lock import OutputLock
+    from augment.io.lock import OutputLock
 
-    from .align import label_path
-    from .downsample import audio_paths
+    from augment.io.workdir import label_path
+    from augment.io.workdir import audio_paths
 
     work = Path(cfg["pipeline"]["work_dir"])
     with OutputLock(work, "ovaug estimate"):

@@ -113,7 +113,7 @@ def _choose(samples: list[_Sample], n: int, seed: int) -> list[_Sample]:
 
 
 def _audio(sample: _Sample, name: str) -> tuple[np.ndarray, int] | None:
-    from ..io.shards import decode_audio
+    from augment.io.shards.write import decode_audio
 
     for fld, (offset, size) in sample.members.items():
         if fld.split(".")[0] == name and fld.split(".", 1)[1] in ("flac", "npy"):
@@ -239,7 +239,7 @@ def _models_figures(models_path: Path | None, talkers: list[str]) -> tuple[list[
     if not models_path.is_file():
         return [], f"model file {models_path} not found: |H| not shown"
     from ..io.model_store import load_models
-    from ..plots import plot_models
+    from augment.stages.plots import plot_models
 
     try:
         m = load_models(models_path)
@@ -287,7 +287,7 @@ def _fmt(v, unit: str = "", digits: int = 1) -> str:
 
 def _model_of(meta: dict) -> str:
     """Which transfer made the clean in-ear signal."""
-    from ..simulate import INDIVIDUAL_TECHNIQUES
+    from augment.dsp.simulate import INDIVIDUAL_TECHNIQUES
 
     t = meta.get("technique")
     if t == "recorded":

@@ -10,8 +10,8 @@ Sets (``ovaug shards build --technique T`` / ``--set test``):
 Every sample is planned before any work starts (its key, source, talker a, SNR if fixed), and
 samples are assigned to shards up front (one job per shard), so outputs do not depend on the
 number of workers. Each sample's random draws come from generators seeded from the run seed and
-its key (:func:`augment.stages.common.rng_for`): talker a from ``talker/<key>``, the noise file
-from ``noise/<key>``, everything else (:func:`augment.recipe.render_sample`) from ``<key>``.
+its key (:func:`augment.io.hashing.rng_for`): talker a from ``talker/<key>``, the noise file
+from ``noise/<key>``, everything else (:func:`augment.dsp.recipe.render_sample`) from ``<key>``.
 
 Each shard is written atomically with a hidden sidecar ``.<shard>.json`` (count, md5, inputs
 hash); a rerun skips shards whose sidecar matches and redoes the rest. Every sample's json has one
@@ -35,15 +35,17 @@ from .. import __version__
 from ..config import config_hash, subset_suffix
 from ..constants import AUDIO_FS, MIN_NOISE_SECONDS, MIN_SPEECH_SECONDS, SHARD_TECHNIQUES
 from ..errors import OutputError, OvaugError
-from ..recipe import ModelRTFs, render_sample
+from augment.dsp.recipe import ModelRTFs, render_sample
 from ..io.sample_meta import SAMPLE_META_VERSION, typed_meta
-from ..simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool
+from augment.dsp.simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool
 from .align import frame_labels, run_align
-from .common import (
-    StageError, file_fingerprint, progress_map, read_mono, rng_for, stable_hash,
-    workers_for, write_json_atomic,
-)
-from .downsample import AudioItem, audio_paths, run_downsample
+from augment.errors import StageError
+from augment.io.hashing import file_fingerprint, rng_for, stable_hash
+from augment.stages.common import progress_map, workers_for
+from augment.io.audio import read_mono
+from augment.io.atomic import write_json_atomic
+from augment.stages.downsample import AudioItem, run_downsample
+from augment.io.workdir import audio_paths
 from ..io.scan import ScanResult, scan_audio
 
 AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".opus")
@@ -120,9 +122,9 @@ def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_ine
 
     A set with an in-ear receiver (``[spatial] inear_receiver``) is used as it is; a head-only set
     gets a derived in-ear path, ``derived_inear`` (``[spatial] derived_inear``) naming the model
-    (:func:`augment.spatial.device_from_head_hrirs`)."""
+    (:func:`augment.dsp.hrir.device_from_head_hrirs`)."""
     from ..io.sofa import read_sofa
-    from ..spatial import device_from_head_hrirs, device_from_receivers
+    from augment.dsp.hrir import device_from_head_hrirs, device_from_receivers
 
     hrirs = read_sofa(path)
 
@@ -158,7 +160,7 @@ def _noise(path: str, mtime_ns: int) -> np.ndarray:
 
 def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
     """All samples of a set, in a stable order (split, then key)."""
-    from ..io.shards import sanitize_key
+    from augment.io.shards.write import sanitize_key
 
     specs = []
     if test_set:
@@ -220,7 +222,7 @@ def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str) ->
 def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
     """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
     :func:`samples_per_shard` each."""
-    from ..io.shards import plan_shards
+    from augment.io.shards.write import plan_shards
 
     count = samples_per_shard(max_count, max_bytes, seg_len, fmt)
     out = defaultdict(list)
@@ -325,7 +327,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
 
 def _shard_job(args):
     """Render and write one shard; returns its info and the failed samples."""
-    from ..io.shards import make_sample, write_shard
+    from augment.io.shards.write import make_sample, write_shard
 
     split, index, specs, ctx, out_dir, ihash, fault_tolerant = args
     name = f"{split}-{index:06d}.tar"
@@ -352,14 +354,14 @@ def _shard_job(args):
 
     info.update({"worker_peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
                  "mtime_ns": (Path(out_dir) / name).stat().st_mtime_ns, "inputs_hash": ihash, "keys": [s["__key__"] for s in samples], "failures": failures, "stats": stats})
-    from ..io.shards import sidecar_path
+    from augment.io.shards.index import sidecar_path
 
     write_json_atomic(sidecar_path(out_dir, name), info)
     return name, info, failures, stats
 
 
 def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
-    from ..io.shards import sidecar_path
+    from augment.io.shards.index import sidecar_path
 
     side = sidecar_path(out_dir, name)
     try:
@@ -380,7 +382,8 @@ def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
 
 def prepare_speech(cfg: dict, workers, need_labels: bool):
     """Downsample (and label) the single-channel speech corpus; returns its usable records."""
-    from ..io.manifest import read_manifest, resolve
+    from augment.io.manifest.jsonl import read_manifest
+    from augment.io.manifest.records import resolve
     from .pipeline import align_items, failures_for, inventory_for
 
     from ..config import corpus_source
@@ -546,10 +549,10 @@ def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_se
 def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
                  overwrite: bool = False) -> ShardsReport:
     """Build one set of shards (see module docstring); a second run on the same output folder
-    at the same time is refused (:class:`augment.stages.lock.OutputLock`), and so is a folder
+    at the same time is refused (:class:`augment.io.lock.OutputLock`), and so is a folder
     made from other inputs, unless ``overwrite`` (:mod:`augment.io.origin`)."""
     from ..io.origin import claim_folder, output_origin
-    from .lock import OutputLock
+    from augment.io.lock import OutputLock
 
     plan = plan_set(cfg, technique, test_set, echo, overwrite)
     with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
@@ -559,7 +562,7 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
 
 def _write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
-    from ..io.shards import write_shard_index, write_split_stats
+    from augment.io.shards.index import write_shard_index, write_split_stats
     from .pipeline import failures_for
 
     ctx, out_dir = plan.ctx, plan.out_dir
@@ -609,7 +612,7 @@ def _remove_stale(out_dir: Path, keep: set[str]) -> None:
     """Remove what a killed or older run left: temporary files of unfinished shards and
     sidecars, shards (with sidecars) that this plan no longer has, and the visible index, stats
     and sidecars of the older layout (loaders would take them for data). Runs under the lock."""
-    from ..io.shards import legacy_metadata_paths, sidecar_path
+    from augment.io.shards.index import legacy_metadata_paths, sidecar_path
 
     for p in out_dir.glob(".*"):
         if ".tmp" in p.name and p.is_file():

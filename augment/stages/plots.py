@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import RTFModelSet
+from augment.dsp.models import RTFModelSet
 
 
 def _pyplot():
@@ -50,12 +50,12 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
 
     from scipy.signal import stft
 
-    from .constants import AUDIO_FS, MODEL_FS
-    from .resample import resample
-    from .simulate import simulate_inear
-    from .stages.align import frame_labels
-    from .stages.common import read_mono
-    from .stages.downsample import audio_paths
+    from augment.constants import AUDIO_FS, MODEL_FS
+    from augment.dsp.resample import resample
+    from augment.dsp.simulate import simulate_inear
+    from augment.stages.align import frame_labels
+    from augment.io.audio import read_mono
+    from augment.io.workdir import audio_paths
 
     plt = _pyplot()
     xo, _ = read_mono(audio_paths(Path(work), rec.id, "outer", "16k"), AUDIO_FS)

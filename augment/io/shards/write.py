@@ -20,8 +20,7 @@ A sample is a dict ``{"__key__": key, "<field>": bytes, ...}``; the tar holds on
 Reproducibility: members get ``mtime=0``, ``uid=gid=0``, ``uname=gname="ovaug"``, mode 0444, so the
 same samples in the same order give byte-identical shards (same md5). Atomicity: each shard is written
 to ``.<name>.<random>.tmp`` in the target folder, flushed, fsynced and ``os.replace``'d; a partial
-``.tar`` never appears under its final name. Keys are sanitized with :func:`sanitize_key`.
-"""
+``.tar`` never appears under its final name. Keys are sanitized with :func:`sanitize_key`."""
 
 from __future__ import annotations
 
@@ -40,45 +39,29 @@ from typing import Any, Union
 import numpy as np
 import soundfile as sf
 
-from .atomic import _fsync_dir, atomic_open
-
-__all__ = [
-    "AUDIO_FIELDS",
-    "AUDIO_FORMATS",
-    "MAX_KEY_LENGTH",
-    "TAR_USER",
-    "sanitize_key",
-    "shard_name",
-    "plan_shards",
-    "audio_field",
-    "encode_audio",
-    "decode_audio",
-    "encode_json",
-    "make_sample",
-    "write_shard",
-    "ShardWriter",
-    "write_shard_index",
-    "write_split_stats",
-    "shard_index_path",
-    "split_stats_path",
-    "sidecar_path",
-    "shard_index_paths",
-    "legacy_metadata_paths",
-]
+from augment.io.atomic import _fsync_dir
 
 PathLike = Union[str, os.PathLike]
 
 AUDIO_FIELDS: tuple[str, ...] = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
-AUDIO_FORMATS: dict[str, str] = {"flac24": "flac", "npy": "npy"}  # fmt -> file extension
-MAX_KEY_LENGTH = 64  # characters; keeps "<key>.<field>" within the 100-byte tar name field
-TAR_USER = "ovaug"  # uname and gname of every member (uid = gid = 0)
-TAR_MODE = 0o444
-_KEY_OK = re.compile(r"^[A-Za-z0-9_-]+$")
-_FIELD_OK = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
-_TAR_BLOCK = 512
-_TAR_RECORD = tarfile.RECORDSIZE  # 10240 bytes: a stream-mode tar is padded to a multiple of this
-_INDEX_KIND = "wids-shard-index-v1"
 
+AUDIO_FORMATS: dict[str, str] = {"flac24": "flac", "npy": "npy"}  # fmt -> file extension
+
+MAX_KEY_LENGTH = 64  # characters; keeps "<key>.<field>" within the 100-byte tar name field
+
+TAR_USER = "ovaug"  # uname and gname of every member (uid = gid = 0)
+
+TAR_MODE = 0o444
+
+_KEY_OK = re.compile(r"^[A-Za-z0-9_-]+$")
+
+_FIELD_OK = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
+
+_TAR_BLOCK = 512
+
+_TAR_RECORD = tarfile.RECORDSIZE  # 10240 bytes: a stream-mode tar is padded to a multiple of this
+
+_INDEX_KIND = "wids-shard-index-v1"
 
 # ----------------------------------------------------------------------------------------------
 # Keys and shard planning
@@ -87,7 +70,6 @@ _INDEX_KIND = "wids-shard-index-v1"
 
 def _short_hash(s: str) -> str:
     return hashlib.blake2b(s.encode("utf-8"), digest_size=4).hexdigest()
-
 
 def sanitize_key(s: str) -> str:
     """A webdataset-safe sample key: only ``[A-Za-z0-9_-]``, at most :data:`MAX_KEY_LENGTH` chars.
@@ -106,13 +88,11 @@ def sanitize_key(s: str) -> str:
     suffix = "_" + _short_hash(s)
     return cleaned[: MAX_KEY_LENGTH - len(suffix)] + suffix
 
-
 def shard_name(split: str, index: int) -> str:
     """``f"{split}-{index:06d}.tar"``."""
     if not split or "/" in split:
         raise ValueError(f"invalid split name {split!r}")
     return f"{split}-{index:06d}.tar"
-
 
 def plan_shards(keys: Iterable[Any], max_count: int) -> list[list[Any]]:
     """Cut ``keys`` (in the given order) into consecutive groups of at most ``max_count``.
@@ -130,7 +110,6 @@ def plan_shards(keys: Iterable[Any], max_count: int) -> list[list[Any]]:
         seen.add(k)
     return [keys[i : i + max_count] for i in range(0, len(keys), max_count)]
 
-
 # ----------------------------------------------------------------------------------------------
 # Encoding
 # ----------------------------------------------------------------------------------------------
@@ -142,12 +121,10 @@ def audio_field(name: str, fmt: str = "flac24") -> str:
         raise ValueError(f"unknown audio field {name!r}; expected one of {AUDIO_FIELDS}")
     return f"{name}.{_ext(fmt)}"
 
-
 def _ext(fmt: str) -> str:
     if fmt not in AUDIO_FORMATS:
         raise ValueError(f"unknown audio format {fmt!r}; expected one of {list(AUDIO_FORMATS)}")
     return AUDIO_FORMATS[fmt]
-
 
 def _mono(x: Any) -> np.ndarray:
     x = np.asarray(x)
@@ -160,7 +137,6 @@ def _mono(x: Any) -> np.ndarray:
     if not np.all(np.isfinite(x)):
         raise ValueError("signal contains NaN or inf")
     return x
-
 
 def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False) -> bytes:
     """Encode a mono float signal ``x`` (shape ``(num_samples,)``, full scale 1.0) at ``fs`` Hz.
@@ -194,7 +170,6 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
     sf.write(buf, q, int(fs), format="FLAC", subtype="PCM_24")
     return buf.getvalue()
 
-
 def decode_audio(data: bytes, fmt: str = "flac24") -> tuple[np.ndarray, int | None]:
     """Inverse of :func:`encode_audio`: ``(x float, fs Hz)``; ``fs`` is None for ``"npy"``."""
     if fmt == "npy":
@@ -202,7 +177,6 @@ def decode_audio(data: bytes, fmt: str = "flac24") -> tuple[np.ndarray, int | No
     _ext(fmt)
     x, fs = sf.read(io.BytesIO(data), dtype="float64")
     return x, int(fs)
-
 
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
@@ -213,11 +187,9 @@ def _json_default(obj: Any) -> Any:
         return obj.as_posix()
     raise TypeError(f"object of type {type(obj).__name__} is not JSON serializable")
 
-
 def encode_json(obj: Any) -> bytes:
     """UTF-8 JSON with sorted keys (numpy scalars/arrays converted; NaN/inf rejected)."""
     return json.dumps(obj, sort_keys=True, ensure_ascii=False, allow_nan=False, default=_json_default).encode("utf-8")
-
 
 def make_sample(
     key: str,
@@ -241,7 +213,6 @@ def make_sample(
     info.setdefault("audio_format", fmt)
     sample["json"] = encode_json(info)
     return sample
-
 
 def _encode_fields(sample: Mapping[str, Any]) -> dict[str, Any]:
     """Validate a sample and turn every field value into bytes; returns a new dict."""
@@ -272,13 +243,11 @@ def _encode_fields(sample: Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"sample {out['__key__']!r} has no fields")
     return out
 
-
 def _tar_size(encoded: Mapping[str, Any]) -> int:
     """Bytes a sample adds to a tar: one 512-byte header plus the 512-padded data per field."""
     return sum(
         _TAR_BLOCK + _TAR_BLOCK * math.ceil(len(v) / _TAR_BLOCK) for k, v in encoded.items() if k != "__key__"
     )
-
 
 # ----------------------------------------------------------------------------------------------
 # Writing one shard
@@ -303,7 +272,6 @@ class _HashingWriter:
 
     def flush(self) -> None:
         self.raw.flush()
-
 
 class _ShardFile:
     """One shard being written to a temporary file; :meth:`commit` publishes it atomically."""
@@ -361,7 +329,6 @@ class _ShardFile:
             except FileNotFoundError:
                 pass
 
-
 def write_shard(path: PathLike, samples: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """Write ONE complete shard atomically from ``samples`` (in order); nothing appears on failure.
 
@@ -379,7 +346,6 @@ def write_shard(path: PathLike, samples: Iterable[Mapping[str, Any]]) -> dict[st
     except BaseException:
         shard.abort()
         raise
-
 
 class ShardWriter:
     """Write a stream of samples to ``out_dir/{split}-%06d.tar``, rolling over by count and size.
@@ -450,102 +416,3 @@ class ShardWriter:
 
 def _padded(size: int) -> int:
     return _TAR_RECORD * math.ceil(size / _TAR_RECORD)
-
-
-# ----------------------------------------------------------------------------------------------
-# Index and stats
-# ----------------------------------------------------------------------------------------------
-
-
-INDEX_SUFFIX = "-shardindex.json"
-STATS_SUFFIX = "-stats.json"
-
-
-def shard_index_path(out_dir: PathLike, split: str) -> Path:
-    """``out_dir/.{split}-shardindex.json`` (hidden: see the module docstring)."""
-    return Path(out_dir) / f".{split}{INDEX_SUFFIX}"
-
-
-def split_stats_path(out_dir: PathLike, split: str) -> Path:
-    """``out_dir/.{split}-stats.json``."""
-    return Path(out_dir) / f".{split}{STATS_SUFFIX}"
-
-
-def sidecar_path(out_dir: PathLike, shard: str) -> Path:
-    """``out_dir/.{shard}.json``: the pipeline's record of one shard (count, md5, inputs hash)."""
-    return Path(out_dir) / f".{shard}.json"
-
-
-def shard_index_paths(out_dir: PathLike) -> dict[str, Path]:
-    """``{split: index path}`` of every shard index in ``out_dir``; a folder written before the
-    index was hidden has ``{split}-shardindex.json`` instead (the hidden one wins if both exist)."""
-    out: dict[str, Path] = {}
-    found = sorted(Path(out_dir).glob(f"*{INDEX_SUFFIX}"), key=lambda p: (p.name.startswith("."), p.name))
-    for p in found:  # pathlib's "*" matches hidden names too; the visible (legacy) ones first
-        out[p.name[: -len(INDEX_SUFFIX)].removeprefix(".")] = p
-    return dict(sorted(out.items()))
-
-
-def legacy_metadata_paths(out_dir: PathLike) -> list[Path]:
-    """Visible index, stats and sidecar files of the older layout (``train-shardindex.json``,
-    ``train-stats.json``, ``train-000000.tar.json``) in ``out_dir``: what a loader would take for
-    data. The pipeline removes them when it rewrites the folder."""
-    d = Path(out_dir)
-    found = [*d.glob(f"*{INDEX_SUFFIX}"), *d.glob(f"*{STATS_SUFFIX}"), *d.glob("*-*.tar.json")]
-    return sorted(p for p in found if not p.name.startswith(".") and p.is_file())
-
-
-def write_shard_index(out_dir: PathLike, split: str, shard_infos: Iterable[Mapping[str, Any]]) -> Path:
-    """Write the wids-v1 index ``.{split}-shardindex.json`` atomically; returns its path.
-
-    Format (readable by ``wids.ShardListDataset``; urls are relative to the index's folder)::
-
-        {"__kind__": "wids-shard-index-v1", "wids_version": 1, "name": split,
-         "shardlist": [{"url": "train-000000.tar", "nsamples": 100, "filesize": 123456,
-                        "md5sum": "...", "md5": "..."}, ...]}
-
-    ``md5sum`` and ``filesize`` are the names ``widsindex create`` writes; ``md5`` repeats the md5
-    under the project's name. Entries are sorted by url, so the index does not depend on the order in
-    which parallel shard jobs finished. ``shard_infos`` are :func:`write_shard` results (``url`` may
-    also be a path; ``nbytes`` is read from disk when missing).
-    """
-    out_dir = Path(out_dir)
-    entries = [_index_entry(out_dir, info) for info in shard_infos]
-    entries.sort(key=lambda e: e["url"])
-    urls = [e["url"] for e in entries]
-    if len(set(urls)) != len(urls):
-        raise ValueError(f"duplicate shard urls in index for split {split!r}")
-    index = {"__kind__": _INDEX_KIND, "wids_version": 1, "name": split, "shardlist": entries}
-    path = shard_index_path(out_dir, split)
-    with atomic_open(path, "wb") as f:
-        f.write(json.dumps(index, indent=2).encode("utf-8") + b"\n")
-    return path
-
-
-def _index_entry(out_dir: Path, info: Mapping[str, Any]) -> dict[str, Any]:
-    url = Path(str(info.get("url") or info["path"]))
-    if url.is_absolute():
-        url = Path(os.path.relpath(url, out_dir.absolute()))
-    nbytes = info.get("nbytes")
-    if nbytes is None:
-        nbytes = (out_dir / url).stat().st_size
-    md5 = str(info["md5"])
-    return {
-        "url": url.as_posix(),
-        "nsamples": int(info["nsamples"]),
-        "filesize": int(nbytes),
-        "md5sum": md5,
-        "md5": md5,
-    }
-
-
-def write_split_stats(out_dir: PathLike, split: str, stats: Mapping[str, Any]) -> Path:
-    """Write ``.{split}-stats.json`` (sorted keys, indent 2, numpy values converted) atomically."""
-    path = split_stats_path(out_dir, split)
-    text = json.dumps(dict(stats), sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False, default=_json_default)
-    with atomic_open(path, "wb") as f:
-        f.write(text.encode("utf-8") + b"\n")
-    return path
-
-
-

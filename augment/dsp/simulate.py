@@ -25,14 +25,14 @@ Smoothing starts from the first frame's RTF (``H~(0) = Ĥ_{p(0)}``); α = 0 swit
 labels excluded, :func:`random_label_pool`; issue #8) and from all P labels without one (the
 paper's draw, ``[simulate] random_labels = "all"``).
 
-Coherence-matched model (beyond the paper; :mod:`augment.coherence`): given an
-:class:`~augment.coherence.IncoherentDraw`, an incoherent component scaled frame by frame with the
+Coherence-matched model (beyond the paper; :mod:`augment.dsp.coherence`): given an
+:class:`~augment.dsp.coherence.IncoherentDraw`, an incoherent component scaled frame by frame with the
 outer energy is added to ``H~ So`` before synthesis (and to the high band); without one the
 output is the paper's chain, bit for bit.
 
-High band (beyond the paper; :mod:`augment.high_band`): given a high-band transfer ``hb_rtf``,
+High band (beyond the paper; :mod:`augment.dsp.high_band`): given a high-band transfer ``hb_rtf``,
 the 16 kHz output of the chain above is joined with the outer signal through that transfer above
-a crossover at 2.1–2.4 kHz (:func:`augment.high_band.join_high_band`); without it (``None``,
+a crossover at 2.1–2.4 kHz (:func:`augment.dsp.high_band.join_high_band`); without it (``None``,
 ``[simulate] high_band = false``) the output is the paper's, bit for bit.
 
 Cost (the shard stage renders one sample per utterance and keeps a 3 s crop of it):
@@ -40,10 +40,10 @@ Cost (the shard stage renders one sample per utterance and keeps a 3 s crop of i
 the input aligned to the 16 kHz / 5 kHz / frame grids plus a margin longer than the resampling
 filters' and the frames' reach, and gives exactly (bit for bit) the samples of
 :func:`simulate_inear` there. The resampling filters are designed once per ratio
-(:mod:`augment.resample`), and eq. (11) runs as one ``lfilter`` along the frames.
+(:mod:`augment.dsp.resample`), and eq. (11) runs as one ``lfilter`` along the frames.
 
 Resampler (beyond the paper, which says only "5 kHz"; issue #8): ``resampler`` names the 16 ↔
-5 kHz low-pass (:data:`augment.resample.RESAMPLERS`): ``"sharp"`` (default) is flat to 2.3 kHz
+5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`): ``"sharp"`` (default) is flat to 2.3 kHz
 with ≥ 60 dB rejection of what folds below 2.4 kHz; ``"scipy-default"`` is ``resample_poly``'s
 own design, the chain's filter before issue #8 (``[simulate] resampler``).
 """
@@ -55,7 +55,7 @@ from math import gcd
 import numpy as np
 from scipy.signal import butter, lfilter, sosfiltfilt
 
-from .constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, SMOOTHING_ALPHA, TECHNIQUES
+from augment.constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, SMOOTHING_ALPHA, TECHNIQUES
 from .high_band import HB_FRAME, HB_FS, HB_HOP, join_high_band
 from .resample import DEFAULT_RESAMPLER, fir_half_length, rational_ratio, resample
 from .stft import n_frames, wola_analysis, wola_synthesis
@@ -158,7 +158,7 @@ def simulate_inear_5k(x5: np.ndarray, H: np.ndarray, inc_v: np.ndarray | None = 
         x5: outer signal at 5 kHz, shape (N,).
         H: shape (L, K) with L = n_frames(N), or (K,).
         inc_v, inc_z: the incoherent component's variances, (L, K) or (K,), and coefficients,
-            (L, K) (:func:`augment.coherence.incoherent_spectrum`; beyond the paper), or None.
+            (L, K) (:func:`augment.dsp.coherence.incoherent_spectrum`; beyond the paper), or None.
     Returns:
         simulated in-ear signal at 5 kHz, shape (N,).
     """
@@ -249,9 +249,9 @@ def simulate_inear(
         labels: frame labels on the 5 kHz model grid, shape (n_frames(N5),).
         hb_rtf: high-band transfer of the same model on the 16 kHz grid, shape (HB_BINS,)
             (beyond the paper; needs ``fs`` = 16 kHz); None: the paper's chain only.
-        resampler: the fs <-> 5 kHz low-pass (:data:`augment.resample.RESAMPLERS`).
+        resampler: the fs <-> 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`).
         label_pool: labels ``random_phoneme`` draws from (:func:`random_label_pool`); None = all P.
-        incoherent: the model's :class:`~augment.coherence.IncoherentModel` for the
+        incoherent: the model's :class:`~augment.dsp.coherence.IncoherentModel` for the
             coherence-matched simulation (beyond the paper; draws from ``rng`` after the labels),
             or None.
     Returns:
@@ -323,7 +323,7 @@ def simulate_inear_segment(
     margin before ``start`` and ``b`` a margin after the segment (or the ends of ``x``).
     With ``hb_rtf``, the low band is computed this way for the segment widened by one 16 kHz
     frame (512 samples, the reach of the crossover's STFT) on each side, from a start on the
-    16 kHz frame grid, and joined with the high band there (:func:`augment.high_band.join_high_band`).
+    16 kHz frame grid, and joined with the high band there (:func:`augment.dsp.high_band.join_high_band`).
 
     Args:
         x: outer-microphone own voice at ``fs``, the whole utterance, shape (N,).
@@ -331,8 +331,8 @@ def simulate_inear_segment(
             (:func:`frame_rtfs`), or one RTF, shape (K,).
         start, seg_len: the segment, in samples at ``fs``.
         hb_rtf: high-band transfer, shape (HB_BINS,), or None (the paper's chain).
-        resampler: the fs <-> 5 kHz low-pass (:data:`augment.resample.RESAMPLERS`).
-        inc: the whole utterance's :class:`~augment.coherence.IncoherentDraw` (coherence-matched
+        resampler: the fs <-> 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`).
+        inc: the whole utterance's :class:`~augment.dsp.coherence.IncoherentDraw` (coherence-matched
             model), sliced here like ``H``; None: none.
     Returns:
         shape (seg_len,).

@@ -4,20 +4,20 @@ Pure: arrays in, arrays and a JSON-ready recipe out. The draw order from ``rng``
 same inputs and seed give the same sample whatever process renders it:
 
 1. (random_phoneme only) the random labels of all frames of the utterance (before the crop);
-2. the speech crop (:func:`augment.mix.choose_segment`);
-3. the noise crop offset (:func:`augment.mix.choose_noise_segment`);
-4. the spatial mode (:func:`augment.spatial.draw_spatial_mode`; pseudo-diffuse copies from
+2. the speech crop (:func:`augment.dsp.mix.choose_segment`);
+3. the noise crop offset (:func:`augment.dsp.mix.choose_noise_segment`);
+4. the spatial mode (:func:`augment.dsp.spatial.draw_spatial_mode`; pseudo-diffuse copies from
    different parts of the whole noise file with ``diffuse_copies = "file_offsets"``, the default,
    beyond the paper: the point source's draws and sample are the same either way);
-5. the white-noise level and the white noise (:mod:`augment.spatial`);
+5. the white-noise level and the white noise (:mod:`augment.dsp.spatial`);
 6. the SNR, uniform in ``snr_range`` (skipped when a fixed SNR is given).
 
-Only the crop is simulated (:func:`augment.simulate.simulate_inear_segment`, the same samples as
+Only the crop is simulated (:func:`augment.dsp.simulate.simulate_inear_segment`, the same samples as
 simulating the whole utterance). With the model's high-band transfer (``rtfs.hb``, beyond the
-paper: :mod:`augment.high_band`) the recipe gets ``high_band`` = ``{"applied": true,
+paper: :mod:`augment.dsp.high_band`) the recipe gets ``high_band`` = ``{"applied": true,
 "crossover_hz": [low, high]}``; without it the key is absent and the sample is the paper's, byte
 for byte as before the high band existed. The high band draws nothing from ``rng``. With the
-coherence-matched model (``rtfs.incoherent``, beyond the paper: :mod:`augment.coherence`) the
+coherence-matched model (``rtfs.incoherent``, beyond the paper: :mod:`augment.dsp.coherence`) the
 incoherent component's coefficients of the whole utterance (5 kHz grid, then the 16 kHz grid with
 the high band) come from a child generator (``rng.spawn(1)``), so they change none of the draws
 above, and the recipe gets ``coherence_matched`` = ``{"applied": true}``;
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import AUDIO_FS, SNR_RANGE_DB
+from augment.constants import AUDIO_FS, SNR_RANGE_DB
 from .mix import (
     choose_noise_segment,
     choose_segment,
@@ -48,7 +48,8 @@ from .resample import DEFAULT_RESAMPLER
 from .simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
 from .coherence import draw_incoherent
 from .high_band import CROSSOVER_HIGH_HZ, CROSSOVER_LOW_HZ, HB_HOP
-from .spatial import DeviceHRIRs, add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
+from augment.dsp.hrir import DeviceHRIRs
+from augment.dsp.spatial import add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
 from .stft import n_frames
 
 CLIP_LIMIT = 0.99  # peak limit of the joint rescale (full scale = 1.0)
@@ -97,7 +98,7 @@ class ModelRTFs:
     si: np.ndarray  # (K,)
     sd: np.ndarray  # (P, K)
     hb: np.ndarray | None = None  # (HB_BINS,) on the 16 kHz grid
-    incoherent: object | None = None  # augment.coherence.IncoherentModel
+    incoherent: object | None = None  # augment.dsp.coherence.IncoherentModel
     label_pool: np.ndarray | None = None  # (M,) label indices
 
 
@@ -130,7 +131,7 @@ def render_sample(
         rtfs, labels, alpha: model, frame labels p(l) of the utterance, smoothing constant.
         inear: recorded in-ear own voice (``technique == "recorded"``), shape (N,).
         snr_db: fixed SNR (test sets); else drawn uniformly from ``snr_range``.
-        resampler: the 16 <-> 5 kHz low-pass of the simulation (:mod:`augment.resample`).
+        resampler: the 16 <-> 5 kHz low-pass of the simulation (:mod:`augment.dsp.resample`).
         diffuse_copies: ``"file_offsets"`` (each direction of a pseudo-diffuse sample its own part
             of ``noise``; the recipe's ``spatial.offsets_samples``) or ``"circular_shifts"``
             (circular shifts of the one crop, before issue #8).

@@ -19,7 +19,7 @@ Two alternatives, both computed from the same accumulated sums:
   reduced by low coherence; it includes in-ear noise), phase from the cross-spectrum.
 - ``guarded``: the paper's ratio where a label has enough frames and energy in a bin, the prior
   elsewhere, and a bound on the gain over the SI RTF unless the label's data supports more
-  (:mod:`augment.guard`; issue #8).
+  (:mod:`augment.dsp.guard`; issue #8).
 """
 
 from __future__ import annotations

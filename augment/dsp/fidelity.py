@@ -8,7 +8,7 @@ of the utterance's loudest frame.
 - Log-spectral distance (LSD), dB: per active frame the RMS over the band's bins of
   ``10 log10(P_rec / P_sim)``, then the mean over frames; over the model band ``BAND_HZ`` (the
   paper's 5 kHz models) and over the full band ``FULL_BAND_HZ`` (with the high band, issue #13).
-  The model band ends at the 5 kHz path's pass-band edge (:data:`augment.resample.PASS_HZ`,
+  The model band ends at the 5 kHz path's pass-band edge (:data:`augment.dsp.resample.PASS_HZ`,
   2.3 kHz), below the transition band of the 16 → 5 → 16 kHz chain (issue #8): a perfect model
   scores ≤ 0.3 dB there (``tests/test_realism.py``), where up to 2.5 kHz it scored 2.0 dB for the
   resampler's roll-off alone.
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import AUDIO_FS
+from augment.constants import AUDIO_FS
 from .resample import PASS_HZ
 from .stft import wola_analysis
 

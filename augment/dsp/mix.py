@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .constants import AUDIO_FS, SEGMENT_SECONDS
+from augment.constants import AUDIO_FS, SEGMENT_SECONDS
 
 __all__ = [
     "segment_length",

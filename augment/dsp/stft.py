@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import FRAME_LENGTH, HOP
+from augment.constants import FRAME_LENGTH, HOP
 
 
 def sqrt_hann(frame_length: int = FRAME_LENGTH) -> np.ndarray:

@@ -1,17 +1,17 @@
 """A set of own-voice transfer-characteristic models derived from accumulated sums (paper Sec. III).
 
-An :class:`RTFModelSet` holds, per training talker, the per-label :class:`~augment.rtf.SpectraSums`
+An :class:`RTFModelSet` holds, per training talker, the per-label :class:`~augment.dsp.rtf.SpectraSums`
 and derives from them the four models of the paper:
 
 - ``si(talker)``: speech-independent individual RTF, eq. (5); ``si(None)``: talker-averaged, eq. (6)
 - ``sd(talker)``: speech-dependent individual RTFs, eq. (7); ``sd(None)``: talker-averaged, eq. (8)
 - ``high_band(talker)``: the high-band transfer on the 16 kHz grid, individual or talker-averaged
-  (beyond the paper; :mod:`augment.high_band`), from per-talker :class:`~augment.high_band.HighBandSums`
+  (beyond the paper; :mod:`augment.dsp.high_band`), from per-talker :class:`~augment.dsp.high_band.HighBandSums`
 
 Every derived model also carries the in-ear power its transfers leave unexplained (the residual
 ``Σ |Yi − Ĥ Yo|²`` per label and bin, of the SI RTF, and of the high band), computed exactly from
-the sums (:func:`augment.guard.residual_power`): the coherence-matched simulation
-(:mod:`augment.coherence`, beyond the paper) adds an incoherent part of that power.
+the sums (:func:`augment.dsp.guard.residual_power`): the coherence-matched simulation
+(:mod:`augment.dsp.coherence`, beyond the paper) adds an incoherent part of that power.
 
 Because only sums are kept, model sets can be merged (``merge``) or re-derived with another
 estimator without re-reading audio.
@@ -39,13 +39,13 @@ class RTFModel:
         fallback: which labels use the fallback RTF, shape (P,).
         frames: frames per label, shape (P,).
         hb: high-band transfer on the 16 kHz grid, shape (HB_BINS,), or None when the model set
-            has no high band (:mod:`augment.high_band`; beyond the paper).
+            has no high band (:mod:`augment.dsp.high_band`; beyond the paper).
         residual: ``Σ |Yi − H_p Yo|²`` over each label's frames with the model's ``sd`` row, (P, K).
         si_residual: the same over all frames with ``si``, shape (K,).
         energy: outer energy ``Σ_k Σ_l |Yo|²`` of each label's frames, shape (P,).
         hb_residual, hb_energy: the high band's residual (HB_BINS,) and outer energy summed over
             all bins and frames (None without a high band).
-        guard: the guard's record for the guarded estimator (:class:`augment.guard.GuardResult`).
+        guard: the guard's record for the guarded estimator (:class:`augment.dsp.guard.GuardResult`).
     """
 
     si: np.ndarray
@@ -62,7 +62,7 @@ class RTFModel:
     _incoherent: object | None = field(default=None, repr=False, compare=False)
 
     def incoherent(self):
-        """The coherence-matched model's coefficient variances (:func:`augment.coherence.incoherent_model`),
+        """The coherence-matched model's coefficient variances (:func:`augment.dsp.coherence.incoherent_model`),
         computed once per model."""
         if self._incoherent is None:
             from .coherence import incoherent_model
@@ -124,7 +124,7 @@ class RTFModelSet:
         return {"name": name, **dict(self.meta.get("estimator_params", {}) or {})}
 
     def with_estimator(self, name: str, **params) -> "RTFModelSet":
-        """The same sums, RTFs derived with another estimator (see :mod:`augment.estimators`)."""
+        """The same sums, RTFs derived with another estimator (see :mod:`augment.dsp.estimators`)."""
         from .estimators import ESTIMATORS
 
         if name not in ESTIMATORS:
@@ -134,7 +134,7 @@ class RTFModelSet:
 
     @property
     def has_high_band(self) -> bool:
-        """Whether every talker has high-band sums (:mod:`augment.high_band`)."""
+        """Whether every talker has high-band sums (:mod:`augment.dsp.high_band`)."""
         return bool(self.hb_sums) and set(self.hb_sums) == set(self.sums)
 
     def high_band(self, talker: str | None) -> tuple[np.ndarray, np.ndarray] | None:
@@ -142,7 +142,7 @@ class RTFModelSet:
         (``None``): ``(H (HB_BINS,), unreliable (HB_BINS,) bool)``, or None without a high band.
 
         Always least squares (the configured low-band estimator does not apply); a talker's
-        unreliable bins take the talker-averaged value (:func:`augment.high_band.high_band_rtf`).
+        unreliable bins take the talker-averaged value (:func:`augment.dsp.high_band.high_band_rtf`).
         """
         if not self.has_high_band:
             return None
@@ -177,7 +177,7 @@ class RTFModelSet:
             prior = si
             if est.get("prior", "speech_independent") == "talker_average" and talker not in (None, AVERAGE):
                 prior = self.model(None).sd  # the guarded talker average of each label
-            # support needs the label in >= 2 utterances of one talker (augment.guard): for the
+            # support needs the label in >= 2 utterances of one talker (augment.dsp.guard): for the
             # pooled model the most any single talker has, not the sum over talkers
             n_utt = np.max([self.sums[t].utterance_counts for t in self.talkers], axis=0) \
                 if talker in (None, AVERAGE) else s.utterance_counts

@@ -29,9 +29,9 @@ the simulated in-ear level is the recorded one, and its coherence with the outer
 ``|Ĥ|² A / Σ |Yi|²`` the recorded pair's (TAPS, each training talker with its own model: within
 0.02 per octave band, 63 Hz–8 kHz).
 
-Labels with fewer than :data:`augment.guard.MIN_FRAMES` frames (a residual of 2 frames is itself
+Labels with fewer than :data:`augment.dsp.guard.MIN_FRAMES` frames (a residual of 2 frames is itself
 noise, and biased low by a factor (n−1)/n) take the talker's ratio pooled over its labels. With the
-high band (:mod:`augment.high_band`) the same is done on the 16 kHz grid above the crossover with
+high band (:mod:`augment.dsp.high_band`) the same is done on the 16 kHz grid above the crossover with
 the high band's residual ``R_hb(k)`` and outer energy (``Si = L·STFT16[y5k] + W·(Hhb So + N_hb)``).
 Deterministic: ``Z`` (then ``Z_hb``) come from a child of the sample's generator
 (``rng.spawn(1)``, a function of its seed alone), so a sample is regenerated from its recipe, and
@@ -47,7 +47,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.optimize import nnls
 
-from .constants import FRAME_LENGTH, HOP
+from augment.constants import FRAME_LENGTH, HOP
 from .guard import MIN_FRAMES
 from .high_band import HB_FRAME, HB_HOP
 from .stft import sqrt_hann

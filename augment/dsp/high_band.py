@@ -5,7 +5,7 @@ The paper applies its RTF models at 5 kHz, so a simulated in-ear signal is empty
 the same sample is full band: a cue no real device gives. Real in-ear own voice is attenuated
 there, not absent. This module adds a **speech-independent high-band transfer** on a 16 kHz STFT
 grid (512-sample frames = 32 ms, hop 256, periodic sqrt-Hann: the grid of the downstream system
-and of :mod:`augment.fidelity`), estimated by least squares exactly like the paper's low band
+and of :mod:`augment.dsp.fidelity`), estimated by least squares exactly like the paper's low band
 (eqs. (5)/(6), with bins of 31.25 Hz instead of 39.1 Hz):
 
 - individual: ``Hhb^a(k) = Σ_l Yi Yo* / Σ_l |Yo|²`` over all frames of talker a;
@@ -25,7 +25,7 @@ down to 0 at :data:`CROSSOVER_HIGH_HZ`, ``W = 1 − L``. The simulated in-ear si
     ``Si(k, l) = L(k) · STFT16[y5k](k, l) + W(k) · Hhb(k) · So(k, l)``
 
 with ``y5k`` the paper's 5 kHz-model output at 16 kHz (every technique, unchanged) and ``So``
-the outer STFT. With the default resampler (:mod:`augment.resample`, ``"sharp"``) the 5 kHz path
+the outer STFT. With the default resampler (:mod:`augment.dsp.resample`, ``"sharp"``) the 5 kHz path
 is flat to 2.3 kHz (±0.02 dB) and alias-free to −60 dB up to 2.4 kHz; with ``"scipy-default"`` (the
 filter before issue #8) it is flat (±0.04 dB) below 2.1 kHz with aliasing < −50 dB, and at 2.4 kHz
 −6 dB with aliasing at −13 dB (white noise, README "High band"). So the low band is kept where it
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import AUDIO_FS
+from augment.constants import AUDIO_FS
 from .stft import wola_analysis, wola_synthesis
 
 HB_FS = AUDIO_FS  # Hz (16 kHz), rate of the high-band transfer and of the signals it is applied to
@@ -183,7 +183,7 @@ def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: 
         x: the outer signal it was simulated from, at HB_FS, shape (N,).
         hb_rtf: high-band transfer on the 16 kHz grid, shape (HB_BINS,).
         inc_v, inc_z: the coherence-matched model's incoherent part on this grid (beyond the
-            paper; :mod:`augment.coherence`): variances (HB_BINS,) and coefficients (L16, HB_BINS),
+            paper; :mod:`augment.dsp.coherence`): variances (HB_BINS,) and coefficients (L16, HB_BINS),
             added as ``W · sqrt(v e) Z``; None: none.
     Returns:
         shape (N,), time-aligned with ``x``.

@@ -20,7 +20,7 @@ Checks, per index (split):
 - the tar is complete (see above) and holds regular files only;
 - members are grouped into samples like webdataset does (key = member name up to the first dot of
   the base name, consecutive members with the same key form a sample); every sample has the six
-  audio fields of :data:`augment.io.shards.AUDIO_FIELDS` in one format (``.flac`` or ``.npy``) plus
+  audio fields of :data:`augment.io.shards.write.AUDIO_FIELDS` in one format (``.flac`` or ``.npy``) plus
   ``json`` and nothing else, a member name occurs once, and the key is a sanitized key;
 - the json is UTF-8 JSON of an object; where it has ``key``, ``split`` or ``audio_format`` they
   agree with the sample's key, the index's split and the field extensions;
@@ -51,7 +51,8 @@ from typing import Any
 
 import numpy as np
 
-from ..io.shards import AUDIO_FIELDS, AUDIO_FORMATS, sanitize_key, shard_index_paths, sidecar_path, split_stats_path
+from augment.io.shards.index import shard_index_paths, sidecar_path, split_stats_path
+from augment.io.shards.write import AUDIO_FIELDS, AUDIO_FORMATS, sanitize_key
 
 __all__ = ["VerifyReport", "ShardCheck", "verify_shards", "check_shard", "format_report", "INDEX_SUFFIX"]
 
@@ -541,7 +542,7 @@ def verify_shards(directory: str | os.PathLike, decode: bool = False, workers: i
     for tar in sorted(folder.glob("*.tar")):
         if tar.resolve() not in listed:
             problems.append(f"{tar.name}: shard on disk but in no shard index")
-    from .lock import LOCK_NAME, read_lock
+    from augment.io.lock import LOCK_NAME, read_lock
 
     if (folder / LOCK_NAME).exists():
         holder = read_lock(folder)

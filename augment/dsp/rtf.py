@@ -53,7 +53,7 @@ class SpectraSums:
             power-based estimators; not used by the least-squares estimate).
         frames: number of frames per label, shape (P,).
         label_utterances: number of utterances with frames of each label, shape (P,) (the
-            guard's "reproduced in another recording", :mod:`augment.guard`; beyond the paper).
+            guard's "reproduced in another recording", :mod:`augment.dsp.guard`; beyond the paper).
             None where unknown: then every label with frames counts as seen in one utterance.
     """
 

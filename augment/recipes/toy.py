@@ -13,7 +13,7 @@ writes, in a few seconds:
 ``noise/*.flac``
     noise corpus at 16 kHz: pink, babble (summed synthetic talkers), hum, modulated brown noise.
 ``hrtf/<talker>.sofa``
-    one synthetic device HRIR set per talker: a spherical-head model (:mod:`augment.toy_hrtf`)
+    one synthetic device HRIR set per talker: a spherical-head model (:mod:`augment.recipes.toy_hrtf`)
     with receivers ``outer`` (left ear), ``inear`` (see :func:`toy_device_hrirs`), ``left``, ``right``.
 ``ground_truth.json``
     the parameters of the ground-truth transfer, so tests can check estimation against it.
@@ -41,9 +41,9 @@ import numpy as np
 import soundfile as sf
 from scipy.signal import butter, lfilter, sosfilt
 
-from .constants import AUDIO_FS
-from .resample import resample
-from .stft import n_frames, wola_analysis, wola_synthesis
+from augment.constants import AUDIO_FS
+from augment.dsp.resample import resample
+from augment.dsp.stft import n_frames, wola_analysis, wola_synthesis
 
 TOY_VERSION = 4
 GT_FRAME = 256  # samples at 16 kHz, frame of the ground-truth transfer
@@ -179,7 +179,7 @@ def _write_audio(path: Path, x: np.ndarray, fs: int) -> None:
 
 
 def _synth(text: str, voice_spec) -> tuple[np.ndarray, list]:
-    from .align.espeak import synthesize
+    from augment.align.espeak import synthesize
 
     voice, rate, pitch, rng_ = voice_spec
     r = synthesize(text, voice=voice, rate=rate, pitch=pitch, pitch_range=rng_)
@@ -189,7 +189,7 @@ def _synth(text: str, voice_spec) -> tuple[np.ndarray, list]:
 
 
 def _sentences() -> tuple[str, ...]:
-    from .align.sentences_de import SENTENCES
+    from augment.align.sentences_de import SENTENCES
 
     return SENTENCES
 
@@ -249,7 +249,7 @@ def _speech(out: Path, sentences) -> list[dict]:
             text = sentences[k % len(sentences)]
             k += 1
             uid = f"{talker}_s{j:02d}"
-            from .align.espeak import synthesize
+            from augment.align.espeak import synthesize
 
             voice, rate, pitch, prange = spec
             r = synthesize(text, voice=voice, rate=rate, pitch=pitch, pitch_range=prange)
@@ -311,7 +311,7 @@ LEAK_GAIN = 0.5  # relative weight of the contralateral path in the toy in-ear n
 def toy_device_hrirs(head):
     """A toy *device* set (receivers ``outer``, ``inear``, ``left``, ``right``) from a head set.
 
-    ``outer`` is the left ear. ``inear`` is the insertion-loss filter (:mod:`augment.spatial`)
+    ``outer`` is the left ear. ``inear`` is the insertion-loss filter (:mod:`augment.dsp.spatial`)
     applied to the left ear plus, with weight :data:`LEAK_GAIN`, the right ear: sound that
     reaches the occluded canal along other paths than the canal entrance (earpiece housing,
     vent, head), whose share depends on the direction. So, unlike an in-ear receiver derived
@@ -321,8 +321,7 @@ def toy_device_hrirs(head):
     """
     from scipy.signal import lfilter
 
-    from .io.sofa import HRIRSet
-    from .spatial import design_insertion_loss_fir
+    from augment.dsp.hrir import HRIRSet, design_insertion_loss_fir
 
     il = design_insertion_loss_fir(fs=head.fs)
     left, right = head.ir[:, 0], head.ir[:, 1]
@@ -334,7 +333,8 @@ def toy_device_hrirs(head):
 
 
 def _hrtfs(out: Path) -> list[str]:
-    from .io.sofa import write_sofa
+    from augment.io.sofa import write_sofa
+
     from .toy_hrtf import synthetic_head_hrirs
 
     paths = []

@@ -36,7 +36,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from .common import StageError
+from augment.errors import StageError
 
 __all__ = ["LOCK_NAME", "LockBusyError", "LockError", "OutputLock", "read_lock"]
 

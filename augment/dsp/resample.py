@@ -10,7 +10,7 @@ Two low-pass designs (the paper says only "5 kHz"; neither is more the paper's t
   :data:`PASS_HZ` (2.3 kHz, ripple ≤ ±0.01 dB) and whose stop band starts at :data:`STOP_HZ`
   (2.6 kHz) with :data:`STOP_DB` (60 dB) rejection. What folds (down) or images (up) into
   ``[0, 5 kHz − STOP_HZ]`` = ``[0, 2.4 kHz]`` comes from the stop band, so the band the high-band
-  crossover keeps (``augment.high_band``: the low band up to 2.4 kHz) is alias- and image-free
+  crossover keeps (``augment.dsp.high_band``: the low band up to 2.4 kHz) is alias- and image-free
   to −60 dB. Kaiser's formulas (``scipy.signal.kaiserord``: beta 5.65; 969 taps at the 80 kHz
   rate of 16 ↔ 5 kHz), odd length, symmetric, so ``resample_poly`` centres it exactly as its own
   design. Other ratios (e.g. 22.05 → 16 kHz) use ``resample_poly``'s default.
@@ -38,7 +38,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import firwin, kaiserord, resample_poly
 
-from .constants import MAX_FS, MIN_FS, MODEL_FS  # noqa: F401  (the accepted input rate range, re-exported)
+from augment.constants import MAX_FS, MIN_FS, MODEL_FS  # noqa: F401  (the accepted input rate range, re-exported)
 
 RESAMPLERS = ("sharp", "scipy-default")  # low-pass designs, see the module docstring
 DEFAULT_RESAMPLER = "sharp"

@@ -1,0 +1,139 @@
+"""Reading and writing audio files: mono check, rate check, truncated WAVs, silence and clipping rules."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+
+from ..constants import SILENCE_PEAK_DBFS
+from ..errors import OvaugError, output_error
+from ..io.atomic import atomic_open
+
+CLIP_LEVEL = 0.9999  # |x| at or above this counts as a clipped sample (full scale = 1)
+
+CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an input unusable
+
+class AudioError(OvaugError, ValueError):
+    """An audio file that cannot be used; the message names the file and the cause."""
+
+def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np.ndarray, int]:
+    """Read a mono audio file as float64 with checks that name the file and the cause.
+
+    Raises:
+        AudioError: missing, unreadable or truncated file (also a WAV whose ``data`` chunk
+            promises more bytes than the file holds), more than one channel, empty, NaN/Inf,
+            all-zero, silent (peak below ``SILENCE_PEAK_DBFS``), constant (DC only) or clipped
+            audio (> 0.1 % of the samples at full scale), or a sampling rate other than ``expect_fs``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise AudioError(f"{p}: audio file not found")
+    if p.suffix.lower() == ".wav":
+        _check_wav_data_size(p)
+    try:
+        with sf.SoundFile(p) as f:
+            declared, fs = f.frames, f.samplerate
+            x = f.read(dtype="float64", always_2d=True)
+    except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
+        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+    if 0 < declared and len(x) < declared:
+        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {len(x)} could be read")
+    if x.shape[1] != 1:
+        raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
+    x = x[:, 0]
+    if expect_fs is not None and fs != expect_fs:
+        raise AudioError(f"{p}: sampling rate {fs} Hz, expected {expect_fs} Hz")
+    if x.size == 0:
+        raise AudioError(f"{p}: audio file is empty")
+    if not np.all(np.isfinite(x)):
+        raise AudioError(f"{p}: audio contains NaN or Inf samples")
+    if not np.any(x):
+        raise AudioError(f"{p}: audio is all zeros")
+    floor = 10.0 ** (SILENCE_PEAK_DBFS / 20)
+    peak = float(np.max(np.abs(x)))
+    if peak < floor:
+        raise AudioError(
+            f"{p}: silent input: peak {20 * np.log10(peak):.1f} dBFS, below the {SILENCE_PEAK_DBFS:g} dBFS minimum"
+        )
+    if float(np.max(np.abs(x - np.mean(x)))) < floor:
+        raise AudioError(
+            f"{p}: constant (DC-only) signal: every sample is {np.mean(x):.4f} "
+            f"(variation below {SILENCE_PEAK_DBFS:g} dBFS)"
+        )
+    clipped = np.count_nonzero(np.abs(x) >= CLIP_LEVEL)
+    if clipped > CLIP_MAX_FRACTION * len(x) and clipped >= 3:
+        raise AudioError(
+            f"{p}: clipped input: {clipped} samples ({100 * clipped / len(x):.2f} %) at full scale "
+            f"(more than {100 * CLIP_MAX_FRACTION:g} % allowed)"
+        )
+    return x, int(fs)
+
+def _check_wav_data_size(p: Path) -> None:
+    """AudioError if the RIFF ``data`` chunk of WAV ``p`` declares more bytes than the file holds.
+
+    libsndfile silently reads a truncated WAV as a shorter one, so the header is parsed here.
+    A size of 0 or 0xFFFFFFFF (streaming writers that never patch the header) is not truncation.
+    Files that are not little-endian RIFF/WAVE (RF64, RIFX, ...) are left to libsndfile.
+    """
+    import struct
+
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return
+            size_on_disk = os.fstat(fh.fileno()).st_size
+            block_align = 0
+            while True:
+                chunk = fh.read(8)
+                if len(chunk) < 8:
+                    return
+                cid, csize = chunk[:4], struct.unpack("<I", chunk[4:])[0]
+                if cid == b"fmt " and csize >= 16:
+                    fmt = fh.read(16)
+                    if len(fmt) < 16:
+                        return
+                    block_align = struct.unpack("<H", fmt[12:14])[0]
+                    fh.seek(csize - 16 + (csize & 1), os.SEEK_CUR)
+                elif cid == b"data":
+                    present = size_on_disk - fh.tell()
+                    if csize in (0, 0xFFFFFFFF) or csize <= present:
+                        return
+                    if block_align:
+                        raise AudioError(
+                            f"{p}: truncated audio: the WAV header declares {csize // block_align} samples "
+                            f"({csize} bytes), the file holds {max(present, 0) // block_align}"
+                        )
+                    raise AudioError(
+                        f"{p}: truncated audio: the WAV header declares {csize} bytes of samples, "
+                        f"the file holds {max(present, 0)}"
+                    )
+                else:
+                    fh.seek(csize + (csize & 1), os.SEEK_CUR)
+    except OSError as e:
+        raise AudioError(f"{p}: unreadable audio ({e.strerror or e})") from None
+
+def write_audio_atomic(path: Path, x: np.ndarray, fs: int, subtype: str = "PCM_24") -> None:
+    """Write FLAC/WAV atomically (never a partial file); the format follows the suffix.
+
+    The file is encoded in memory and then written, so a failing write (a full disk) raises a
+    plain ``OSError`` here rather than inside libsndfile's callbacks (where soundfile turns it
+    into an ``AssertionError`` or ignores it); either becomes an
+    :class:`~augment.errors.OutputError` naming ``path``.
+    """
+    import errno
+    import io
+
+    try:
+        buf = io.BytesIO()
+        try:
+            sf.write(buf, np.clip(x, -1.0, 1.0), fs, subtype=subtype, format=Path(path).suffix[1:].upper())
+        except AssertionError:  # soundfile's check that every frame was written
+            raise OSError(errno.EIO, "short write: fewer samples written than given") from None
+        with atomic_open(path, "wb") as fh:
+            fh.write(buf.getbuffer())
+    except OSError as e:
+        raise output_error(e, path) from None

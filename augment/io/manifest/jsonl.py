@@ -1,0 +1,113 @@
+"""Manifests as JSON lines: lazy reading, atomic writing, content hashes."""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
+from augment.io.manifest.records import (
+    ManifestError,
+    Origin,
+    PathLike,
+    Record,
+    _kind_class,
+    record_from_dict,
+)
+
+# ----------------------------------------------------------------------------------------------
+# Reading and writing
+# ----------------------------------------------------------------------------------------------
+
+
+def _open_text(path: PathLike, mode: str) -> IO[str]:
+    if str(path).endswith(".gz"):
+        return gzip.open(path, mode + "t", encoding="utf-8")  # type: ignore[return-value]
+    return open(path, mode, encoding="utf-8", newline="\n" if "w" in mode else None)
+
+def read_manifest(source: PathLike | IO[str], kind: Any = None) -> Iterator[Record]:
+    """Stream records from a JSONL manifest, one line at a time (the file is never loaded whole).
+
+    Args:
+        source: manifest path (``.jsonl`` or ``.jsonl.gz``) or an open text stream.
+        kind: ``"ownvoice"``, ``"speech"`` (or the class) to require one kind; ``None`` infers the kind
+            from the first record and requires every later record to be of the same kind.
+
+    Yields:
+        :class:`OwnVoiceRecording` or :class:`SpeechRecording` with ``origin = (file, line)``.
+
+    Raises:
+        ManifestError: ``file:line: cause`` for malformed JSON, a non-object line, a missing, unknown
+            or invalid field (e.g. a split other than train/val/test), or a record of the wrong kind.
+            Blank lines are skipped.
+    """
+    if isinstance(source, (str, os.PathLike)):
+        name = str(source)
+        with _open_text(source, "r") as stream:
+            yield from _read_stream(stream, name, kind)
+    else:
+        yield from _read_stream(source, str(getattr(source, "name", "<stream>")), kind)
+
+def _read_stream(stream: Iterable[str], name: str, kind: Any) -> Iterator[Record]:
+    cls = _kind_class(kind)
+    for lineno, line in enumerate(stream, start=1):
+        if not line.strip():
+            continue
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ManifestError(f"malformed JSON: {exc.msg} (column {exc.colno})", name, lineno) from None
+        origin = Origin(name, lineno)
+        rec = record_from_dict(d, origin=origin, kind=cls)
+        if cls is None:
+            cls = type(rec)
+        yield rec
+
+def write_manifest(path: PathLike, records: Iterable[Record], check_unique: bool = True) -> int:
+    """Write records as JSONL atomically (temp file in the same folder, fsync, ``os.replace``).
+
+    Records are streamed (an iterator is consumed once). ``.gz`` paths are gzip-compressed with
+    mtime 0 (deterministic bytes). Paths are written as stored in the records. Returns the count.
+
+    Raises:
+        ManifestError: a duplicate id (``check_unique``) or a non-serializable record; the target
+            file is then left unchanged.
+    """
+    path = Path(path)
+    seen: dict[str, int] = {}
+    count = 0
+    with atomic_open(path, "wb") as raw:
+        sink: IO[bytes] = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) if path.suffix == ".gz" else raw
+        try:
+            for rec in records:
+                count += 1
+                if check_unique:
+                    if rec.id in seen:
+                        raise ManifestError(
+                            f"duplicate id {rec.id!r} (records {seen[rec.id]} and {count})", path, count
+                        )
+                    seen[rec.id] = count
+                line = json.dumps(rec.to_dict(), ensure_ascii=False, allow_nan=False)
+                sink.write(line.encode("utf-8") + b"\n")
+        finally:
+            if sink is not raw:
+                sink.close()
+    return count
+
+def manifest_hash(path: PathLike, chunk_size: int = 1 << 20) -> str:
+    """blake2b (64-byte digest, as ``b2sum``) of the file's bytes, hex; streamed in ``chunk_size`` blocks."""
+    h = hashlib.blake2b()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(chunk_size), b""):
+            h.update(block)
+    return h.hexdigest()
+
+def unit_hash(text: str) -> float:
+    """Stable map of a string to [0, 1): first 8 bytes of blake2b(text) / 2**64."""
+    digest = hashlib.blake2b(text.encode("utf-8"), digest_size=8).digest()
+    return int.from_bytes(digest, "big") / 2.0**64

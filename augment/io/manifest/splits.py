@@ -1,0 +1,70 @@
+"""Talker splits: deterministic train/val/test assignment and splits.tsv files."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
+from augment.io.manifest.jsonl import unit_hash
+from augment.io.manifest.records import (
+    DEFAULT_TEST_FRACTION,
+    DEFAULT_VAL_FRACTION,
+    SPLITS,
+    ManifestError,
+    PathLike,
+)
+
+# ----------------------------------------------------------------------------------------------
+# Splits
+# ----------------------------------------------------------------------------------------------
+
+
+def talker_splits(
+    talkers: Iterable[str],
+    seed: int = 0,
+    val_fraction: float = DEFAULT_VAL_FRACTION,
+    test_fraction: float = DEFAULT_TEST_FRACTION,
+) -> dict[str, str]:
+    """Deterministic talker-disjoint split (independent of input order).
+
+    Talkers are ordered by ``blake2b(f"{seed}:{talker}")``; the first ``round(n * test_fraction)`` go
+    to test, the next ``round(n * val_fraction)`` to val, the rest to train. With n >= 2 at least one
+    talker is test, with n >= 3 at least one is val; train always keeps at least one. Defaults give the
+    paper's 12 / 2 / 4 for 18 talkers.
+    """
+    names = sorted(set(talkers), key=lambda t: (unit_hash(f"{seed}:{t}"), t))
+    n = len(names)
+    n_test = round(n * test_fraction)
+    n_val = round(n * val_fraction)
+    if n >= 2:
+        n_test = max(n_test, 1)
+    if n >= 3:
+        n_val = max(n_val, 1)
+    while n_test + n_val > max(n - 1, 0):
+        if n_val >= n_test and n_val > 0:
+            n_val -= 1
+        else:
+            n_test -= 1
+    result = {t: "test" for t in names[:n_test]}
+    result.update({t: "val" for t in names[n_test : n_test + n_val]})
+    result.update({t: "train" for t in names[n_test + n_val :]})
+    return result
+
+def read_splits_tsv(path: PathLike) -> dict[str, str]:
+    """``talker<TAB>split`` per line (``#`` comments and blank lines skipped) -> {talker: split}."""
+    result: dict[str, str] = {}
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            parts = text.split("\t")
+            if len(parts) != 2:
+                raise ManifestError(f"expected 'talker<TAB>split', got {line.rstrip()!r}", path, lineno)
+            talker, split = parts[0].strip(), parts[1].strip()
+            if split not in SPLITS:
+                raise ManifestError(f"split must be one of {list(SPLITS)}, got {split!r}", path, lineno)
+            if talker in result:
+                raise ManifestError(f"talker {talker!r} listed twice", path, lineno)
+            result[talker] = split
+    return result

@@ -1,0 +1,1 @@
+"""WebDataset shards: writing (:mod:`.write`), the files beside them (:mod:`.index`), verification (:mod:`.verify`)."""

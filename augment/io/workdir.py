@@ -1,0 +1,24 @@
+"""The layout of a work folder: where downsampled audio and frame labels of an item live."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from augment.io.hashing import stable_hash
+
+
+def safe_name(item_id: str) -> str:
+    """A file-name-safe, unique version of an id: ``[A-Za-z0-9_-]`` plus a hash if changed."""
+    clean = re.sub(r"[^A-Za-z0-9_-]", "_", item_id)
+    if clean != item_id:
+        clean = f"{clean}-{stable_hash(item_id, digest_size=4)}"
+    return clean
+
+def audio_paths(work_dir: Path, item_id: str, channel: str, rate: str = "16k") -> Path:
+    """Path of a resampled channel of an utterance below the work directory."""
+    return Path(work_dir) / "audio" / rate / f"{safe_name(item_id)}.{channel}.flac"
+
+
+def label_path(work_dir: Path, item_id: str) -> Path:
+    return Path(work_dir) / "labels" / f"{safe_name(item_id)}.json"
