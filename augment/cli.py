@@ -164,7 +164,7 @@ def toy(out: str, seed: int, utterances_per_talker: int, force: bool) -> None:
 
     German sentences are synthesized with espeak-ng; the in-ear channel of the paired
     recordings is made by a documented speech- and talker-dependent ground-truth transfer
-    (see `augment/toy.py`), stored in ground_truth.json.
+    (see `augment/recipes/toy.py`), stored in ground_truth.json.
     """
     from .stages.pipeline import generate_toy_locked
 
@@ -179,7 +179,7 @@ def _failure_note(cfg: dict) -> None:
     """One line about the inputs skipped in fault-tolerant mode in this run (the details are in the
     log, which keeps the skips of earlier runs too)."""
     from .stages.common import run_failures
-    from .stages.pipeline import run_id_of
+    from augment.stages.common import run_id_of
 
     log = Path(cfg["pipeline"]["work_dir"]) / "failures.jsonl"
     entries = run_failures(run_id_of(cfg))
@@ -222,7 +222,9 @@ def downsample(config, workers, seed, fault_tolerant, backend, scheduler, max_fa
     """Stage 1: resample the paired recordings to 16 kHz and to the 5 kHz model rate."""
     from .stages.common import workers_for
     from .stages.downsample import run_downsample
-    from .stages.pipeline import ensure_toy_corpus, failures_for, load_recordings, recording_items
+    from augment.stages.pipeline import ensure_toy_corpus
+    from augment.stages.common import failures_for, load_recordings
+    from augment.stages.downsample import recording_items
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
     ensure_toy_corpus(cfg, click.echo)
@@ -248,7 +250,8 @@ def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, max_fa
         return
     from .stages.align import run_align
     from .stages.common import workers_for
-    from .stages.pipeline import align_items, failures_for, inventory_for, load_recordings
+    from augment.stages.align import align_items
+    from augment.stages.common import failures_for, inventory_for, load_recordings
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, align__backend=labeller)
     records, _, _ = load_recordings(cfg)
@@ -269,8 +272,8 @@ def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, ma
     the aligner. Frames are those of the 5 kHz model grid (12.8 ms hop).
     """
     from .align.labels import frame_accuracy, segments_to_frame_labels
-    from .stages.align import load_labels
-    from .stages.pipeline import inventory_for, load_recordings
+    from augment.io.workdir import load_labels
+    from augment.stages.common import inventory_for, load_recordings
     from .constants import MODEL_FS
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
@@ -333,7 +336,7 @@ def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_fail
     """Stages 3-4: RTFs of the train split -> HDF5 model file.
 
     The default estimator is "guarded" (the paper's least squares where a label has enough frames
-    and energy, a prior elsewhere, per-bin gain over the SI RTF bounded at +12 dB; augment/guard.py).
+    and energy, a prior elsewhere, per-bin gain over the SI RTF bounded at +12 dB; augment/dsp/guard.py).
     The paper's exact estimate (eqs 5-8) is `--set estimate.estimator=least-squares` (or
     pipelines/paper.toml). Needs `ovaug downsample` and `ovaug align` first (`ovaug models build`
     runs all three).
@@ -459,7 +462,7 @@ def models_plot(file, talker, out) -> None:
 @click.option("--resampler", type=click.Choice(["sharp", "scipy-default"]), default="sharp", show_default=True,
               help="The 16 <-> 5 kHz low-pass: sharp (flat to 2.3 kHz) or scipy-default (the filter before issue #8).")
 @click.option("--coherence-matched/--no-coherence-matched", default=True,
-              help="Add the incoherent in-ear part the transfers leave out (augment/coherence.py; "
+              help="Add the incoherent in-ear part the transfers leave out (augment/dsp/coherence.py; "
               "--no-coherence-matched: the paper's transfers only).")
 @click.option("--random-labels", type=click.Choice(["seen", "all"]), default="seen",
               help="random_phoneme: draw from the model talker's labels with frames (seen) or from all "
@@ -541,7 +544,7 @@ def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, max_fail
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png (with --sweep-*: effort.json and
     effort.png, LSD against the number of talkers / utterances used for the models)."""
-    from .stages.evaluate import run_effort_sweep, run_evaluation
+    from augment.stages.pipeline import run_effort_sweep, run_evaluation
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, simulate__alpha=alpha)
     ests = tuple(e for e in estimators.split(",") if e)
@@ -588,7 +591,7 @@ def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, max_
     Outputs are named after the pipeline: shards/<name>/<technique>/ (a recording-effort
     subset: <technique>-T<N>-U<M>/); a folder made from other inputs is refused unless --force.
     """
-    from .stages.shards import build_shards
+    from augment.stages.pipeline import build_shards
 
     cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)

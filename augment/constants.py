@@ -41,7 +41,7 @@ WHITE_NOISE_MAX_DB = -60.0  # dB re in-ear noise power, upper end of the white-n
 SMOOTHING_ALPHA = 0.5  # recursive RTF smoothing constant, eq. (11); not given in the paper
 SEED = 0  # default run seed
 
-# --- Simulation techniques (paper Sec. IV-B/C/D, plus a baseline; augment/simulate.py) --------
+# --- Simulation techniques (paper Sec. IV-B/C/D, plus a baseline; augment/dsp/simulate.py) --------
 TECHNIQUES = (
     "speech_independent_individual",
     "speech_independent_averaged",

@@ -67,3 +67,7 @@ class StageError(OvaugError, RuntimeError):
 
 class SofaError(OvaugError, ValueError):
     """A SOFA file (or an HRIR set from one) cannot be used; the message names file and cause."""
+
+
+class LabelError(OvaugError, ValueError):
+    """Labels that cannot be produced or used; the message names the utterance and cause."""

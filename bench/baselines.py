@@ -195,7 +195,7 @@ def peer_spatialize(v, device, rng):
 def peer_dsp(speech, noise, spec, ctx, rng):
     """Everything between decoding and encoding for one sample (label file included): (signals, meta)."""
     from augment.io.workdir import label_path
-    from augment.stages.shards import hrtf_file_for, load_device
+    from augment.stages.shard_plan import hrtf_file_for, load_device
 
     phones = None
     if ctx.technique in ("speech_dependent_individual", "speech_dependent_averaged"):

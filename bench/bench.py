@@ -252,7 +252,8 @@ def task_align(args: dict) -> dict:
     from augment.stages.align import run_align
     from augment.stages.common import Failures
     from augment.io.workdir import audio_paths
-    from augment.stages.pipeline import align_items, load_recordings
+    from augment.stages.align import align_items
+    from augment.stages.common import load_recordings
 
     cfg = load_cfg(args)
     workers = int(cfg["pipeline"]["workers"])
@@ -338,7 +339,7 @@ def task_estimate_replicated(args: dict) -> dict:
     from augment.stages.common import Failures
     from augment.io.workdir import audio_paths
     from augment.stages.estimate import run_estimate
-    from augment.stages.pipeline import load_recordings
+    from augment.stages.common import load_recordings
 
     cfg = load_cfg(args)
     workers = int(cfg["pipeline"]["workers"])
@@ -383,8 +384,8 @@ def task_estimate_replicated(args: dict) -> dict:
 
 def task_prep_speech(args: dict) -> dict:
     """Downsample (and label, manifest backend) the speech corpus and the noise corpus."""
-    from augment.stages.pipeline import failures_for
-    from augment.stages.shards import prepare_noise, prepare_speech
+    from augment.stages.common import failures_for
+    from augment.stages.pipeline import prepare_noise, prepare_speech
 
     cfg = load_cfg(args)
     workers = int(cfg["pipeline"]["workers"])
@@ -410,7 +411,7 @@ def task_prep_speech(args: dict) -> dict:
 def task_shards(args: dict) -> dict:
     """One end-to-end shard run: impl = pipeline | floor | chain, with ``workers`` workers."""
     from augment.stages.common import progress_map
-    from augment.stages.shards import build_shards, plan_set
+    from augment.stages.pipeline import build_shards, plan_set
 
     impl, workers = args["impl"], int(args["workers"])
     out_dir = Path(args["work"]) / "out" / f"{args.get('tag', impl)}_w{workers}"

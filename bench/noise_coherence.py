@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/noise_coherence.py [SOFA ...]     # default: ../shared/data/hrtf/*.sofa + the toy sets
 
-For every set: device IRs as the pipeline builds them (:func:`augment.stages.shards.load_device`:
+For every set: device IRs as the pipeline builds them (:func:`augment.stages.shard_plan.load_device`:
 head-only sets with each derived in-ear model, toy device sets with their measured-like ``inear``
 receiver), white noise at 16 kHz, the magnitude-squared coherence (Welch, 512-sample sqrt-free Hann
 frames, 50 % overlap, i.e. the 16 kHz grid of augment/fidelity.py) between the outer and in-ear

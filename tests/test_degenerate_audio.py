@@ -140,7 +140,7 @@ def _cfg(path):
 
 def test_short_speech_utterance(corpus):
     from augment.errors import StageError
-    from augment.stages.shards import prepare_speech
+    from augment.stages.pipeline import prepare_speech
 
     root, cfg = corpus
     speech = root / "toy" / "speech" / "c01_s00.flac"
@@ -156,7 +156,7 @@ def test_short_speech_utterance(corpus):
 
 def test_short_noise_recording(corpus):
     from augment.errors import StageError
-    from augment.stages.shards import prepare_noise
+    from augment.stages.pipeline import prepare_noise
 
     root, cfg = corpus
     pink = root / "toy" / "noise" / "pink.flac"
@@ -233,7 +233,7 @@ LONG_TEXT = "Der schnelle Zug fährt um acht Uhr ab, Ärger über Öfen. Wir ess
 
 
 def test_forced_backend_has_no_fallback(tmp_path):
-    from augment.stages.align import load_labels
+    from augment.io.workdir import load_labels
 
     x = noise(0.6)  # far too short for the transcript: no path through it
     st, fl, path, work = _labelled(tmp_path / "forced", x, LONG_TEXT, backend="forced")

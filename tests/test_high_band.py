@@ -1,4 +1,4 @@
-"""The high band above the 5 kHz model band (issue #13, augment/high_band.py): estimation, guard,
+"""The high band above the 5 kHz model band (issue #13, augment/dsp/high_band.py): estimation, guard,
 crossover, the simulation with and without it, the model file, and shards."""
 
 import json

@@ -136,7 +136,7 @@ def test_speech_round_trip_from_recordings_and_supervisions(exported, toy_root, 
 def test_alignment_from_the_work_folder_labels(toy_models, toy_root, tmp_path):
     import lhotse
 
-    from augment.stages.align import load_labels
+    from augment.io.workdir import load_labels
 
     cfg_path, cfg, _ = toy_models["auto"]
     r = run("export", "lhotse", "--config", cfg_path, "--out", tmp_path, "--alignment", "labels",

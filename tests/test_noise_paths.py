@@ -1,5 +1,5 @@
 """Device-like noise paths from head-only HRIR sets and pseudo-diffuse copies from the whole noise
-file (issue #8, items 3 and 5; augment/spatial.py, augment/recipe.py)."""
+file (issue #8, items 3 and 5; augment/dsp/spatial.py, augment/dsp/recipe.py)."""
 
 from pathlib import Path
 
@@ -55,7 +55,7 @@ def test_leakage_model_makes_diffuse_noise_less_coherent_than_a_point_source_syn
 
 @pytest.mark.skipif(not ARI.is_file(), reason="needs ../shared/data/hrtf/hrtf_c_nh898.sofa (the ARI set)")
 def test_leakage_model_on_the_ari_set_through_the_pipeline_loader():
-    from augment.stages.shards import load_device
+    from augment.stages.shard_plan import load_device
 
     dev = load_device(str(ARI), "", "", "leakage")
     assert dev.inear_derived and dev.meta["inear_model"] == "leakage" and dev.meta["contralateral_receiver"] == "right"
@@ -101,7 +101,7 @@ def test_leakage_model_needs_a_contralateral_ear_and_is_a_checked_setting(head, 
 
 def test_measured_inear_receiver_is_used_as_it_is(toy_root):
     from augment.io.sofa import read_sofa
-    from augment.stages.shards import load_device
+    from augment.stages.shard_plan import load_device
 
     path = toy_root / "toy" / "hrtf" / "t02.sofa"
     for model in ("leakage", "insertion_loss"):  # the setting is for head-only sets only

@@ -132,7 +132,7 @@ def test_outputs_are_named_after_the_pipeline(tmp_path):
 
 
 def test_a_subset_gets_its_own_shard_folder(toy_models, toy_root):
-    from augment.stages.shards import plan_set
+    from augment.stages.pipeline import plan_set
 
     cfg_path = toy_models["gt"][0]
     full = plan_set(load_config(cfg_path), "lowpass", echo=lambda *a: None)
@@ -269,7 +269,7 @@ def test_check_reports_inputs_and_writes_nothing(toy_root, tmp_path):
 def test_val_talkers_never_empty_the_train_split():
     from types import SimpleNamespace
 
-    from augment.stages.shards import val_talkers
+    from augment.stages.shard_plan import val_talkers
 
     one = [SimpleNamespace(speaker="solo", id=f"u{i}", split="train") for i in range(5)]
     for seed in range(20):  # whatever the hash says, a single talker stays in train
@@ -366,7 +366,7 @@ def test_dask_progress_moves_as_results_complete():
 def test_align_language_is_the_default_of_records_without_one():
     from types import SimpleNamespace
 
-    from augment.stages.pipeline import align_items
+    from augment.stages.align import align_items
 
     recs = [SimpleNamespace(id="a", text="hallo", language="", alignment=None),
             SimpleNamespace(id="b", text="hello", language="en", alignment=None)]

@@ -347,7 +347,7 @@ def _shard_samples(folder):
 
 def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     from augment.config import config_hash, load_config
-    from augment.stages.shards import regenerate_sample
+    from augment.stages.pipeline import regenerate_sample
 
     from conftest import write_config
 

@@ -1,4 +1,4 @@
-"""The 5 kHz path's resampler (issue #8, item 7; augment/resample.py): pass band, folding and
+"""The 5 kHz path's resampler (issue #8, item 7; augment/dsp/resample.py): pass band, folding and
 imaging, time alignment, the old filter one setting away, and the high-band crossover's sum."""
 
 import numpy as np

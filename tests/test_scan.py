@@ -17,7 +17,7 @@ from augment.cli import main
 from augment.io.scan import ScanResult, scan_audio
 from augment.stages import shards as shards_stage
 from augment.errors import StageError
-from augment.stages.shards import noise_files
+from augment.stages.shard_plan import noise_files
 
 FS = 16000
 EXTS = (".wav", ".flac")

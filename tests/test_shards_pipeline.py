@@ -107,7 +107,7 @@ def test_rerun_is_a_no_op_and_workers_do_not_change_bytes(rp_shards, toy_root):
 
 def test_one_key_and_the_config_regenerate_the_sample(rp_shards):
     from augment.config import load_config
-    from augment.stages.shards import regenerate_sample
+    from augment.stages.pipeline import regenerate_sample
 
     cfg_path, out = rp_shards
     stored = {s["key"]: s for s in read_back([out / "val-000000.tar"])}

@@ -31,7 +31,7 @@ from conftest import write_config
 def built_set(toy_root) -> Path:
     """One real random_phoneme shard set of the toy corpus (built once per session)."""
     from augment.config import load_config
-    from augment.stages.shards import build_shards
+    from augment.stages.pipeline import build_shards
 
     # a small model subset and ground-truth labels keep the build quick; the shards are real ones
     cfg_path = write_config(toy_root / "verify.toml", toy_root, "verify", estimate={"talkers": 1, "utterances": 1},

@@ -22,8 +22,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from augment.io.atomic import write_json_atomic
 from augment.io.audio import read_mono
 from augment.io.hashing import file_fingerprint, stable_hash
@@ -31,14 +29,12 @@ from augment.io.workdir import audio_paths, label_path
 from augment.stages.common import Failures, progress_map
 
 from ..constants import AUDIO_FS
-from ..errors import OutputError, OvaugError
+from ..errors import LabelError, OutputError, OvaugError
 
 STAGE_VERSION = 1
 
 BACKENDS = ("auto", "forced", "phone_loop", "textgrid", "manifest")
 
-class LabelError(OvaugError, ValueError):
-    """Labels that cannot be produced or used; the message names the utterance and cause."""
 
 @dataclass(frozen=True)
 class AlignItem:
@@ -157,17 +153,14 @@ def run_align(
     failures.check(len(items))
     return status
 
-def load_labels(work_dir: Path, item_id: str) -> dict:
-    """The cached labels of an utterance (``phones``, ``method``, ``fallback_reason``)."""
-    p = label_path(work_dir, item_id)
-    try:
-        return json.loads(p.read_text())
-    except OSError:
-        raise LabelError(f"{p}: no labels for utterance {item_id}; run `ovaug align` first") from None
 
-def frame_labels(work_dir: Path, item_id: str, n_samples_5k: int, inventory) -> np.ndarray:
-    """Frame-wise labels p(l) of a cached utterance on the 5 kHz model grid, shape (n_frames,)."""
-    from ..align.labels import segments_to_frame_labels
-
-    phones = load_labels(work_dir, item_id)["phones"]
-    return segments_to_frame_labels([tuple(p) for p in phones], n_samples_5k, inventory)
+def align_items(records, language: str = "de") -> list[AlignItem]:
+    """What the aligner needs of each record; ``language`` (``[align] language``) is the espeak-ng
+    language of records whose manifest names none."""
+    out = []
+    for r in records:
+        phones = None
+        if r.alignment and r.alignment.get("phones"):
+            phones = tuple(tuple(p) for p in r.alignment["phones"])
+        out.append(AlignItem(r.id, r.text or None, r.language or language, phones))
+    return out

@@ -111,7 +111,7 @@ def _recordings(cfg: dict, rep: CheckReport) -> list:
 
 
 def _labels(cfg: dict, records, speech, rep: CheckReport) -> None:
-    from .pipeline import inventory_for
+    from augment.stages.common import inventory_for
 
     a = cfg["align"]
     inv = inventory_for(cfg)
@@ -149,7 +149,7 @@ def _speech(cfg: dict, rep: CheckReport) -> list:
 def _noise(cfg: dict, rep: CheckReport) -> int:
     import soundfile as sf
 
-    from .shards import scan_noise
+    from augment.stages.shard_plan import scan_noise
 
     try:
         root = corpus_source(cfg, "noise", "the folder of noise files")
@@ -173,7 +173,7 @@ def _noise(cfg: dict, rep: CheckReport) -> int:
 
 
 def _hrtf(cfg: dict, talkers: list[str], rep: CheckReport) -> None:
-    from .shards import hrtf_file_for, load_device
+    from augment.stages.shard_plan import hrtf_file_for, load_device
 
     try:
         corpus_source(cfg, "hrtf", "the SOFA file or folder of SOFA files")
@@ -205,14 +205,14 @@ def _hrtf(cfg: dict, talkers: list[str], rep: CheckReport) -> None:
 
 def _outputs(cfg: dict, rep: CheckReport) -> None:
     from ..io.origin import check_origin, output_origin, read_folder_origin
-    from .pipeline import _claim_model_file
+    from augment.stages.common import claim_model_file
 
     p, e, sh = cfg["pipeline"], cfg["estimate"], cfg["shards"]
     lines = [f"pipeline {p['name']!r}: work {p['work_dir']}/, models {e['output']}, "
              f"shards {sh['out_dir']}/<technique>{subset_suffix(cfg)}/"]
     try:
         check_origin(read_folder_origin(Path(p["work_dir"])), output_origin(cfg, "work"), f"{p['work_dir']}/", False)
-        _claim_model_file(cfg, Path(e["output"]), False)
+        claim_model_file(cfg, Path(e["output"]), False)
     except OvaugError as err:
         rep.problems.append(str(err))
     rep.sections.insert(0, ("outputs", lines))
@@ -220,7 +220,7 @@ def _outputs(cfg: dict, rep: CheckReport) -> None:
 
 def _plan(cfg: dict, speech, rep: CheckReport) -> None:
     """Samples, hours, shards and bytes the speech corpus gives (train + val)."""
-    from .shards import plan_samples, samples_per_shard  # the same rules as shards build
+    from augment.stages.shard_plan import plan_samples, samples_per_shard  # the same rules as shards build
 
     m, sh = cfg["mix"], cfg["shards"]
     try:
@@ -277,7 +277,7 @@ def _stand_in_rtfs(cfg: dict):
     from ..constants import N_BINS
     from augment.dsp.high_band import HB_BINS
     from augment.dsp.recipe import ModelRTFs
-    from .pipeline import inventory_for
+    from augment.stages.common import inventory_for
 
     n_labels = len(inventory_for(cfg).symbols)
     hb = np.full(HB_BINS, 0.01, complex) if cfg["simulate"].get("high_band") else None
@@ -303,7 +303,7 @@ def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
     from augment.dsp.resample import resample
     from augment.io.audio import read_mono
     from augment.io.hashing import rng_for
-    from .shards import hrtf_file_for, load_device, scan_noise
+    from augment.stages.shard_plan import hrtf_file_for, load_device, scan_noise
 
     try:
         noise_file = scan_noise(cfg["corpus"]["noise"], (cfg["pipeline"]["work_dir"], cfg["shards"]["out_dir"])).files[0]
@@ -351,7 +351,7 @@ def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = Fal
     writes nothing."""
     from augment.io.manifest.jsonl import read_manifest
     from ..constants import SHARD_TECHNIQUES
-    from .shards import plan_samples, shards_per_split
+    from augment.stages.shard_plan import plan_samples, shards_per_split
 
     rep = CheckReport()
     technique = "recorded" if test_set else (technique or cfg["simulate"]["technique"])

@@ -229,3 +229,49 @@ def progress_map(
         for i, r in enumerate(results):
             prog.update(weights[i])
             yield r
+
+
+def inventory_for(cfg: dict):
+    from ..align.inventory import GERMAN_INVENTORY
+
+    return GERMAN_INVENTORY
+
+def run_id_of(cfg: dict) -> str:
+    """The run id of this loaded configuration (made on first use, stored as ``cfg["_run"]``, which
+    :func:`augment.config.config_hash` ignores): one per CLI invocation."""
+
+    return cfg.setdefault("_run", new_run_id())
+
+def failures_for(cfg: dict, stage: str) -> Failures:
+    p = cfg["pipeline"]
+    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]),
+                    float(p["max_failure_rate"]), run=run_id_of(cfg))
+
+def load_recordings(cfg: dict):
+    """The validated paired-recording records of the configuration, and the manifest hash."""
+    from augment.io.manifest.jsonl import manifest_hash, read_manifest
+    from augment.io.manifest.validate import validate_recordings
+
+    from ..config import corpus_source
+
+    path = corpus_source(cfg, "recordings", "the JSONL manifest of the paired recordings (ovaug manifest paired)")
+    if not path.is_file():
+        raise StageError(f"{path}: recordings manifest not found (set [corpus] recordings)")
+    records = validate_recordings(read_manifest(path), path.parent, check_audio=False)
+    if not records:
+        raise StageError(f"{path}: the manifest has no recordings")
+    return records, path.parent, manifest_hash(path)
+
+def claim_model_file(cfg: dict, output: Path, overwrite: bool) -> dict:
+    """Refuse to overwrite a model file made from other recordings; return our origin record."""
+    from ..io.model_store import ModelFileError, read_attrs
+    from ..io.origin import check_origin, output_origin
+
+    origin = output_origin(cfg, "models")
+    if output.exists():
+        try:
+            existing = (read_attrs(output).get("config") or {}).get("origin")
+        except (ModelFileError, OSError, AttributeError):
+            existing = None  # another schema or unreadable: it is rebuilt anyway
+        check_origin(existing, origin, output, overwrite)
+    return origin

@@ -21,7 +21,7 @@ from augment.io.hashing import file_fingerprint, stable_hash
 from augment.io.workdir import audio_paths, safe_name
 from augment.stages.common import Failures, progress_map
 
-from ..constants import AUDIO_FS, MAX_FS, MIN_FS, MODEL_FS
+from ..constants import AUDIO_FS, MAX_FS, MIN_FS, MIN_PAIRED_SECONDS, MODEL_FS
 
 STAGE_VERSION = 1
 
@@ -43,7 +43,7 @@ class AudioItem:
     rates: tuple[str, ...] = ("16k", "5k")  # which of RATES to write
     min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
     kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
-    resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/resample.py)
+    resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
 
     @property
     def name(self) -> str:
@@ -132,3 +132,16 @@ def run_downsample(
             status[item.id] = "done"
     failures.check(len(items))
     return status
+
+
+def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
+    """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
+    copies' low-pass, ``[simulate] resampler``)."""
+    from augment.io.manifest.records import resolve
+
+    return [
+        AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
+                         ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
+                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler)
+        for r in records
+    ]

@@ -22,7 +22,7 @@ from ..io.model_store import ModelFileError, read_attrs, save_models
 from augment.dsp.models import RTFModelSet
 from augment.dsp.rtf import SpectraSums, accumulate_spectra
 from augment.dsp.stft import wola_analysis
-from augment.stages.align import frame_labels, load_labels
+from augment.io.workdir import frame_labels, load_labels
 from augment.io.workdir import label_path
 from augment.stages.common import Failures, progress_map
 from augment.errors import StageError

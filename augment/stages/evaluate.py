@@ -19,8 +19,7 @@ adds every model technique again as ``"<technique> [<estimator>]"``, and ``"<est
 with the coherence-matched model (:mod:`augment.dsp.coherence`). ``random_phoneme`` draws as
 ``[simulate] random_labels`` says; with ``"seen"`` the paper's draw over all labels is the row
 ``"random_phoneme [all labels]"``. The row ``recorded`` is the recorded in-ear signal itself: its
-``msc_outer`` figures are the outer↔in-ear coherence the simulations should have.
-"""
+``msc_outer`` figures are the outer↔in-ear coherence the simulations should have."""
 
 from __future__ import annotations
 
@@ -29,25 +28,26 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constants import AUDIO_FS, MODEL_FS
 from augment.dsp.fidelity import BAND_HZ, FULL_BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
 from augment.dsp.resample import resample
 from augment.dsp.simulate import TECHNIQUES, simulate_inear
-from .align import frame_labels
 from augment.errors import StageError
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for
+from augment.io.workdir import audio_paths, frame_labels
 from augment.stages.common import workers_for
-from augment.io.atomic import write_json_atomic
-from augment.io.workdir import audio_paths
-from .estimate import run_estimate
+
+from ..constants import AUDIO_FS, MODEL_FS
 
 ROWS = TECHNIQUES + ("unprocessed",)
-VARIANT_ROWS = tuple(t for t in TECHNIQUES if t != "lowpass")  # rows per extra estimator
-COHERENCE = "+coherence"  # suffix of an estimator name: with the coherence-matched model
-INDIVIDUAL_ROWS = ("speech_independent_individual", "speech_dependent_individual", "random_phoneme")
-NO_HIGH_BAND = " [no high band]"  # suffix of the rows simulated without the high band
 
+VARIANT_ROWS = tuple(t for t in TECHNIQUES if t != "lowpass")  # rows per extra estimator
+
+COHERENCE = "+coherence"  # suffix of an estimator name: with the coherence-matched model
+
+INDIVIDUAL_ROWS = ("speech_independent_individual", "speech_dependent_individual", "random_phoneme")
+
+NO_HIGH_BAND = " [no high band]"  # suffix of the rows simulated without the high band
 
 def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
     """``(train_by_talker, eval_records)`` for a split mode (see module docstring)."""
@@ -77,7 +77,6 @@ def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
     for r in train:
         by_talker[r.speaker].append(r.id)
     return dict(by_talker), test
-
 
 def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: float, seed: int,
                        variants: tuple = (), high_band: bool = False, compare_high_band: bool = True,
@@ -127,7 +126,6 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
         out[label] = _mean(res)
     return out
 
-
 def _mean(rows: list[dict]) -> dict:
     return {
         "lsd_db": float(np.mean([r["lsd_db"] for r in rows])),
@@ -140,8 +138,7 @@ def _mean(rows: list[dict]) -> dict:
                              for c in rows[0]["msc_outer_octave"]},
     }
 
-
-def _variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
+def estimator_variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
     from augment.dsp.estimators import ESTIMATORS
 
     out = []
@@ -161,8 +158,7 @@ def _variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
         out.append((name, models.with_estimator(est, **params), coh))
     return tuple(out)
 
-
-def _evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True) -> tuple[dict, dict]:
+def evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True) -> tuple[dict, dict]:
     from .common import progress_map
 
     alpha = float(cfg["simulate"]["alpha"])
@@ -174,96 +170,8 @@ def _evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_
     rows = list(next(iter(per_utt.values())))
     return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
 
-
-def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
-                   echo=print, estimators: tuple[str, ...] = ()) -> dict:
-    """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
-    from ..io.model_store import load_models
-    from .pipeline import build_models, failures_for, inventory_for, load_recordings
-
-    rep = build_models(cfg, echo)  # downsample + align every recording (estimation of the
-    # configured model file is a side effect and is reused when up to date)
-    records, _, mhash = load_recordings(cfg)
-    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
-    by_talker, test = split_records(records, mode, held_out)
-    work = Path(cfg["pipeline"]["work_dir"])
-    out = Path(out_dir or work / f"evaluate-{mode}")
-    inv = inventory_for(cfg)
-    mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
-                            seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
-    models = load_models(mpath)
-    summary, per_utt = _evaluate_models(cfg, work, models, test, inv, mode, _variants(models, estimators, cfg))
-    report = {
-        "split": mode,
-        "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
-        "held_out": sorted(per_utt),
-        "alpha": float(cfg["simulate"]["alpha"]),
-        "high_band": bool(cfg["simulate"]["high_band"]),
-        "resampler": str(cfg["simulate"]["resampler"]),
-        "random_labels": str(cfg["simulate"]["random_labels"]),
-        "band_hz": list(BAND_HZ),
-        "full_band_hz": list(FULL_BAND_HZ),
-        "summary": summary,
-        "utterances": per_utt,
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "fidelity.json", report)
-    (out / "fidelity.md").write_text(markdown_table(report))
-    try:
-        from augment.stages.plots import plot_fidelity
-
-        plot_fidelity(work, test[0], models, inv, float(cfg["simulate"]["alpha"]), int(cfg["pipeline"]["seed"]),
-                      out / "fidelity.png", mode)
-    except RuntimeError as e:  # matplotlib missing
-        echo(f"no PNG: {e}")
-    return report
-
-
-EFFORT_ROWS = ("speech_independent_averaged", "speech_dependent_averaged", "speech_dependent_individual")
-
-
-def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
-                     echo=print, estimators: tuple[str, ...] = ()) -> dict:
-    """Fidelity against recording effort (talker split): models from N of the train talkers
-    (all their utterances) and from M utterances of every train talker, drawn reproducibly
-    from the seed as in ``ovaug estimate --talkers/--utterances``."""
-    from ..io.model_store import load_models
-    from .pipeline import build_models, failures_for, inventory_for, load_recordings
-
-    rep = build_models(cfg, echo)
-    records, _, mhash = load_recordings(cfg)
-    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
-    by_talker, test = split_records(records, "talker")
-    work = Path(cfg["pipeline"]["work_dir"])
-    out = Path(out_dir or work / "evaluate-effort")
-    inv = inventory_for(cfg)
-    points = [("talkers", n, n, 0) for n in talkers] + [("utterances", m, 0, m) for m in utterances]
-    results = []
-    for axis, value, nt, nu in points:
-        mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
-                                n_talkers=nt, n_utterances=nu, seed=int(cfg["pipeline"]["seed"]),
-                                manifest_hash=mhash, config={"evaluate": "effort"})
-        models = load_models(mpath)
-        summary, _ = _evaluate_models(cfg, work, models, test, inv, "talker", _variants(models, estimators, cfg),
-                                      compare_high_band=False)
-        results.append({"axis": axis, "value": value, "lsd_db": {k: v["lsd_db"] for k, v in summary.items()}})
-        echo(f"effort {axis}={value}: " + ", ".join(
-            f"{k} {v['lsd_db']:.2f} dB" for k, v in summary.items() if k.split(" ")[0] in EFFORT_ROWS))
-    report = {"held_out": sorted(r.id for r in test), "points": results}
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "effort.json", report)
-    try:
-        from augment.stages.plots import plot_effort
-
-        plot_effort(report, out / "effort.png")
-    except RuntimeError as e:
-        echo(f"no PNG: {e}")
-    return report
-
-
 def _job(args):
     return evaluate_utterance(*args)
-
 
 def markdown_table(report: dict) -> str:
     """The summary as two markdown tables (one row per technique): levels (LSD, level error per

@@ -2,24 +2,60 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import config_hash
-from ..constants import MIN_PAIRED_SECONDS
-from .align import AlignItem, run_align
-from augment.stages.common import Failures, workers_for
+from augment.dsp.fidelity import BAND_HZ, FULL_BAND_HZ
+from augment.dsp.simulate import LABEL_TECHNIQUES
 from augment.errors import StageError
-from .downsample import AudioItem, run_downsample
+from augment.io.atomic import write_json_atomic
+from augment.io.hashing import file_fingerprint, stable_hash
+from augment.io.workdir import audio_paths
+from augment.stages.align import align_items, run_align
+from augment.stages.common import (
+    claim_model_file,
+    failures_for,
+    inventory_for,
+    load_recordings,
+    workers_for,
+)
+from augment.stages.downsample import AudioItem, recording_items, run_downsample
+from augment.stages.evaluate import (
+    evaluate_models,
+    estimator_variants,
+    markdown_table,
+    split_records,
+)
+from augment.stages.shard_plan import (
+    noise_id,
+    plan_samples,
+    scan_noise,
+    shards_per_split,
+)
+from augment.stages.shards import (
+    Context,
+    ShardPlan,
+    ShardsReport,
+    _sample,
+    write_set,
+    shard_config_hash,
+)
+
+from ..config import config_hash, subset_suffix
+from ..constants import (
+    AUDIO_FS,
+    MIN_NOISE_SECONDS,
+    MIN_SPEECH_SECONDS,
+    SHARD_TECHNIQUES,
+)
 from .estimate import run_estimate
 
 log = logging.getLogger("ovaug")
 
-
 TOY_LOCK_WAIT_S = 900.0  # how long a run waits for another one generating the same toy corpus
-
 
 def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool = False, echo=print,
                         wait_s: float | None = None) -> bool:
@@ -30,8 +66,8 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
     default :data:`TOY_LOCK_WAIT_S`; then a :class:`LockError` names the holder) and then find the
     corpus ready. A run killed mid-generation leaves a stale lock and no ``DONE``: the next run
     takes the lock over and generates again."""
-    from augment.recipes.toy import generate_toy_corpus, toy_corpus_ready
     from augment.io.lock import OutputLock
+    from augment.recipes.toy import generate_toy_corpus, toy_corpus_ready
 
     if not force and toy_corpus_ready(out, seed, utterances_per_talker):
         return False
@@ -44,7 +80,6 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
         generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
         return True
 
-
 def ensure_toy_corpus(cfg: dict, echo=print) -> None:
     """Generate the embedded toy corpus if the configuration uses it and it is missing (under the
     toy folder's lock: see :func:`generate_toy_locked`)."""
@@ -53,72 +88,11 @@ def ensure_toy_corpus(cfg: dict, echo=print) -> None:
         return
     generate_toy_locked(c["toy_dir"], cfg["pipeline"]["seed"], int(c["toy_utterances"]), echo=echo)
 
-
-def inventory_for(cfg: dict):
-    from ..align.inventory import GERMAN_INVENTORY
-
-    return GERMAN_INVENTORY
-
-
-def run_id_of(cfg: dict) -> str:
-    """The run id of this loaded configuration (made on first use, stored as ``cfg["_run"]``, which
-    :func:`augment.config.config_hash` ignores): one per CLI invocation."""
-    from .common import new_run_id
-
-    return cfg.setdefault("_run", new_run_id())
-
-
-def failures_for(cfg: dict, stage: str) -> Failures:
-    p = cfg["pipeline"]
-    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]),
-                    float(p["max_failure_rate"]), run=run_id_of(cfg))
-
-
-def load_recordings(cfg: dict):
-    """The validated paired-recording records of the configuration, and the manifest hash."""
-    from augment.io.manifest.jsonl import manifest_hash, read_manifest
-    from augment.io.manifest.validate import validate_recordings
-
-    from ..config import corpus_source
-
-    path = corpus_source(cfg, "recordings", "the JSONL manifest of the paired recordings (ovaug manifest paired)")
-    if not path.is_file():
-        raise StageError(f"{path}: recordings manifest not found (set [corpus] recordings)")
-    records = validate_recordings(read_manifest(path), path.parent, check_audio=False)
-    if not records:
-        raise StageError(f"{path}: the manifest has no recordings")
-    return records, path.parent, manifest_hash(path)
-
-
-def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
-    """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
-    copies' low-pass, ``[simulate] resampler``)."""
-    from augment.io.manifest.records import resolve
-
-    return [
-        AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
-                         ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
-                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler)
-        for r in records
-    ]
-
-
-def align_items(records, language: str = "de") -> list[AlignItem]:
-    """What the aligner needs of each record; ``language`` (``[align] language``) is the espeak-ng
-    language of records whose manifest names none."""
-    out = []
-    for r in records:
-        phones = None
-        if r.alignment and r.alignment.get("phones"):
-            phones = tuple(tuple(p) for p in r.alignment["phones"])
-        out.append(AlignItem(r.id, r.text or None, r.language or language, phones))
-    return out
-
-
 def estimator_of(cfg: dict) -> dict:
     """The configured RTF estimator and its parameters."""
-    from ..config import ConfigError
     from augment.dsp.estimators import ESTIMATORS, PRIORS
+
+    from ..config import ConfigError
 
     e = cfg["estimate"]
     if e["estimator"] not in ESTIMATORS:
@@ -131,14 +105,12 @@ def estimator_of(cfg: dict) -> dict:
         return {"name": "guarded", "prior": e["prior"]}
     return {"name": e["estimator"]}
 
-
 @dataclass
 class ModelsReport:
     output: Path
     rebuilt: bool
     downsample: dict
     align: dict
-
 
 def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = False) -> ModelsReport:
     """downsample -> align -> estimate -> store for the configuration's paired recordings.
@@ -147,8 +119,9 @@ def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = F
     is refused with the holder's pid and host. A work folder or model file made from other
     recordings is refused (:mod:`augment.io.origin`) unless ``overwrite``; ``force``
     re-estimates even when the model file is up to date."""
-    from ..io.origin import claim_folder, output_origin
     from augment.io.lock import OutputLock
+
+    from ..io.origin import claim_folder, output_origin
 
     ensure_toy_corpus(cfg, echo)
     work = Path(cfg["pipeline"]["work_dir"])
@@ -156,7 +129,6 @@ def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = F
     with OutputLock(work, "ovaug models build"):
         claim_folder(work, output_origin(cfg, "work"), overwrite)
         return _build_models(cfg, work, recordings, force, overwrite)
-
 
 def _build_models(cfg: dict, work: Path, recordings, force: bool, overwrite: bool = False) -> ModelsReport:
     """The stages of :func:`build_models` for ``recordings`` = ``load_recordings(cfg)``."""
@@ -173,22 +145,6 @@ def _build_models(cfg: dict, work: Path, recordings, force: bool, overwrite: boo
     out, rebuilt = _estimate(cfg, work, usable, mhash, force, overwrite)
     return ModelsReport(out, rebuilt, ds, al)
 
-
-def _claim_model_file(cfg: dict, output: Path, overwrite: bool) -> dict:
-    """Refuse to overwrite a model file made from other recordings; return our origin record."""
-    from ..io.model_store import ModelFileError, read_attrs
-    from ..io.origin import check_origin, output_origin
-
-    origin = output_origin(cfg, "models")
-    if output.exists():
-        try:
-            existing = (read_attrs(output).get("config") or {}).get("origin")
-        except (ModelFileError, OSError, AttributeError):
-            existing = None  # another schema or unreadable: it is rebuilt anyway
-        check_origin(existing, origin, output, overwrite)
-    return origin
-
-
 def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 for the train split of ``records`` (downsampled and labelled already)."""
     by_talker = defaultdict(list)
@@ -198,7 +154,7 @@ def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool, overwrite
     if not by_talker:
         raise StageError(f"{cfg['corpus']['recordings']}: no recordings in the train split")
     e, a = cfg["estimate"], cfg["align"]
-    origin = _claim_model_file(cfg, Path(e["output"]), overwrite)
+    origin = claim_model_file(cfg, Path(e["output"]), overwrite)
     return run_estimate(
         dict(by_talker), work, inventory_for(cfg), Path(e["output"]), failures_for(cfg, "estimate"),
         n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(cfg["pipeline"]["seed"]),
@@ -206,14 +162,11 @@ def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool, overwrite
         workers=workers_for(cfg), force=force, estimator=estimator_of(cfg),
     )
 
-
 def estimate_models(cfg: dict, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
     resampled file or label cache is an error that names the stage to run)."""
     from augment.io.lock import OutputLock
-
-    from augment.io.workdir import label_path
-    from augment.io.workdir import audio_paths
+    from augment.io.workdir import audio_paths, label_path
 
     work = Path(cfg["pipeline"]["work_dir"])
     with OutputLock(work, "ovaug estimate"):
@@ -226,3 +179,218 @@ def estimate_models(cfg: dict, force: bool = False, overwrite: bool = False) -> 
             if not label_path(work, r.id).exists():
                 raise StageError(f"{label_path(work, r.id)}: no labels for {r.id}; run `ovaug align` first")
         return _estimate(cfg, work, records, mhash, force, overwrite)
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+
+def prepare_speech(cfg: dict, workers, need_labels: bool):
+    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
+    from augment.io.manifest.jsonl import read_manifest
+    from augment.io.manifest.records import resolve
+
+    from ..config import corpus_source
+    from augment.stages.align import align_items
+
+    path = corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
+    if not path.is_file():
+        raise StageError(f"{path}: speech manifest not found (set [corpus] speech)")
+    records = list(read_manifest(path))
+    if not records:
+        raise StageError(f"{path}: the speech manifest is empty")
+    work = Path(cfg["pipeline"]["work_dir"]) / "speech"
+    items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
+                       MIN_SPEECH_SECONDS, "speech utterance") for r in records]
+    st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
+    ok = [r for r in records if st.get(r.id) != "failed"]
+    if need_labels:
+        a = cfg["align"]
+        al = run_align(align_items(ok, a["language"]), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
+                       failures_for(cfg, "align"), workers, "align speech")
+        ok = [r for r in ok if al.get(r.id) != "failed"]
+    return ok
+
+def _noise_list_changed(path: Path, noise) -> bool:
+    try:
+        return json.loads(path.read_text()) != [list(n) for n in noise]
+    except (OSError, ValueError):
+        return True
+
+def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
+    from ..config import corpus_source
+
+    root = corpus_source(cfg, "noise", "the folder of noise files")
+    own = [Path(cfg["pipeline"]["work_dir"]).resolve(), Path(cfg["shards"]["out_dir"]).resolve()]
+    scan = scan_noise(str(root), exclude=own)  # never the run's own resampled copies or shards
+    logging.getLogger("ovaug").info("noise %s: %s", root, scan.summary())
+    files = scan.files
+    work = Path(cfg["pipeline"]["work_dir"]) / "noise"
+    items = [AudioItem(noise_id(p, root), (("noise", str(p)),), ("16k",), MIN_NOISE_SECONDS, "noise recording")
+             for p in files]
+    st = run_downsample(items, work, failures_for(cfg, "noise"), workers, "downsample noise")
+    out = tuple((i.id, str(audio_paths(work, i.id, "noise", "16k"))) for i in items if st.get(i.id) != "failed")
+    if not out:
+        raise StageError(f"{root}: no usable noise file")
+    return out
+
+def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
+             overwrite: bool = False) -> ShardPlan:
+    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
+    from ..io.model_store import load_models
+
+    technique = technique or cfg["simulate"]["technique"]
+    if test_set:
+        technique = "recorded"
+    if technique not in SHARD_TECHNIQUES:
+        raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
+    p = cfg["pipeline"]
+    workers, seed = workers_for(cfg), int(p["seed"])
+    from ..config import corpus_source
+
+    # every source this set needs is named before any work starts (no models built in vain)
+    corpus_source(cfg, "hrtf", "the SOFA file or folder of SOFA files (one per talker, or default.sofa)")
+    corpus_source(cfg, "noise", "the folder of noise files")
+    if technique != "recorded":
+        corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
+    rep = build_models(cfg, echo, overwrite=overwrite)  # up to date: no work
+    models_path = Path(rep.output)
+    recordings, _, _ = load_recordings(cfg)
+    recordings = [r for r in recordings if rep.downsample.get(r.id) != "failed"]
+    speech = []
+    if technique != "recorded":
+        speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
+    noise = prepare_noise(cfg, workers)
+    models = load_models(models_path)
+    noise_list = Path(p["work_dir"]) / "noise" / "noise_list.json"
+    if _noise_list_changed(noise_list, noise):
+        write_json_atomic(noise_list, [list(n) for n in noise])
+    seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
+    sp = cfg["spatial"]
+    ctx = Context(
+        technique=technique, alpha=float(cfg["simulate"]["alpha"]), seed=seed, seg_len=seg_len,
+        snr_range=(float(cfg["mix"]["snr_min_db"]), float(cfg["mix"]["snr_max_db"])),
+        fmt=cfg["shards"]["format"], work_dir=p["work_dir"], speech_work_dir=str(Path(p["work_dir"]) / "speech"),
+        models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
+        noise_list=str(noise_list), n_noise=len(noise),
+        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
+        inear_receiver=str(sp["inear_receiver"]),
+        config_hash=shard_config_hash(cfg), high_band=bool(cfg["simulate"]["high_band"]),
+        resampler=str(cfg["simulate"]["resampler"]), derived_inear=str(sp["derived_inear"]),
+        diffuse_copies=str(sp["diffuse_copies"]),
+        coherence_matched=bool(cfg["simulate"]["coherence_matched"]),
+        random_labels=str(cfg["simulate"]["random_labels"]),
+    )
+    specs = plan_samples(cfg, technique, test_set, speech, recordings)
+    if not specs:
+        raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
+    sh = cfg["shards"]
+    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
+    # a recording-effort subset of the models gets its own folder; recorded sets use no models
+    out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
+    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
+
+def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_set: bool = False):
+    """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
+
+    Gives exactly what the shard holds (before the 24-bit encoding)."""
+    plan = plan_set(cfg, technique, test_set, echo=lambda *a: None)
+    for spec in plan.specs:
+        if spec.key == key:
+            return _sample(spec, plan.ctx)
+    raise StageError(f"no sample with key {key!r} in this set")
+
+def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
+                 overwrite: bool = False) -> ShardsReport:
+    """Build one set of shards (see module docstring); a second run on the same output folder
+    at the same time is refused (:class:`augment.io.lock.OutputLock`), and so is a folder
+    made from other inputs, unless ``overwrite`` (:mod:`augment.io.origin`)."""
+    from augment.io.lock import OutputLock
+
+    from ..io.origin import claim_folder, output_origin
+
+    plan = plan_set(cfg, technique, test_set, echo, overwrite)
+    with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
+        claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite)
+        return write_set(cfg, plan)
+
+
+def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
+                   echo=print, estimators: tuple[str, ...] = ()) -> dict:
+    """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
+    from ..io.model_store import load_models
+
+    rep = build_models(cfg, echo)  # downsample + align every recording (estimation of the
+    # configured model file is a side effect and is reused when up to date)
+    records, _, mhash = load_recordings(cfg)
+    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
+    by_talker, test = split_records(records, mode, held_out)
+    work = Path(cfg["pipeline"]["work_dir"])
+    out = Path(out_dir or work / f"evaluate-{mode}")
+    inv = inventory_for(cfg)
+    mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
+                            seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
+    models = load_models(mpath)
+    summary, per_utt = evaluate_models(cfg, work, models, test, inv, mode, estimator_variants(models, estimators, cfg))
+    report = {
+        "split": mode,
+        "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
+        "held_out": sorted(per_utt),
+        "alpha": float(cfg["simulate"]["alpha"]),
+        "high_band": bool(cfg["simulate"]["high_band"]),
+        "resampler": str(cfg["simulate"]["resampler"]),
+        "random_labels": str(cfg["simulate"]["random_labels"]),
+        "band_hz": list(BAND_HZ),
+        "full_band_hz": list(FULL_BAND_HZ),
+        "summary": summary,
+        "utterances": per_utt,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "fidelity.json", report)
+    (out / "fidelity.md").write_text(markdown_table(report))
+    try:
+        from augment.stages.plots import plot_fidelity
+
+        plot_fidelity(work, test[0], models, inv, float(cfg["simulate"]["alpha"]), int(cfg["pipeline"]["seed"]),
+                      out / "fidelity.png", mode)
+    except RuntimeError as e:  # matplotlib missing
+        echo(f"no PNG: {e}")
+    return report
+
+EFFORT_ROWS = ("speech_independent_averaged", "speech_dependent_averaged", "speech_dependent_individual")
+
+def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
+                     echo=print, estimators: tuple[str, ...] = ()) -> dict:
+    """Fidelity against recording effort (talker split): models from N of the train talkers
+    (all their utterances) and from M utterances of every train talker, drawn reproducibly
+    from the seed as in ``ovaug estimate --talkers/--utterances``."""
+    from ..io.model_store import load_models
+
+    rep = build_models(cfg, echo)
+    records, _, mhash = load_recordings(cfg)
+    records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
+    by_talker, test = split_records(records, "talker")
+    work = Path(cfg["pipeline"]["work_dir"])
+    out = Path(out_dir or work / "evaluate-effort")
+    inv = inventory_for(cfg)
+    points = [("talkers", n, n, 0) for n in talkers] + [("utterances", m, 0, m) for m in utterances]
+    results = []
+    for axis, value, nt, nu in points:
+        mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
+                                n_talkers=nt, n_utterances=nu, seed=int(cfg["pipeline"]["seed"]),
+                                manifest_hash=mhash, config={"evaluate": "effort"})
+        models = load_models(mpath)
+        summary, _ = evaluate_models(cfg, work, models, test, inv, "talker", estimator_variants(models, estimators, cfg),
+                                      compare_high_band=False)
+        results.append({"axis": axis, "value": value, "lsd_db": {k: v["lsd_db"] for k, v in summary.items()}})
+        echo(f"effort {axis}={value}: " + ", ".join(
+            f"{k} {v['lsd_db']:.2f} dB" for k, v in summary.items() if k.split(" ")[0] in EFFORT_ROWS))
+    report = {"held_out": sorted(r.id for r in test), "points": results}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "effort.json", report)
+    try:
+        from augment.stages.plots import plot_effort
+
+        plot_effort(report, out / "effort.png")
+    except RuntimeError as e:
+        echo(f"no PNG: {e}")
+    return report

@@ -53,7 +53,7 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
     from augment.constants import AUDIO_FS, MODEL_FS
     from augment.dsp.resample import resample
     from augment.dsp.simulate import simulate_inear
-    from augment.stages.align import frame_labels
+    from augment.io.workdir import frame_labels
     from augment.io.audio import read_mono
     from augment.io.workdir import audio_paths
 

@@ -16,126 +16,41 @@ from ``noise/<key>``, everything else (:func:`augment.dsp.recipe.render_sample`)
 Each shard is written atomically with a hidden sidecar ``.<shard>.json`` (count, md5, inputs
 hash); a rerun skips shards whose sidecar matches and redoes the rest. Every sample's json has one
 type per field (:mod:`augment.io.sample_meta`). Next to the shards go the resolved configuration
-``config.toml`` and a dataset card ``README.md`` (:mod:`augment.stages.card`).
-"""
+``config.toml`` and a dataset card ``README.md`` (:mod:`augment.stages.card`)."""
 
 from __future__ import annotations
 
 import json
-import logging
 import os
-from collections import Counter, defaultdict
+from collections import Counter
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..config import config_hash, subset_suffix
-from ..constants import AUDIO_FS, MIN_NOISE_SECONDS, MIN_SPEECH_SECONDS, SHARD_TECHNIQUES
-from ..errors import OutputError, OvaugError
 from augment.dsp.recipe import ModelRTFs, render_sample
-from ..io.sample_meta import SAMPLE_META_VERSION, typed_meta
-from augment.dsp.simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool
-from .align import frame_labels, run_align
+from augment.dsp.simulate import (
+    INDIVIDUAL_TECHNIQUES,
+    LABEL_TECHNIQUES,
+    model_length,
+    random_label_pool,
+)
 from augment.errors import StageError
-from augment.io.hashing import file_fingerprint, rng_for, stable_hash
-from augment.stages.common import progress_map, workers_for
-from augment.io.audio import read_mono
 from augment.io.atomic import write_json_atomic
-from augment.stages.downsample import AudioItem, run_downsample
-from augment.io.workdir import audio_paths
-from ..io.scan import ScanResult, scan_audio
+from augment.io.audio import read_mono
+from augment.io.hashing import rng_for, stable_hash
+from augment.io.workdir import audio_paths, frame_labels
+from augment.stages.common import progress_map, workers_for
+from augment.stages.shard_plan import SampleSpec, hrtf_file_for, load_device
 
-AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".opus")
+from .. import __version__
+from ..config import config_hash
+from ..constants import AUDIO_FS
+from ..errors import OutputError, OvaugError
+from ..io.sample_meta import SAMPLE_META_VERSION, typed_meta
+
 FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
-
-
-@dataclass(frozen=True)
-class SampleSpec:
-    """Everything that identifies one sample before rendering."""
-
-    key: str  # sanitized shard key
-    source_id: str  # utterance id in its manifest
-    split: str
-    kind: str  # "speech" (simulated) or "recorded"
-    text: str | None
-    hrtf_talker: str | None  # talker a of the recording (recorded sets); None: drawn
-    snr_db: float | None  # fixed SNR (test set) or None (drawn)
-    source_talker: str | None = None
-
-
-# --- inputs ---------------------------------------------------------------------------------
-
-
-def scan_noise(noise_dir: str, exclude=()) -> ScanResult:
-    """Scan ``noise_dir`` (:func:`augment.io.scan.scan_audio`); at least one file, else StageError."""
-    root = Path(noise_dir)
-    if not root.exists():
-        raise StageError(f"{root}: noise folder not found (set [corpus] noise)")
-    if not root.is_dir():
-        raise StageError(f"{root}: noise is not a folder (set [corpus] noise)")
-    scan = scan_audio(root, AUDIO_EXTENSIONS, exclude)
-    if not scan.files:
-        skipped = scan.skipped_text()
-        raise StageError(f"{root}: no noise files ({', '.join(AUDIO_EXTENSIONS)}) found"
-                         + (f"; skipped {skipped}" if skipped else ""))
-    return scan
-
-
-def noise_files(noise_dir: str, exclude=()) -> list[Path]:
-    """Audio files below ``noise_dir`` (recursive, DNS-style folders), sorted.
-
-    Hidden and Python folders, the folders in ``exclude`` (a run's work and output folders),
-    hidden files, macOS ``._*`` files and dangling symlinks are left out (:func:`scan_noise`).
-    """
-    return scan_noise(noise_dir, exclude).files
-
-
-def noise_id(path: Path, root: Path) -> str:
-    return "noise/" + path.relative_to(root).as_posix()
-
-
-def hrtf_file_for(hrtf: str, talker: str) -> Path:
-    """SOFA file of a talker: ``<hrtf>/<talker>.sofa``; else ``<hrtf>/default.sofa`` or the only
-    SOFA file in the folder; or ``hrtf`` itself when it is a file (one set for everybody)."""
-    p = Path(hrtf)
-    if p.is_file():
-        return p
-    if not p.is_dir():
-        raise StageError(f"{p}: HRTF folder or SOFA file not found (set [corpus] hrtf)")
-    own = p / f"{talker}.sofa"
-    if own.is_file():
-        return own
-    if (p / "default.sofa").is_file():
-        return p / "default.sofa"
-    files = sorted(f for f in p.glob("*.sofa") if not f.name.startswith("."))  # no macOS ._x.sofa
-    if len(files) == 1:
-        return files[0]
-    raise StageError(f"{p}: no {talker}.sofa and no default.sofa for talker {talker}")
-
-
-@lru_cache(maxsize=64)
-def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_inear: str = "leakage"):
-    """Device HRIRs at 16 kHz for the 8 directions, from a SOFA file (cached per process).
-
-    A set with an in-ear receiver (``[spatial] inear_receiver``) is used as it is; a head-only set
-    gets a derived in-ear path, ``derived_inear`` (``[spatial] derived_inear``) naming the model
-    (:func:`augment.dsp.hrir.device_from_head_hrirs`)."""
-    from ..io.sofa import read_sofa
-    from augment.dsp.hrir import device_from_head_hrirs, device_from_receivers
-
-    hrirs = read_sofa(path)
-
-    def rec(v: str):
-        return int(v) if v.isdigit() else v
-
-    if outer_receiver and inear_receiver:
-        return device_from_receivers(hrirs, outer=rec(outer_receiver), inear=rec(inear_receiver))
-    return device_from_head_hrirs(hrirs, outer_receiver=rec(outer_receiver) if outer_receiver else 0,
-                                  model=derived_inear)
-
 
 @lru_cache(maxsize=8)
 def _models(path: str, mtime_ns: int):
@@ -143,93 +58,14 @@ def _models(path: str, mtime_ns: int):
 
     return load_models(path)
 
-
 @lru_cache(maxsize=4)
 def _noise_list(path: str) -> list:
     return json.loads(Path(path).read_text())
-
 
 @lru_cache(maxsize=16)
 def _noise(path: str, mtime_ns: int) -> np.ndarray:
     x, _ = read_mono(path, AUDIO_FS)
     return x
-
-
-# --- planning -------------------------------------------------------------------------------
-
-
-def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
-    """All samples of a set, in a stable order (split, then key)."""
-    from augment.io.shards.write import sanitize_key
-
-    specs = []
-    if test_set:
-        for r in recordings:
-            if r.split != "test":
-                continue
-            for snr in cfg["mix"]["test_snrs_db"]:
-                key = sanitize_key(f"{r.id}_snr{snr:+g}".replace("+", "p").replace("-", "m"))
-                specs.append(SampleSpec(key, r.id, "test", "recorded", r.text, r.speaker, float(snr), r.speaker))
-    elif technique == "recorded":
-        for r in recordings:
-            if r.split in ("train", "val"):
-                specs.append(SampleSpec(sanitize_key(r.id), r.id, r.split, "recorded", r.text, r.speaker, None, r.speaker))
-    else:
-        k = int(cfg["shards"]["samples_per_utterance"])
-        has_val = any(r.split == "val" for r in speech_records)
-        vf = float(cfg["shards"]["val_fraction"])
-        to_val = set() if has_val else val_talkers(speech_records, vf, cfg["pipeline"]["seed"])
-        for r in speech_records:
-            split = r.split
-            if split == "train" and (r.speaker or r.id) in to_val:
-                split = "val"
-            if split not in ("train", "val"):
-                continue
-            for j in range(k):
-                key = sanitize_key(r.id if k == 1 else f"{r.id}_{j}")
-                specs.append(SampleSpec(key, r.id, split, "speech", r.text, None, None, r.speaker))
-    keys = Counter(s.key for s in specs)
-    dup = [k for k, n in keys.items() if n > 1]
-    if dup:
-        raise StageError(f"duplicate sample keys: {', '.join(dup[:5])}")
-    return sorted(specs, key=lambda s: (s.split, s.key))
-
-
-def val_talkers(speech_records, val_fraction: float, seed: int) -> set[str]:
-    """Talkers of a train-only speech corpus that become validation (no talker straddles).
-
-    A talker goes to val when ``blake2b(seed:talker)`` as a number in [0, 1) is below
-    ``val_fraction``. The train split never ends up empty: when every talker would go to val
-    (a corpus of one or a few talkers), the one with the largest number stays in train.
-    """
-    talkers = sorted({r.speaker or r.id for r in speech_records if r.split == "train"})
-    u = {t: int(stable_hash(seed, t), 16) / 16.0 ** 16 for t in talkers}
-    val = {t for t in talkers if u[t] < val_fraction}
-    if talkers and len(val) == len(talkers):
-        val.discard(max(talkers, key=lambda t: (u[t], t)))
-    return val
-
-
-def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str) -> int:
-    """``min(max_count, max_bytes // bytes_per_sample)`` (at least 1), with the sample size
-    bounded by its raw PCM size (6 fields x 3 bytes (24 bit) or 4 bytes (float32) per sample),
-    so the byte limit holds before encoding."""
-    from ..config import shard_bytes_per_sample
-
-    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt)))
-
-
-def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
-    """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
-    :func:`samples_per_shard` each."""
-    from augment.io.shards.write import plan_shards
-
-    count = samples_per_shard(max_count, max_bytes, seg_len, fmt)
-    out = defaultdict(list)
-    for s in specs:
-        out[s.split].append(s)
-    return {split: plan_shards(items, count) for split, items in sorted(out.items())}
-
 
 # --- rendering ------------------------------------------------------------------------------
 
@@ -262,7 +98,6 @@ class Context:
     diffuse_copies: str = "file_offsets"  # [spatial] diffuse_copies (augment/spatial.py)
     coherence_matched: bool = False  # [simulate] coherence_matched: add the incoherent part (augment/coherence.py)
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
-
 
 def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
     from ..align.inventory import Inventory
@@ -324,7 +159,6 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
     }
     return signals, typed_meta(meta)
 
-
 def _shard_job(args):
     """Render and write one shard; returns its info and the failed samples."""
     from augment.io.shards.write import make_sample, write_shard
@@ -359,7 +193,6 @@ def _shard_job(args):
     write_json_atomic(sidecar_path(out_dir, name), info)
     return name, info, failures, stats
 
-
 def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
     from augment.io.shards.index import sidecar_path
 
@@ -376,64 +209,6 @@ def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
         return None
     return info
 
-
-# --- the stage ------------------------------------------------------------------------------
-
-
-def prepare_speech(cfg: dict, workers, need_labels: bool):
-    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
-    from augment.io.manifest.jsonl import read_manifest
-    from augment.io.manifest.records import resolve
-    from .pipeline import align_items, failures_for, inventory_for
-
-    from ..config import corpus_source
-
-    path = corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
-    if not path.is_file():
-        raise StageError(f"{path}: speech manifest not found (set [corpus] speech)")
-    records = list(read_manifest(path))
-    if not records:
-        raise StageError(f"{path}: the speech manifest is empty")
-    work = Path(cfg["pipeline"]["work_dir"]) / "speech"
-    items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
-                       MIN_SPEECH_SECONDS, "speech utterance") for r in records]
-    st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
-    ok = [r for r in records if st.get(r.id) != "failed"]
-    if need_labels:
-        a = cfg["align"]
-        al = run_align(align_items(ok, a["language"]), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
-                       failures_for(cfg, "align"), workers, "align speech")
-        ok = [r for r in ok if al.get(r.id) != "failed"]
-    return ok
-
-
-def _noise_list_changed(path: Path, noise) -> bool:
-    try:
-        return json.loads(path.read_text()) != [list(n) for n in noise]
-    except (OSError, ValueError):
-        return True
-
-
-def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
-    from .pipeline import failures_for
-
-    from ..config import corpus_source
-
-    root = corpus_source(cfg, "noise", "the folder of noise files")
-    own = [Path(cfg["pipeline"]["work_dir"]).resolve(), Path(cfg["shards"]["out_dir"]).resolve()]
-    scan = scan_noise(str(root), exclude=own)  # never the run's own resampled copies or shards
-    logging.getLogger("ovaug").info("noise %s: %s", root, scan.summary())
-    files = scan.files
-    work = Path(cfg["pipeline"]["work_dir"]) / "noise"
-    items = [AudioItem(noise_id(p, root), (("noise", str(p)),), ("16k",), MIN_NOISE_SECONDS, "noise recording")
-             for p in files]
-    st = run_downsample(items, work, failures_for(cfg, "noise"), workers, "downsample noise")
-    out = tuple((i.id, str(audio_paths(work, i.id, "noise", "16k"))) for i in items if st.get(i.id) != "failed")
-    if not out:
-        raise StageError(f"{root}: no usable noise file")
-    return out
-
-
 @dataclass
 class ShardsReport:
     out_dir: Path
@@ -441,7 +216,6 @@ class ShardsReport:
     cached: int
     samples: dict
     failures: int
-
 
 @dataclass
 class ShardPlan:
@@ -453,65 +227,6 @@ class ShardPlan:
     out_dir: Path
     technique: str
     models_hash: str
-
-
-def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
-             overwrite: bool = False) -> ShardPlan:
-    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
-    from ..io.model_store import load_models
-    from .pipeline import build_models, load_recordings
-
-    technique = technique or cfg["simulate"]["technique"]
-    if test_set:
-        technique = "recorded"
-    if technique not in SHARD_TECHNIQUES:
-        raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
-    p = cfg["pipeline"]
-    workers, seed = workers_for(cfg), int(p["seed"])
-    from ..config import corpus_source
-
-    # every source this set needs is named before any work starts (no models built in vain)
-    corpus_source(cfg, "hrtf", "the SOFA file or folder of SOFA files (one per talker, or default.sofa)")
-    corpus_source(cfg, "noise", "the folder of noise files")
-    if technique != "recorded":
-        corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
-    rep = build_models(cfg, echo, overwrite=overwrite)  # up to date: no work
-    models_path = Path(rep.output)
-    recordings, _, _ = load_recordings(cfg)
-    recordings = [r for r in recordings if rep.downsample.get(r.id) != "failed"]
-    speech = []
-    if technique != "recorded":
-        speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
-    noise = prepare_noise(cfg, workers)
-    models = load_models(models_path)
-    noise_list = Path(p["work_dir"]) / "noise" / "noise_list.json"
-    if _noise_list_changed(noise_list, noise):
-        write_json_atomic(noise_list, [list(n) for n in noise])
-    seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
-    sp = cfg["spatial"]
-    ctx = Context(
-        technique=technique, alpha=float(cfg["simulate"]["alpha"]), seed=seed, seg_len=seg_len,
-        snr_range=(float(cfg["mix"]["snr_min_db"]), float(cfg["mix"]["snr_max_db"])),
-        fmt=cfg["shards"]["format"], work_dir=p["work_dir"], speech_work_dir=str(Path(p["work_dir"]) / "speech"),
-        models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
-        noise_list=str(noise_list), n_noise=len(noise),
-        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
-        inear_receiver=str(sp["inear_receiver"]),
-        config_hash=shard_config_hash(cfg), high_band=bool(cfg["simulate"]["high_band"]),
-        resampler=str(cfg["simulate"]["resampler"]), derived_inear=str(sp["derived_inear"]),
-        diffuse_copies=str(sp["diffuse_copies"]),
-        coherence_matched=bool(cfg["simulate"]["coherence_matched"]),
-        random_labels=str(cfg["simulate"]["random_labels"]),
-    )
-    specs = plan_samples(cfg, technique, test_set, speech, recordings)
-    if not specs:
-        raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
-    sh = cfg["shards"]
-    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
-    # a recording-effort subset of the models gets its own folder; recorded sets use no models
-    out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
-    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
-
 
 def shard_config_hash(cfg: dict) -> str:
     """The configuration hash stored in every sample: the sections that shape a sample.
@@ -534,36 +249,11 @@ def shard_config_hash(cfg: dict) -> str:
         cfg = dict(cfg, spatial={k: v for k, v in cfg["spatial"].items() if old.get(k) != v})
     return config_hash(cfg, ("mix", "spatial", "simulate", "estimate", "align", "corpus"))
 
-
-def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_set: bool = False):
-    """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
-
-    Gives exactly what the shard holds (before the 24-bit encoding)."""
-    plan = plan_set(cfg, technique, test_set, echo=lambda *a: None)
-    for spec in plan.specs:
-        if spec.key == key:
-            return _sample(spec, plan.ctx)
-    raise StageError(f"no sample with key {key!r} in this set")
-
-
-def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
-                 overwrite: bool = False) -> ShardsReport:
-    """Build one set of shards (see module docstring); a second run on the same output folder
-    at the same time is refused (:class:`augment.io.lock.OutputLock`), and so is a folder
-    made from other inputs, unless ``overwrite`` (:mod:`augment.io.origin`)."""
-    from ..io.origin import claim_folder, output_origin
-    from augment.io.lock import OutputLock
-
-    plan = plan_set(cfg, technique, test_set, echo, overwrite)
-    with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
-        claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite)
-        return _write_set(cfg, plan)
-
-
-def _write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
+def write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
     from augment.io.shards.index import write_shard_index, write_split_stats
-    from .pipeline import failures_for
+
+    from augment.stages.common import failures_for
 
     ctx, out_dir = plan.ctx, plan.out_dir
     p = cfg["pipeline"]
@@ -607,7 +297,6 @@ def _write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
     write_set_docs(cfg, plan, all_stats)  # config.toml and the dataset card README.md
     return ShardsReport(out_dir, len(jobs), len(cached), counts, n_fail)
 
-
 def _remove_stale(out_dir: Path, keep: set[str]) -> None:
     """Remove what a killed or older run left: temporary files of unfinished shards and
     sidecars, shards (with sidecars) that this plan no longer has, and the visible index, stats
@@ -625,7 +314,6 @@ def _remove_stale(out_dir: Path, keep: set[str]) -> None:
             side = sidecar_path(out_dir, p.name)
             if side.exists():
                 side.unlink()
-
 
 def split_stats(infos: list[dict], technique: str, seg_len: int) -> dict:
     """Hours, counts, SNR histogram (5 dB bins), talkers, spatial modes and failures of a split."""

@@ -1,0 +1,169 @@
+"""Planning a shard set: noise and HRTF files, samples per utterance and split, samples per shard
+(the same rules for ``ovaug shards build``, ``shards plan`` and ``check``)."""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from augment.errors import StageError
+from augment.io.hashing import stable_hash
+
+from ..constants import AUDIO_FS
+from ..io.scan import ScanResult, scan_audio
+
+AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".opus")
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Everything that identifies one sample before rendering."""
+
+    key: str  # sanitized shard key
+    source_id: str  # utterance id in its manifest
+    split: str
+    kind: str  # "speech" (simulated) or "recorded"
+    text: str | None
+    hrtf_talker: str | None  # talker a of the recording (recorded sets); None: drawn
+    snr_db: float | None  # fixed SNR (test set) or None (drawn)
+    source_talker: str | None = None
+
+# --- inputs ---------------------------------------------------------------------------------
+
+
+def scan_noise(noise_dir: str, exclude=()) -> ScanResult:
+    """Scan ``noise_dir`` (:func:`augment.io.scan.scan_audio`); at least one file, else StageError."""
+    root = Path(noise_dir)
+    if not root.exists():
+        raise StageError(f"{root}: noise folder not found (set [corpus] noise)")
+    if not root.is_dir():
+        raise StageError(f"{root}: noise is not a folder (set [corpus] noise)")
+    scan = scan_audio(root, AUDIO_EXTENSIONS, exclude)
+    if not scan.files:
+        skipped = scan.skipped_text()
+        raise StageError(f"{root}: no noise files ({', '.join(AUDIO_EXTENSIONS)}) found"
+                         + (f"; skipped {skipped}" if skipped else ""))
+    return scan
+
+def noise_files(noise_dir: str, exclude=()) -> list[Path]:
+    """Audio files below ``noise_dir`` (recursive, DNS-style folders), sorted.
+
+    Hidden and Python folders, the folders in ``exclude`` (a run's work and output folders),
+    hidden files, macOS ``._*`` files and dangling symlinks are left out (:func:`scan_noise`).
+    """
+    return scan_noise(noise_dir, exclude).files
+
+def noise_id(path: Path, root: Path) -> str:
+    return "noise/" + path.relative_to(root).as_posix()
+
+def hrtf_file_for(hrtf: str, talker: str) -> Path:
+    """SOFA file of a talker: ``<hrtf>/<talker>.sofa``; else ``<hrtf>/default.sofa`` or the only
+    SOFA file in the folder; or ``hrtf`` itself when it is a file (one set for everybody)."""
+    p = Path(hrtf)
+    if p.is_file():
+        return p
+    if not p.is_dir():
+        raise StageError(f"{p}: HRTF folder or SOFA file not found (set [corpus] hrtf)")
+    own = p / f"{talker}.sofa"
+    if own.is_file():
+        return own
+    if (p / "default.sofa").is_file():
+        return p / "default.sofa"
+    files = sorted(f for f in p.glob("*.sofa") if not f.name.startswith("."))  # no macOS ._x.sofa
+    if len(files) == 1:
+        return files[0]
+    raise StageError(f"{p}: no {talker}.sofa and no default.sofa for talker {talker}")
+
+@lru_cache(maxsize=64)
+def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_inear: str = "leakage"):
+    """Device HRIRs at 16 kHz for the 8 directions, from a SOFA file (cached per process).
+
+    A set with an in-ear receiver (``[spatial] inear_receiver``) is used as it is; a head-only set
+    gets a derived in-ear path, ``derived_inear`` (``[spatial] derived_inear``) naming the model
+    (:func:`augment.dsp.hrir.device_from_head_hrirs`)."""
+    from augment.dsp.hrir import device_from_head_hrirs, device_from_receivers
+
+    from ..io.sofa import read_sofa
+
+    hrirs = read_sofa(path)
+
+    def rec(v: str):
+        return int(v) if v.isdigit() else v
+
+    if outer_receiver and inear_receiver:
+        return device_from_receivers(hrirs, outer=rec(outer_receiver), inear=rec(inear_receiver))
+    return device_from_head_hrirs(hrirs, outer_receiver=rec(outer_receiver) if outer_receiver else 0,
+                                  model=derived_inear)
+
+# --- planning -------------------------------------------------------------------------------
+
+
+def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
+    """All samples of a set, in a stable order (split, then key)."""
+    from augment.io.shards.write import sanitize_key
+
+    specs = []
+    if test_set:
+        for r in recordings:
+            if r.split != "test":
+                continue
+            for snr in cfg["mix"]["test_snrs_db"]:
+                key = sanitize_key(f"{r.id}_snr{snr:+g}".replace("+", "p").replace("-", "m"))
+                specs.append(SampleSpec(key, r.id, "test", "recorded", r.text, r.speaker, float(snr), r.speaker))
+    elif technique == "recorded":
+        for r in recordings:
+            if r.split in ("train", "val"):
+                specs.append(SampleSpec(sanitize_key(r.id), r.id, r.split, "recorded", r.text, r.speaker, None, r.speaker))
+    else:
+        k = int(cfg["shards"]["samples_per_utterance"])
+        has_val = any(r.split == "val" for r in speech_records)
+        vf = float(cfg["shards"]["val_fraction"])
+        to_val = set() if has_val else val_talkers(speech_records, vf, cfg["pipeline"]["seed"])
+        for r in speech_records:
+            split = r.split
+            if split == "train" and (r.speaker or r.id) in to_val:
+                split = "val"
+            if split not in ("train", "val"):
+                continue
+            for j in range(k):
+                key = sanitize_key(r.id if k == 1 else f"{r.id}_{j}")
+                specs.append(SampleSpec(key, r.id, split, "speech", r.text, None, None, r.speaker))
+    keys = Counter(s.key for s in specs)
+    dup = [k for k, n in keys.items() if n > 1]
+    if dup:
+        raise StageError(f"duplicate sample keys: {', '.join(dup[:5])}")
+    return sorted(specs, key=lambda s: (s.split, s.key))
+
+def val_talkers(speech_records, val_fraction: float, seed: int) -> set[str]:
+    """Talkers of a train-only speech corpus that become validation (no talker straddles).
+
+    A talker goes to val when ``blake2b(seed:talker)`` as a number in [0, 1) is below
+    ``val_fraction``. The train split never ends up empty: when every talker would go to val
+    (a corpus of one or a few talkers), the one with the largest number stays in train.
+    """
+    talkers = sorted({r.speaker or r.id for r in speech_records if r.split == "train"})
+    u = {t: int(stable_hash(seed, t), 16) / 16.0 ** 16 for t in talkers}
+    val = {t for t in talkers if u[t] < val_fraction}
+    if talkers and len(val) == len(talkers):
+        val.discard(max(talkers, key=lambda t: (u[t], t)))
+    return val
+
+def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str) -> int:
+    """``min(max_count, max_bytes // bytes_per_sample)`` (at least 1), with the sample size
+    bounded by its raw PCM size (6 fields x 3 bytes (24 bit) or 4 bytes (float32) per sample),
+    so the byte limit holds before encoding."""
+    from ..config import shard_bytes_per_sample
+
+    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt)))
+
+def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
+    """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
+    :func:`samples_per_shard` each."""
+    from augment.io.shards.write import plan_shards
+
+    count = samples_per_shard(max_count, max_bytes, seg_len, fmt)
+    out = defaultdict(list)
+    for s in specs:
+        out[s.split].append(s)
+    return {split: plan_shards(items, count) for split, items in sorted(out.items())}
