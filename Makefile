@@ -1,7 +1,8 @@
 # ovaug: own-voice data augmentation for hearables.
 #   make install                  virtualenv in .venv with the package and test tools
 #   make models [CONFIG=...]      toy corpus (default) -> downsample -> align -> estimate -> models/*.h5
-#   make test                     the test suite
+#   make test                     the test suite (with the doctests of augment/)
+#   make lint                     ruff (pyproject.toml [tool.ruff.lint])
 # Overrides: TALKERS=N UTTERANCES=M (recording-effort subsets), WORKERS=N, SEED=N.
 
 PY      ?= python3
@@ -12,7 +13,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test clean
+.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
 .PHONY: install-train train compare golden
 
 all: models
@@ -35,6 +36,10 @@ models: $(OVAUG)
 
 test: $(OVAUG)
 	$(BIN)/python -m pytest -q
+
+# ruff with the small rule set of pyproject.toml ([tool.ruff.lint]); run by .ci/run before the tests
+lint: $(OVAUG)
+	$(BIN)/ruff check augment tests trainer bench
 
 clean:
 	rm -rf work models shards data/toy

@@ -267,7 +267,7 @@ class ShardSet:
         for i in self.epoch_indices(worker=worker, num_workers=num_workers):
             yield self[int(i)]
 
-    def torch(self) -> "TorchShardSet":
+    def torch(self) -> "ShardSet":
         """This set as a ``torch.utils.data.IterableDataset`` (for a DataLoader; same arguments)."""
         ds = _torch_class().__new__(_torch_class())
         ds.__dict__.update(self.__dict__)

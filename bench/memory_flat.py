@@ -71,8 +71,8 @@ def main() -> None:
     res = {"small": small, "large": large,
            "worker_growth": large["worker_peak_rss_mb"] / small["worker_peak_rss_mb"],
            "run_growth": large["run_peak_rss_mb"] / small["run_peak_rss_mb"]}
-    print(f"| corpus | shards | peak RSS per worker | peak RSS of any process of the run |")
-    print(f"|---|---:|---:|---:|")
+    print("| corpus | shards | peak RSS per worker | peak RSS of any process of the run |")
+    print("|---|---:|---:|---:|")
     for r in (small, large):
         print(f"| {r['utterances']} utterances | {r['shards']} | {r['worker_peak_rss_mb']:.0f} MB | {r['run_peak_rss_mb']:.0f} MB |")
     print(f"growth ×10 corpus: worker {res['worker_growth']:.2f}×, run {res['run_growth']:.2f}×")

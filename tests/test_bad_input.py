@@ -63,8 +63,8 @@ def test_truncated_flac(corpus):
     root, cfg = corpus
     data = inear(root).read_bytes()
     inear(root).write_bytes(data[: len(data) * 2 // 3])
-    r = expect_error(root, cfg, inear(root))
-    assert "truncated" in r.output or "lost sync" in r.output or "unreadable" in r.output
+    # our wording, exactly; the decoder's own detail after it ("lost sync") is libsndfile's
+    expect_error(root, cfg, inear(root), "unreadable audio (LibsndfileError:")
 
 
 def test_unsupported_sample_rate(corpus):
@@ -205,8 +205,8 @@ def test_full_disk_while_writing_a_shard(corpus, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(shards_io._ShardFile, "write_encoded", full)
-    r = expect_error(root, cfg, "No space left on device", "train-000000.tar",
-                     cmd=("shards", "build", "--technique", "random_phoneme"))
+    expect_error(root, cfg, "No space left on device", "train-000000.tar",
+                 cmd=("shards", "build", "--technique", "random_phoneme"))
 
 
 def test_fault_tolerant_mode_logs_once_and_goes_on(corpus):
@@ -224,7 +224,7 @@ def test_fault_tolerant_mode_logs_once_and_goes_on(corpus):
     e = entries[0]
     assert e["id"] == "c02_s01" and e["stage"] == "downsample" and str(speech) in e["file"]
     assert e["error"] == "AudioError" and "unreadable audio" in e["message"]
-    assert "7 train, 4 val samples" in r.output or "8 train, 3 val samples" in r.output
+    assert "7 train, 4 val samples" in r.output  # c02_s01 is a train utterance of the toy (8 + 4 without the skip)
 
 
 def test_fault_tolerant_mode_stops_past_the_threshold(corpus):

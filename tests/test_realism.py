@@ -22,7 +22,7 @@ from augment.dsp.high_band import high_band_spectra
 from augment.io.model_store import ModelFileError, load_models, save_models
 from augment.dsp.models import RTFModelSet
 from augment.dsp.resample import resample
-from augment.dsp.rtf import SpectraSums, accumulate_spectra, speech_dependent_rtf, speech_independent_rtf
+from augment.dsp.rtf import accumulate_spectra, speech_dependent_rtf, speech_independent_rtf
 from augment.dsp.simulate import (
     frame_rtfs,
     model_length,

@@ -40,7 +40,6 @@ def test_output_length_and_alignment_equal_input(technique):
     x = np.zeros(n)
     x[n // 2] = 1.0
     x += 1e-3 * np.random.default_rng(0).standard_normal(n)
-    f = np.fft.rfftfreq(128, 1 / MODEL_FS)
     si = np.ones(N_BINS, complex)  # zero-phase RTF: the simulated click must not move
     sd = np.ones((4, N_BINS), complex) * np.array([[1.0], [0.5], [2.0], [1.0]])
     n5 = len(resample(x, AUDIO_FS, MODEL_FS))
@@ -153,3 +152,45 @@ def test_simulate_cli_one_file(toy_models, toy_root, tmp_path):
     r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(models),
                                   "--technique", "speech_dependent_individual", "--talker", "nobody"])
     assert r.exit_code != 0 and "nobody" in r.output
+
+
+@pytest.mark.parametrize("case", ["plain", "high_band", "high_band+incoherent", "scipy-default"])
+def test_segment_equals_whole_utterance_over_many_random_crops(case):
+    """``simulate_inear_segment`` is ``simulate_inear`` cut to the crop, bit for bit, for 60 random
+    (utterance length, start, length) triples per case, crops running past either end included."""
+    from augment.dsp.coherence import IncoherentModel, draw_incoherent
+    from augment.dsp.high_band import HB_BINS
+    from augment.dsp.simulate import frame_rtfs, model_length, simulate_inear_segment
+    from augment.dsp.stft import n_frames
+
+    rng = np.random.default_rng({"plain": 1, "high_band": 2, "high_band+incoherent": 3, "scipy-default": 4}[case])
+    f5 = np.fft.rfftfreq(128, 1 / MODEL_FS)
+    si = 2.0 / (1 + (f5 / 700) ** 4) * np.exp(-2j * np.pi * f5 * 3e-4)
+    sd = np.stack([si * 10 ** (g / 20) for g in rng.uniform(-6, 6, 6)])
+    hb = (0.05 * np.exp(-1j * np.linspace(0, 40, HB_BINS))) if case.startswith("high_band") else None
+    inc_model = IncoherentModel(np.full(N_BINS, 0.02), rng.uniform(0.01, 0.05, (6, N_BINS)),
+                                np.full(HB_BINS, 0.01)) if case.endswith("incoherent") else None
+    resampler = "scipy-default" if case == "scipy-default" else "sharp"
+    checked = 0
+    for _ in range(6):
+        n = int(rng.integers(2000, 5 * AUDIO_FS))
+        x = 0.1 * rng.standard_normal(n)
+        seed = int(rng.integers(1 << 30))
+        full, used = simulate_inear(x, "random_phoneme", si, sd, None, 0.5, np.random.default_rng(seed),
+                                    hb_rtf=hb, resampler=resampler, incoherent=inc_model)
+        r = np.random.default_rng(seed)
+        L = n_frames(model_length(n))
+        H, used2 = frame_rtfs("random_phoneme", si, sd, L, None, 0.5, r)
+        assert np.array_equal(used, used2)
+        inc = None if inc_model is None else draw_incoherent(inc_model, used2, L, 0.5, r,
+                                                             n_frames(n, 256) if hb is not None else None)
+        for _ in range(10):
+            start = int(rng.integers(0, n + 200))
+            length = int(rng.integers(1, 3 * AUDIO_FS))
+            seg = simulate_inear_segment(x, H, start, length, hb_rtf=hb, resampler=resampler, inc=inc)
+            ref = np.zeros(length)
+            part = full[start:start + length]
+            ref[:len(part)] = part
+            assert np.array_equal(seg, ref), (case, n, start, length)
+            checked += 1
+    assert checked == 60

@@ -103,7 +103,7 @@ def _random_sums(rng, n_labels=4, frames=50):
 
 def test_talker_average_is_the_pooled_formula_not_a_mean_of_rtfs():
     rng = np.random.default_rng(3)
-    (sa, Yoa, Yia), (sb, Yob, Yib) = _random_sums(rng), _random_sums(rng)
+    (sa, _, _), (sb, _, _) = _random_sums(rng), _random_sums(rng)
     sb = SpectraSums(sb.cross * 10, sb.auto * 10, sb.inear_auto * 10, sb.frames)  # louder talker b
     ms = RTFModelSet(("sil", "a", "b", "c"), {"A": sa, "B": sb})
     pooled = (sa.cross.sum(0) + sb.cross.sum(0)) / (sa.auto.sum(0) + sb.auto.sum(0))  # eq. (6)

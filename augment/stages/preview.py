@@ -397,7 +397,7 @@ def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=N
         "<h2>Samples</h2><p class=\"note\">Audio as stored in the shards (not normalized), 16-bit WAV; "
         "spectrograms share one colour scale per sample (80 dB range).</p>",
         *(_sample_html(s) for s in chosen),
-        f'<p class="note">written by ovaug shards preview</p></body></html>',
+        '<p class="note">written by ovaug shards preview</p></body></html>',
     ]
     page = out_dir / "index.html"
     try:
