@@ -53,29 +53,37 @@ def friendly(fn):
     return wrapper
 
 
+def _store_run_option(ctx, param, value):
+    run = ctx.meta.setdefault("ovaug_run", {})
+    if value is not None or param.name not in run:  # `align --seed 1 accuracy`: the group's value stays
+        run[param.name] = value
+    return value
+
+
 def config_option(f, set_option=None):
-    """The options every stage command shares (listed in this order in --help)."""
+    """The options every stage command shares (listed in this order in --help). They are not
+    passed to the command: :func:`_load` reads them (and ``--set``) from the click context."""
+    def opt(*names, **kw):
+        return click.option(*names, expose_value=False, callback=_store_run_option, **kw)
+
     opts = [
-        click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
-                     help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus."),
-        click.option("--workers", type=int, default=None,
-                     help="Parallel processes (-1 = all cores). [default: from config, 1]"),
-        click.option("--seed", type=int, default=None, help="Run seed. [default: from config, 0]"),
-        click.option("--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
-                     help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
-                     "first one. [default: fast fail, so a bad corpus is noticed before hours of work]"),
-        click.option("--max-failure-rate", type=float, default=None,
-                     help="With --fault-tolerant: stop when a larger fraction of a stage's items fails. "
-                     "[default: 0.05]"),
-        click.option("--backend", type=click.Choice(["loky", "dask"]), default=None,
-                     help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). "
-                     "[default: loky]"),
-        click.option("--scheduler", default=None,
-                     help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster."),
+        opt("--config", "config", type=click.Path(dir_okay=False), default=None,
+            help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus."),
+        opt("--workers", type=int, default=None, help="Parallel processes (-1 = all cores). [default: from config, 1]"),
+        opt("--seed", type=int, default=None, help="Run seed. [default: from config, 0]"),
+        opt("--fault-tolerant/--fast-fail", "fault_tolerant", default=None,
+            help="Skip and log bad inputs to <work_dir>/failures.jsonl instead of stopping at the "
+            "first one. [default: fast fail, so a bad corpus is noticed before hours of work]"),
+        opt("--max-failure-rate", type=float, default=None,
+            help="With --fault-tolerant: stop when a larger fraction of a stage's items fails. [default: 0.05]"),
+        opt("--backend", type=click.Choice(["loky", "dask"]), default=None,
+            help="Job backend: loky (processes here) or dask (a Dask cluster, needs ovaug[dask]). [default: loky]"),
+        opt("--scheduler", default=None,
+            help="Dask scheduler address (tcp://host:8786) for --backend dask; empty = local cluster."),
         set_option or SET_OPTION,
     ]
-    for opt in reversed(opts):
-        f = opt(f)
+    for o in reversed(opts):
+        f = o(f)
     return f
 
 
@@ -115,17 +123,19 @@ SET_OR_WHICH_OPTION = click.option(
     "fixed test SNRs) picks the set; SECTION.KEY=VALUE overrides a configuration key (repeatable).")
 
 
-def _load(config, workers=None, seed=None, fault_tolerant=None, backend=None, scheduler=None,
-          max_failure_rate=None, **sections):
+def _load(config=None, **sections) -> dict:
+    """The configuration of this command: ``--config`` (or ``config``), the shared run options,
+    ``--set`` and the command's own options (``section__key=value``; None = not given)."""
     from .config import load_config
 
     over: dict = {}
     ctx = click.get_current_context(silent=True)
-    for sec, key, value in (ctx.meta.get("ovaug_sets", []) if ctx else []):
+    meta = ctx.meta if ctx else {}
+    for sec, key, value in meta.get("ovaug_sets", []):
         over.setdefault(sec, {})[key] = value
-    over.setdefault("pipeline", {}).update(
-        {k: v for k, v in {"workers": workers, "seed": seed, "fault_tolerant": fault_tolerant, "backend": backend,
-                           "scheduler": scheduler, "max_failure_rate": max_failure_rate}.items() if v is not None})
+    run = dict(meta.get("ovaug_run", {}))
+    config = run.pop("config", None) or config
+    over.setdefault("pipeline", {}).update({k: v for k, v in run.items() if v is not None})
     for k, v in sections.items():
         if v is not None:
             over.setdefault(k.split("__")[0], {})[k.split("__")[1]] = v
@@ -218,7 +228,7 @@ def check(config) -> None:
 @main.command(context_settings=CONTEXT)
 @config_option
 @friendly
-def downsample(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate) -> None:
+def downsample() -> None:
     """Stage 1: resample the paired recordings to 16 kHz and to the 5 kHz model rate."""
     from .stages.common import workers_for
     from .stages.downsample import run_downsample
@@ -226,7 +236,7 @@ def downsample(config, workers, seed, fault_tolerant, backend, scheduler, max_fa
     from augment.stages.common import failures_for, load_recordings
     from augment.stages.downsample import recording_items
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
+    cfg = _load()
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
     st = run_downsample(recording_items(records, mdir, cfg["simulate"]["resampler"]), Path(cfg["pipeline"]["work_dir"]),
@@ -240,7 +250,7 @@ def downsample(config, workers, seed, fault_tolerant, backend, scheduler, max_fa
               default=None, help="Labeller. [default: from config, auto]")
 @click.pass_context
 @friendly
-def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, labeller) -> None:
+def align(ctx, labeller) -> None:
     """Stage 2: frame-wise phoneme labels p(l) from the outer microphone (16 kHz).
 
     auto = forced alignment (espeak-ng G2P -> PocketSphinx) where a transcript exists, phone
@@ -253,7 +263,7 @@ def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, max_fa
     from augment.stages.align import align_items
     from augment.stages.common import failures_for, inventory_for, load_recordings
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, align__backend=labeller)
+    cfg = _load(align__backend=labeller)
     records, _, _ = load_recordings(cfg)
     a = cfg["align"]
     st = run_align(align_items(records, a["language"]), Path(cfg["pipeline"]["work_dir"]), a["backend"], a["textgrid_dir"],
@@ -265,42 +275,20 @@ def align(ctx, config, workers, seed, fault_tolerant, backend, scheduler, max_fa
 @config_option
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the report as JSON.")
 @friendly
-def align_accuracy(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, json_out) -> None:
+def align_accuracy(json_out) -> None:
     """Frame accuracy of the cached labels against the manifest's reference alignment.
 
     The toy corpus's manifest holds the synthesizer's exact phoneme timings, so this measures
     the aligner. Frames are those of the 5 kHz model grid (12.8 ms hop).
     """
-    from .align.labels import frame_accuracy, segments_to_frame_labels
-    from augment.io.workdir import load_labels
-    from augment.stages.common import inventory_for, load_recordings
-    from .constants import MODEL_FS
+    from .stages.align import alignment_accuracy
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate)
-    records, _, _ = load_recordings(cfg)
-    inv = inventory_for(cfg)
-    work = Path(cfg["pipeline"]["work_dir"])
-    per_method: dict[str, list] = {}
-    rows = []
-    for r in records:
-        if not (r.alignment and r.alignment.get("phones")):
-            continue
-        lab = load_labels(work, r.id)
-        n5 = int(-(-r.num_samples * MODEL_FS // r.sampling_rate))
-        ref = segments_to_frame_labels([tuple(p) for p in r.alignment["phones"]], n5, inv)
-        hyp = segments_to_frame_labels([tuple(p) for p in lab["phones"]], n5, inv)
-        acc = frame_accuracy(hyp, ref)
-        per_method.setdefault(lab["method"], []).append((acc, len(ref)))
-        rows.append({"id": r.id, "method": lab["method"], "frame_accuracy": acc, "frames": len(ref)})
-    if not rows:
-        raise click.ClickException("no utterance in the manifest has a reference alignment")
-    total = sum(a * n for a, n in sum(per_method.values(), [])) / sum(n for _, n in sum(per_method.values(), []))
-    for m, v in sorted(per_method.items()):
-        acc = sum(a * n for a, n in v) / sum(n for _, n in v)
-        click.echo(f"{m:12s} {len(v):4d} utterances  frame accuracy {100 * acc:5.1f} %")
-    click.echo(f"{'all':12s} {len(rows):4d} utterances  frame accuracy {100 * total:5.1f} %")
+    rep = alignment_accuracy(_load())
+    for m, (n, acc) in sorted(rep["methods"].items()):
+        click.echo(f"{m:12s} {n:4d} utterances  frame accuracy {100 * acc:5.1f} %")
+    click.echo(f"{'all':12s} {len(rep['utterances']):4d} utterances  frame accuracy {100 * rep['overall']:5.1f} %")
     if json_out:
-        Path(json_out).write_text(json.dumps({"overall": total, "utterances": rows}, indent=2))
+        Path(json_out).write_text(json.dumps({"overall": rep["overall"], "utterances": rep["utterances"]}, indent=2))
 
 
 def effort_options(f):
@@ -317,13 +305,6 @@ def effort_options(f):
     return f
 
 
-def _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
-                   utterances, output) -> dict:
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers,
-                estimate__utterances=utterances, estimate__output=output)
-    return cfg
-
-
 def _written(path, rebuilt: bool) -> str:
     return f"{path}: {'written' if rebuilt else 'up to date, nothing to do'}"
 
@@ -332,7 +313,7 @@ def _written(path, rebuilt: bool) -> str:
 @config_option
 @effort_options
 @friendly
-def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
+def estimate(talkers, utterances, output, force) -> None:
     """Stages 3-4: RTFs of the train split -> HDF5 model file.
 
     The default estimator is "guarded" (the paper's least squares where a label has enough frames
@@ -343,8 +324,7 @@ def estimate(config, workers, seed, fault_tolerant, backend, scheduler, max_fail
     """
     from .stages.pipeline import estimate_models
 
-    cfg = _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
-                         utterances, output)
+    cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances, estimate__output=output)
     click.echo(_written(*estimate_models(cfg, force=force, overwrite=force)))
     _failure_note(cfg)
 
@@ -358,7 +338,7 @@ def models() -> None:
 @config_option
 @effort_options
 @friendly
-def models_build(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers, utterances, output, force) -> None:
+def models_build(talkers, utterances, output, force) -> None:
     """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
 
     Re-running with unchanged inputs does no work. Estimator: [estimate] estimator, default
@@ -366,8 +346,7 @@ def models_build(config, workers, seed, fault_tolerant, backend, scheduler, max_
     """
     from .stages.pipeline import build_models
 
-    cfg = _effort_config(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, talkers,
-                         utterances, output)
+    cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances, estimate__output=output)
     rep = build_models(cfg, click.echo, force=force, overwrite=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
@@ -382,51 +361,10 @@ def models_inspect(file) -> None:
     """Print a summary of a model file: provenance, talkers, and per label with frames: frames,
     outer energy (in frames of the mean frame energy), the largest per-bin gain |H_p/H_SI| in dB,
     and whether the guard acted (prior / clipped / supported bins; estimator "guarded")."""
-    import numpy as np
+    from .io.model_store import describe_models
 
-    from .io.model_store import load_models
-
-    m = load_models(file)
-    meta = m.meta
-    click.echo(f"{file}: schema {meta['schema_version']}, ovaug {meta['package_version']}, estimator {meta['estimator']}")
-    click.echo(f"grid: {meta['fs']} Hz, frame {meta['frame_length']}, hop {meta['hop']}, window {meta['window']}")
-    click.echo(f"labels: {len(m.labels)} ({' '.join(m.labels[:15])}{' …' if len(m.labels) > 15 else ''})")
-    click.echo(f"manifest hash: {meta['manifest_hash']}  selection: {json.dumps(meta['selection'].get('chosen', {}))}")
-    freqs = np.fft.rfftfreq(meta["frame_length"], 1 / meta["fs"])
-    band = (freqs >= 100) & (freqs <= 2000)
-    if meta["estimator"] == "guarded":
-        click.echo(f"guard: {meta.get('guard_rule', '')}")
-    for t in m.talkers + [None]:
-        mod = m.model(t)
-        name = t or "average"
-        g = 20 * np.log10(np.abs(mod.si[band]) + 1e-12)
-        click.echo(
-            f"  {name:12s} utterances {len(m.utterances.get(t, sum(m.utterances.values(), []))):3d}  "
-            f"frames {int(mod.frames.sum()):6d}  labels seen {int((mod.frames > 0).sum()):3d}/{len(m.labels)}  "
-            f"fallback {int(mod.fallback.sum()):3d}  SI |H| 100-2000 Hz {g.min():+.1f}…{g.max():+.1f} dB"
-        )
-        _inspect_labels(m.labels, mod)
-
-
-def _inspect_labels(labels, mod) -> None:
-    """Per label with frames: frames, outer energy (in frames of the model's mean frame energy),
-    the largest per-bin gain over the SI RTF, and what the guard did (issue #8)."""
-    import numpy as np
-
-    from augment.dsp.guard import max_gain_db
-
-    gain = max_gain_db(mod.sd, mod.si)
-    mean_frame = float(np.sum(mod.energy)) / max(int(np.sum(mod.frames)), 1)
-    click.echo(f"    {'label':6s} {'frames':>6s} {'energy':>8s} {'max |H_p/H_SI|':>15s}  guard")
-    for p in np.flatnonzero(mod.frames > 0):
-        what = "-"
-        if mod.guard is not None:
-            acts = [f"{k} {int(n)} bins" for k, n in (("prior", mod.guard.prior_bins[p].sum()),
-                                                         ("clipped", mod.guard.clipped_bins[p].sum()),
-                                                         ("supported", mod.guard.supported_bins[p].sum())) if n]
-            what = ", ".join(acts) or "-"
-        click.echo(f"    {labels[p]:6s} {int(mod.frames[p]):6d} {mod.energy[p] / mean_frame:8.1f} "
-                   f"{gain[p]:+12.1f} dB  {what}")
+    for line in describe_models(file):
+        click.echo(line)
 
 
 @models.command("plot", context_settings=CONTEXT)
@@ -471,54 +409,11 @@ def models_plot(file, talker, out) -> None:
 def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
              coherence_matched, random_labels) -> None:
     """Simulate the in-ear signal of one outer-microphone file (for trying things by hand)."""
+    from .stages.simulate_file import simulate_file
 
-    from .align import label_utterance, text_to_phoneme_words
-    from .align.labels import segments_to_frame_labels
-    from .constants import AUDIO_FS, MODEL_FS, SMOOTHING_ALPHA
-    from .io.model_store import load_models
-    from augment.dsp.models import AVERAGE
-    from augment.dsp.resample import resample
-    from augment.dsp.simulate import (
-        INDIVIDUAL_TECHNIQUES,
-        LABEL_TECHNIQUES,
-        random_label_pool,
-        simulate_inear,
-    )
-    from augment.io.audio import read_mono, write_audio_atomic
-    from augment.io.hashing import rng_for
-    from .align.inventory import Inventory
-    from .errors import OvaugError
-
-    x, fs = read_mono(in_wav)
-    x16 = resample(x, fs, AUDIO_FS)
-    m = load_models(models_file)
-    if talker is not None and talker not in m.talkers:
-        raise click.BadParameter(f"talker {talker!r} is not in {models_file} (talkers: {', '.join(m.talkers)})",
-                                 param_hint="--talker")
-    if technique in INDIVIDUAL_TECHNIQUES:
-        talker = talker or m.talkers[0]
-    else:
-        talker = None
-    mod = m.model(talker) if technique != "lowpass" else None
-    labels = None
-    if technique in LABEL_TECHNIQUES:
-        words = text_to_phoneme_words(text) if text else None
-        try:
-            segs = label_utterance(x16, words).segments
-        except OvaugError as e:
-            raise click.ClickException(f"{in_wav}: {e}") from None
-        n5 = len(resample(x16, AUDIO_FS, MODEL_FS))
-        labels = segments_to_frame_labels(segs, n5, Inventory(tuple(m.labels)))
-    y, _ = simulate_inear(
-        x16, technique, mod.si if mod else None, mod.sd if mod else None, labels,
-        SMOOTHING_ALPHA if alpha is None else alpha, rng_for(seed, Path(in_wav).name),
-        hb_rtf=mod.hb if (high_band and mod is not None) else None, resampler=resampler,
-        label_pool=random_label_pool(mod.frames, mod.fallback) if (mod is not None and random_labels == "seen") else None,
-        incoherent=mod.incoherent() if (coherence_matched and mod is not None) else None,
-    )
-    write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
-                       subtype="FLOAT" if out_wav.lower().endswith(".wav") else "PCM_24")
-    click.echo(f"{out_wav}: {technique} with the {talker or AVERAGE} model")
+    used = simulate_file(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
+                         coherence_matched, random_labels)
+    click.echo(f"{out_wav}: {technique} with the {used} model")
 
 
 @main.command(context_settings=CONTEXT)
@@ -538,15 +433,14 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed,
 @click.option("--sweep-talkers", default="", help="Recording-effort sweep: comma-separated numbers of train talkers.")
 @click.option("--sweep-utterances", default="", help="Recording-effort sweep: comma-separated utterances per talker.")
 @friendly
-def evaluate(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, mode, held_out, out_dir,
-             alpha, estimators, sweep_talkers, sweep_utterances) -> None:
+def evaluate(mode, held_out, out_dir, alpha, estimators, sweep_talkers, sweep_utterances) -> None:
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png (with --sweep-*: effort.json and
     effort.png, LSD against the number of talkers / utterances used for the models)."""
     from augment.stages.pipeline import run_effort_sweep, run_evaluation
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, simulate__alpha=alpha)
+    cfg = _load(simulate__alpha=alpha)
     ests = tuple(e for e in estimators.split(",") if e)
     if sweep_talkers or sweep_utterances:
         def ints(v):
@@ -582,7 +476,7 @@ def shards() -> None:
               help="Shard root; the set goes to <root>/<technique>[-T<N>-U<M>]/. [default: from config, shards/<name>]")
 @click.option("--force", is_flag=True, help="Overwrite a shard folder (or models, work folder) made from other inputs.")
 @friendly
-def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, technique, talkers, utterances, alpha, fmt, out_dir, force) -> None:
+def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force) -> None:
     """Simulate, spatialize, mix and write `{split}-%06d.tar` shards plus index and stats.
 
     `--set train` (default: train + val splits) or `--set test` (the test talkers' recorded pairs
@@ -593,7 +487,7 @@ def shards_build(config, workers, seed, fault_tolerant, backend, scheduler, max_
     """
     from augment.stages.pipeline import build_shards
 
-    cfg = _load(config, workers, seed, fault_tolerant, backend, scheduler, max_failure_rate, estimate__talkers=talkers, estimate__utterances=utterances,
+    cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
     which = click.get_current_context().meta.get("ovaug_which", "train")
     rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo, overwrite=force)

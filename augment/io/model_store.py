@@ -261,3 +261,42 @@ def load_rtfs(path: str | os.PathLike, talker: str | None) -> tuple[np.ndarray, 
         g = f[name]
         _check_finite(path, name, g)
         return g["si_rtf"][()], g["sd_rtf"][()]
+
+
+def describe_models(path) -> list[str]:
+    """The lines of ``ovaug models inspect``: provenance, grid, labels, and per talker (and the
+    average) frames, labels seen, fallbacks and the SI RTF's range; per label with frames: frames,
+    outer energy (in frames of the model's mean frame energy), the largest per-bin gain
+    |H_p/H_SI| in dB and what the guard did (issue #8)."""
+    from ..dsp.guard import max_gain_db
+
+    m = load_models(path)
+    meta = m.meta
+    out = [f"{path}: schema {meta['schema_version']}, ovaug {meta['package_version']}, estimator {meta['estimator']}",
+           f"grid: {meta['fs']} Hz, frame {meta['frame_length']}, hop {meta['hop']}, window {meta['window']}",
+           f"labels: {len(m.labels)} ({' '.join(m.labels[:15])}{' …' if len(m.labels) > 15 else ''})",
+           f"manifest hash: {meta['manifest_hash']}  selection: {json.dumps(meta['selection'].get('chosen', {}))}"]
+    freqs = np.fft.rfftfreq(meta["frame_length"], 1 / meta["fs"])
+    band = (freqs >= 100) & (freqs <= 2000)
+    if meta["estimator"] == "guarded":
+        out.append(f"guard: {meta.get('guard_rule', '')}")
+    for t in m.talkers + [None]:
+        mod = m.model(t)
+        g = 20 * np.log10(np.abs(mod.si[band]) + 1e-12)
+        out.append(
+            f"  {t or 'average':12s} utterances {len(m.utterances.get(t, sum(m.utterances.values(), []))):3d}  "
+            f"frames {int(mod.frames.sum()):6d}  labels seen {int((mod.frames > 0).sum()):3d}/{len(m.labels)}  "
+            f"fallback {int(mod.fallback.sum()):3d}  SI |H| 100-2000 Hz {g.min():+.1f}…{g.max():+.1f} dB")
+        gain = max_gain_db(mod.sd, mod.si)
+        mean_frame = float(np.sum(mod.energy)) / max(int(np.sum(mod.frames)), 1)
+        out.append(f"    {'label':6s} {'frames':>6s} {'energy':>8s} {'max |H_p/H_SI|':>15s}  guard")
+        for p in np.flatnonzero(mod.frames > 0):
+            what = "-"
+            if mod.guard is not None:
+                acts = [f"{k} {int(n)} bins" for k, n in (("prior", mod.guard.prior_bins[p].sum()),
+                                                             ("clipped", mod.guard.clipped_bins[p].sum()),
+                                                             ("supported", mod.guard.supported_bins[p].sum())) if n]
+                what = ", ".join(acts) or "-"
+            out.append(f"    {m.labels[p]:6s} {int(mod.frames[p]):6d} {mod.energy[p] / mean_frame:8.1f} "
+                       f"{gain[p]:+12.1f} dB  {what}")
+    return out

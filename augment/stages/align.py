@@ -164,3 +164,40 @@ def align_items(records, language: str = "de") -> list[AlignItem]:
             phones = tuple(tuple(p) for p in r.alignment["phones"])
         out.append(AlignItem(r.id, r.text or None, r.language or language, phones))
     return out
+
+
+def alignment_accuracy(cfg: dict) -> dict:
+    """Frame accuracy of the cached labels against the manifest's reference alignment.
+
+    Frames are those of the 5 kHz model grid (12.8 ms hop). Returns ``{"methods": {method:
+    (utterances, accuracy)}, "overall": accuracy, "utterances": [{"id", "method",
+    "frame_accuracy", "frames"}, ...]}``; a manifest without reference alignments is an error.
+    """
+    from ..align.labels import frame_accuracy, segments_to_frame_labels
+    from ..constants import MODEL_FS
+    from ..io.workdir import load_labels
+    from .common import inventory_for, load_recordings
+
+    records, _, _ = load_recordings(cfg)
+    inv = inventory_for(cfg)
+    work = Path(cfg["pipeline"]["work_dir"])
+    per_method: dict[str, list] = {}
+    rows = []
+    for r in records:
+        if not (r.alignment and r.alignment.get("phones")):
+            continue
+        lab = load_labels(work, r.id)
+        n5 = int(-(-r.num_samples * MODEL_FS // r.sampling_rate))
+        ref = segments_to_frame_labels([tuple(p) for p in r.alignment["phones"]], n5, inv)
+        hyp = segments_to_frame_labels([tuple(p) for p in lab["phones"]], n5, inv)
+        acc = frame_accuracy(hyp, ref)
+        per_method.setdefault(lab["method"], []).append((acc, len(ref)))
+        rows.append({"id": r.id, "method": lab["method"], "frame_accuracy": acc, "frames": len(ref)})
+    if not rows:
+        raise LabelError("no utterance in the manifest has a reference alignment")
+
+    def weighted(v):
+        return sum(a * n for a, n in v) / sum(n for _, n in v)
+
+    return {"methods": {m: (len(v), weighted(v)) for m, v in per_method.items()},
+            "overall": weighted(sum(per_method.values(), [])), "utterances": rows}

@@ -1,0 +1,58 @@
+"""``ovaug simulate``: the in-ear signal of one outer-microphone file, for trying things by hand.
+
+Reads the file, labels it when the technique needs labels (forced alignment with ``text``,
+else the phone loop), simulates with one talker's model (or the average) and writes the result
+at the input's rate and length (:func:`augment.dsp.simulate.simulate_inear`, paper Sec. IV).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..align import label_utterance, text_to_phoneme_words
+from ..align.inventory import Inventory
+from ..align.labels import segments_to_frame_labels
+from ..constants import AUDIO_FS, SMOOTHING_ALPHA
+from ..dsp.models import AVERAGE
+from ..dsp.resample import resample
+from ..dsp.simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool, simulate_inear
+from ..errors import OvaugError
+from ..io.audio import read_mono, write_audio_atomic
+from ..io.hashing import rng_for
+from ..io.model_store import load_models
+
+
+class SimulateError(OvaugError, ValueError):
+    """A file or option ``ovaug simulate`` cannot use; the message names it."""
+
+
+def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | None = None,
+                  alpha: float | None = None, text: str | None = None, seed: int = 0, high_band: bool = True,
+                  resampler: str = "sharp", coherence_matched: bool = True, random_labels: str = "seen") -> str:
+    """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns the model used
+    (a talker, or ``AVERAGE``). ``random_phoneme`` draws from ``rng_for(seed, file name)``."""
+    x, fs = read_mono(in_wav)
+    x16 = resample(x, fs, AUDIO_FS)
+    m = load_models(models_file)
+    if talker is not None and talker not in m.talkers:
+        raise SimulateError(f"--talker: {talker!r} is not in {models_file} (talkers: {', '.join(m.talkers)})")
+    talker = (talker or m.talkers[0]) if technique in INDIVIDUAL_TECHNIQUES else None
+    mod = m.model(talker) if technique != "lowpass" else None
+    labels = None
+    if technique in LABEL_TECHNIQUES:
+        words = text_to_phoneme_words(text) if text else None
+        try:
+            segs = label_utterance(x16, words).segments
+        except OvaugError as e:
+            raise SimulateError(f"{in_wav}: {e}") from None
+        labels = segments_to_frame_labels(segs, model_length(len(x16)), Inventory(tuple(m.labels)))
+    y, _ = simulate_inear(
+        x16, technique, mod.si if mod else None, mod.sd if mod else None, labels,
+        SMOOTHING_ALPHA if alpha is None else alpha, rng_for(seed, Path(in_wav).name),
+        hb_rtf=mod.hb if (high_band and mod is not None) else None, resampler=resampler,
+        label_pool=random_label_pool(mod.frames, mod.fallback) if (mod is not None and random_labels == "seen") else None,
+        incoherent=mod.incoherent() if (coherence_matched and mod is not None) else None,
+    )
+    write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
+                       subtype="FLOAT" if str(out_wav).lower().endswith(".wav") else "PCM_24")
+    return talker or AVERAGE
