@@ -9,7 +9,6 @@ provenance and for deciding what must be redone.
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import tomllib
 from pathlib import Path
@@ -346,7 +345,8 @@ def validate_config(cfg: dict, origin: str) -> None:
 
 
 def config_hash(cfg: dict, sections: tuple[str, ...] | None = None) -> str:
+    from .io.hashing import digest_hex
+
     """Stable hash (blake2b, 16 hex digits) of the whole configuration or of some sections."""
     data = {k: v for k, v in cfg.items() if not k.startswith("_") and (sections is None or k in sections)}
-    blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
-    return hashlib.blake2b(blob, digest_size=8).hexdigest()
+    return digest_hex(json.dumps(data, sort_keys=True, separators=(",", ":")), 8)

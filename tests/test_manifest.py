@@ -22,7 +22,8 @@ from augment.io.manifest.records import (
 from augment.recipes.commonvoice import build_commonvoice_manifest, read_commonvoice
 from augment.recipes.paired import build_paired_manifest
 from augment.recipes.folder import build_speech_manifest
-from augment.io.manifest.jsonl import manifest_hash, read_manifest, unit_hash, write_manifest
+from augment.io.hashing import unit_hash
+from augment.io.manifest.jsonl import manifest_hash, read_manifest, write_manifest
 from augment.io.manifest.splits import talker_splits
 from augment.io.manifest.validate import validate_manifest, validate_recordings
 

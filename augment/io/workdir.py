@@ -3,21 +3,17 @@
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from augment.errors import LabelError
-from augment.io.hashing import stable_hash
+from augment.io.hashing import safe_id, stable_hash
 
 
 def safe_name(item_id: str) -> str:
     """A file-name-safe, unique version of an id: ``[A-Za-z0-9_-]`` plus a hash if changed."""
-    clean = re.sub(r"[^A-Za-z0-9_-]", "_", item_id)
-    if clean != item_id:
-        clean = f"{clean}-{stable_hash(item_id, digest_size=4)}"
-    return clean
+    return safe_id(item_id, stable_hash(item_id, digest_size=4), sep="-")
 
 def audio_paths(work_dir: Path, item_id: str, channel: str, rate: str = "16k") -> Path:
     """Path of a resampled channel of an utterance below the work directory."""

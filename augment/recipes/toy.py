@@ -31,7 +31,8 @@ low-passed (< 300 Hz) Gaussian noise 45 dB below the utterance's active speech l
 
 from __future__ import annotations
 
-import hashlib
+from augment.io.hashing import digest_hex
+
 import json
 import os
 from dataclasses import asdict, dataclass
@@ -136,8 +137,7 @@ def ground_truth_rtf(params: TalkerTransfer, cls: str, freqs_hz: np.ndarray) -> 
 
 
 def _stable_seed(*parts: object) -> int:
-    h = hashlib.blake2b("\x1f".join(map(str, parts)).encode(), digest_size=8)
-    return int.from_bytes(h.digest(), "little")
+    return int.from_bytes(bytes.fromhex(digest_hex("\x1f".join(map(str, parts)), 8)), "little")
 
 
 def frame_labels_at(segments, n_samples: int, fs: int, hop: int) -> list[str]:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from augment.io.hashing import file_digest
+
 import gzip
-import hashlib
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -99,15 +100,7 @@ def write_manifest(path: PathLike, records: Iterable[Record], check_unique: bool
                 sink.close()
     return count
 
-def manifest_hash(path: PathLike, chunk_size: int = 1 << 20) -> str:
-    """blake2b (64-byte digest, as ``b2sum``) of the file's bytes, hex; streamed in ``chunk_size`` blocks."""
-    h = hashlib.blake2b()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk_size), b""):
-            h.update(block)
-    return h.hexdigest()
+def manifest_hash(path: PathLike) -> str:
+    """blake2b of the manifest file's bytes (:func:`augment.io.hashing.file_digest`)."""
+    return file_digest(path)
 
-def unit_hash(text: str) -> float:
-    """Stable map of a string to [0, 1): first 8 bytes of blake2b(text) / 2**64."""
-    digest = hashlib.blake2b(text.encode("utf-8"), digest_size=8).digest()
-    return int.from_bytes(digest, "big") / 2.0**64

@@ -39,6 +39,7 @@ from typing import Any, Union
 import numpy as np
 import soundfile as sf
 
+from augment.io.hashing import digest_hex, safe_id
 from augment.io.atomic import _fsync_dir
 
 PathLike = Union[str, os.PathLike]
@@ -68,9 +69,6 @@ _INDEX_KIND = "wids-shard-index-v1"
 # ----------------------------------------------------------------------------------------------
 
 
-def _short_hash(s: str) -> str:
-    return hashlib.blake2b(s.encode("utf-8"), digest_size=4).hexdigest()
-
 def sanitize_key(s: str) -> str:
     """A webdataset-safe sample key: only ``[A-Za-z0-9_-]``, at most :data:`MAX_KEY_LENGTH` chars.
 
@@ -82,11 +80,7 @@ def sanitize_key(s: str) -> str:
     """
     if not isinstance(s, str) or not s:
         raise ValueError(f"sample key must be a non-empty string, got {s!r}")
-    if _KEY_OK.match(s) and len(s) <= MAX_KEY_LENGTH:
-        return s
-    cleaned = re.sub(r"[^A-Za-z0-9_-]", "_", s)
-    suffix = "_" + _short_hash(s)
-    return cleaned[: MAX_KEY_LENGTH - len(suffix)] + suffix
+    return safe_id(s, digest_hex(s, 4), "_", MAX_KEY_LENGTH)
 
 def shard_name(split: str, index: int) -> str:
     """``f"{split}-{index:06d}.tar"``."""
