@@ -51,3 +51,6 @@ TECHNIQUES = (
     "lowpass",
 )
 SHARD_TECHNIQUES = TECHNIQUES + ("recorded",)  # `recorded`: the recorded pairs themselves
+
+# --- Paired recordings -------------------------------------------------------------------------
+MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer and in-ear lengths of a pair may differ by at most this much

@@ -8,7 +8,7 @@ Two labellers, both on 16 kHz mono float audio, both returning segments
 * :func:`align_phone_loop` -- free phone recognition (uniform allphone loop, no LM), phones
   mapped back with :data:`~augment.align.inventory.ARPABET_TO_GERMAN`.
 
-Measured details (``/work/shared/notes/ALIGNMENT.md``) that this module follows:
+Measured details (the team's alignment notes, ALIGNMENT.md, not shipped with the package) that this module follows:
 
 * PocketSphinx frame ``n`` marks the *start* of a 25.6 ms analysis window at 100 frames/s; every
   time is shifted by half a window (+12.8 ms) so that it refers to the window centre.

@@ -42,6 +42,33 @@ def atomic_open(path: PathLike, mode: str = "wb", file_mode: int = 0o644) -> Ite
     _fsync_dir(path.parent)
 
 
+@contextmanager
+def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """A temporary path next to ``path`` for writers that open files by name (HDF5, Lhotse);
+    on clean exit the file is fsynced and ``os.replace``'d onto ``path``, on an exception removed.
+
+    The temporary name is ``.<name>.<random><suffix>`` (``suffix`` keeps an extension a writer
+    looks at, e.g. ``.jsonl.gz``). The same guarantees as :func:`atomic_open`.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
 def _fsync_dir(folder: Path) -> None:
     """Persist a rename (best effort; not all platforms allow fsync on a directory)."""
     try:

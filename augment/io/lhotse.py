@@ -37,6 +37,7 @@ from typing import Any
 import soundfile as sf
 
 from ..errors import OvaugError
+from .atomic import atomic_path
 from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,
     SPLITS,
@@ -194,9 +195,8 @@ def export_lhotse(manifests: Sequence[str | os.PathLike], out_dir: str | os.Path
             sets = to_lhotse(part, Path(m).parent, alignment, work_dir)
             for kind, obj in zip(("recordings", "supervisions", "cuts"), sets):
                 path = out / f"{prefix}_{kind}_{split}.jsonl.gz"
-                tmp = path.with_name(f".{path.name}.tmp.jsonl.gz")
-                obj.to_file(tmp)
-                os.replace(tmp, path)
+                with atomic_path(path, ".jsonl.gz") as tmp:
+                    obj.to_file(tmp)
                 written.append(path)
             n_al = sum(1 for s in sets[1] if s.alignment)
             echo(f"{out}/{prefix}_*_{split}.jsonl.gz: {len(part)} {'pairs' if prefix == 'paired' else 'utterances'}"

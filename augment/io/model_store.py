@@ -52,6 +52,7 @@ import h5py
 import numpy as np
 
 from .. import __version__
+from .atomic import atomic_path
 from ..constants import FRAME_LENGTH, HOP, MODEL_FS, WINDOW
 from augment.dsp import guard
 from augment.dsp import high_band as hbm
@@ -84,10 +85,9 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise output_error(e, path.parent) from None
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     meta = dict(models.meta)
     try:
-        with h5py.File(tmp, "w") as f:
+        with atomic_path(path, ".h5") as tmp, h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["fs"] = int(meta.pop("fs", MODEL_FS))
@@ -136,14 +136,8 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
                     g.create_dataset("hb_inear_auto", data=np.asarray(h.inear_auto, float))
                     g.create_dataset("hb_frames", data=np.int64(h.frames))
             _write_model(f.create_group("average"), models, None)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
     except OSError as e:  # read-only folder, full disk: one line naming the file
         raise output_error(e, path) from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -8,7 +8,6 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
 from augment.io.hashing import unit_hash
 from augment.io.manifest.jsonl import write_manifest
 from augment.io.manifest.records import (

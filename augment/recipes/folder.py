@@ -7,7 +7,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Callable
 
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
 from augment.io.manifest.jsonl import write_manifest
 from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,

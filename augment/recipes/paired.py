@@ -7,7 +7,6 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
 from augment.io.manifest.jsonl import write_manifest
 from augment.io.manifest.records import (
     AUDIO_EXTENSIONS,

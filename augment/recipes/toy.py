@@ -31,6 +31,7 @@ low-passed (< 300 Hz) Gaussian noise 45 dB below the utterance's active speech l
 
 from __future__ import annotations
 
+from augment.io.atomic import atomic_open
 from augment.io.hashing import digest_hex
 
 import json
@@ -195,11 +196,9 @@ def _sentences() -> tuple[str, ...]:
 
 
 def _write_jsonl(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
+    with atomic_open(path, "w") as f:
         for r in rows:
             f.write(json.dumps(r, ensure_ascii=False, sort_keys=True) + "\n")
-    os.replace(tmp, path)
 
 
 def _recordings(out: Path, sentences, seed: int, per_talker: int) -> list[dict]:

@@ -21,11 +21,10 @@ from augment.io.hashing import file_fingerprint, stable_hash
 from augment.io.workdir import audio_paths, safe_name
 from augment.stages.common import Failures, progress_map
 
-from ..constants import AUDIO_FS, MAX_FS, MIN_FS, MIN_PAIRED_SECONDS, MODEL_FS
+from ..constants import AUDIO_FS, MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS, MIN_PAIRED_SECONDS, MODEL_FS
 
 STAGE_VERSION = 1
 
-MAX_LENGTH_MISMATCH_S = 0.010  # s, outer/in-ear lengths may differ by at most this much
 
 RATES = {"16k": AUDIO_FS, "5k": MODEL_FS}
 
@@ -90,7 +89,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
         fs0 = fs
         signals[channel] = x
     lengths = {len(x) for x in signals.values()}
-    if max(lengths) - min(lengths) > MAX_LENGTH_MISMATCH_S * fs0:
+    if max(lengths) - min(lengths) > MAX_PAIR_LENGTH_DIFF_S * fs0:
         desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
         raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
     n = min(lengths)

@@ -50,9 +50,8 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
 
     from scipy.signal import stft
 
-    from augment.constants import AUDIO_FS, MODEL_FS
-    from augment.dsp.resample import resample
-    from augment.dsp.simulate import simulate_inear
+    from augment.constants import AUDIO_FS
+    from augment.dsp.simulate import model_length, simulate_inear
     from augment.io.workdir import frame_labels
     from augment.io.audio import read_mono
     from augment.io.workdir import audio_paths
@@ -62,7 +61,7 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
     xi, _ = read_mono(audio_paths(Path(work), rec.id, "inear", "16k"), AUDIO_FS)
     n = min(len(xo), len(xi))
     xo, xi = xo[:n], xi[:n]
-    labels = frame_labels(Path(work), rec.id, len(resample(xo, AUDIO_FS, MODEL_FS)), inventory)
+    labels = frame_labels(Path(work), rec.id, model_length(len(xo)), inventory)
     avg = models.model(None)
     sims = {
         "recorded in-ear": xi,

@@ -11,7 +11,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
+from augment.io.atomic import atomic_open
 from augment.io.manifest.records import (
     ManifestError,
     Origin,

@@ -40,13 +40,11 @@ from typing import Any, NamedTuple, Union
 import soundfile as sf
 
 from augment.errors import OvaugError
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 
 DEFAULT_LANGUAGE = "de"
 
-MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer/in-ear length difference tolerated by validation
 
 # Paper Sec. V: 18 talkers split 12 / 2 / 4 (train / val / test).
 DEFAULT_VAL_FRACTION = 2 / 18

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
 from augment.io.hashing import unit_hash
 from augment.io.manifest.records import (
     DEFAULT_TEST_FRACTION,

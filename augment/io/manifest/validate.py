@@ -8,11 +8,9 @@ from typing import Any
 
 import soundfile as sf
 
-from augment.constants import MAX_FS, MIN_FS
-from augment.io.atomic import _fsync_dir, atomic_open  # noqa: F401  (re-exported)
+from augment.constants import MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS
 from augment.io.manifest.jsonl import read_manifest
 from augment.io.manifest.records import (
-    MAX_PAIR_LENGTH_DIFF_S,
     AudioValidationError,
     OwnVoiceRecording,
     PathLike,
