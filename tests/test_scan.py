@@ -15,7 +15,8 @@ from click.testing import CliRunner
 
 from augment.cli import main
 from augment.io.scan import ScanResult, scan_audio
-from augment.stages import shards as shards_stage
+from augment.stages import pipeline as pipeline_stage
+from augment.stages import shard_plan
 from augment.errors import StageError
 from augment.stages.shard_plan import noise_files
 
@@ -124,9 +125,9 @@ def test_prepare_noise_excludes_work_and_shard_folders(tmp_path, monkeypatch, ca
         seen.extend(items)
         return {}
 
-    monkeypatch.setattr(shards_stage, "run_downsample", fake_downsample)
+    monkeypatch.setattr(pipeline_stage, "run_downsample", fake_downsample)
     with caplog.at_level(logging.INFO, logger="ovaug"):
-        out = shards_stage.prepare_noise(cfg, 1)
+        out = pipeline_stage.prepare_noise(cfg, 1)
     assert [i.id for i in seen] == ["noise/a/x.wav", "noise/b/y.FLAC"]
     assert len(out) == 2
     assert any("took 2 files; skipped" in r.getMessage() and "2 excluded folders" in r.getMessage()
@@ -136,7 +137,7 @@ def test_prepare_noise_excludes_work_and_shard_folders(tmp_path, monkeypatch, ca
 def test_hrtf_folder_ignores_macos_resource_forks(tmp_path):
     _junk(tmp_path / "hrtf" / "head.sofa")
     _junk(tmp_path / "hrtf" / "._head.sofa")
-    assert shards_stage.hrtf_file_for(str(tmp_path / "hrtf"), "t1") == tmp_path / "hrtf" / "head.sofa"
+    assert shard_plan.hrtf_file_for(str(tmp_path / "hrtf"), "t1") == tmp_path / "hrtf" / "head.sofa"
 
 
 def _paired(root: Path) -> None:
