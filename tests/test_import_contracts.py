@@ -98,7 +98,7 @@ def test_only_the_pipeline_chains_stages():
 
 def test_nothing_imports_the_cli():
     def rule(mod, imp):
-        if imp.startswith("augment.cli") and mod != "augment.cli":
+        if imp.startswith("augment.cli") and not mod.startswith("augment.cli"):
             return "the CLI is the top of the house"
     assert violations(rule) == []
 

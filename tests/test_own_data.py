@@ -292,8 +292,9 @@ def test_progress_lines_when_not_on_a_terminal(toy_root, tmp_path):
     assert r.exit_code == 0, r.output
     for stage in ("downsample recordings:", "align recordings:", "estimate:", "downsample speech:",
                   "downsample noise:", "shards lowpass: "):
-        line = next((ln for ln in r.output.splitlines() if ln.startswith(stage)), None)
-        assert line is not None, (stage, r.output)
+        lines = [ln for ln in r.output.splitlines() if ln.startswith(stage)]
+        assert lines, (stage, r.output)
+        line = lines[-1]  # a slow stage logs every few seconds before its closing line
         assert "(100 %)" in line and "/s, ETA" in line, line
     assert "shards lowpass: 12/12 samples" in r.output  # samples, not shard jobs
     r = CliRunner().invoke(main, ["-q", "shards", "build", "--config", str(cfg_path), "--technique", "lowpass",

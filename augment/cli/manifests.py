@@ -1,0 +1,187 @@
+"""``ovaug manifest`` (corpus manifests) and ``ovaug export`` (Lhotse)."""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from pathlib import Path
+
+import click
+
+
+from .group import main
+from .options import (
+    CONTEXT,
+    _load,
+    friendly,
+)
+
+
+@main.group(context_settings=CONTEXT)
+def manifest() -> None:
+    """Build and validate corpus manifests (JSONL, schema in manifests/SCHEMA.md)."""
+
+
+@manifest.command("validate", context_settings=CONTEXT)
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--no-audio", is_flag=True, help="Check the JSON only, not the audio files.")
+@friendly
+def manifest_validate(file, no_audio) -> None:
+    """Check a paired-recordings manifest: fields, files, rates, lengths, channels, duplicates."""
+    from augment.io.manifest.jsonl import read_manifest
+    from augment.io.manifest.validate import validate_recordings
+
+    recs = validate_recordings(read_manifest(file), Path(file).parent, check_audio=not no_audio)
+    splits = Counter(r.split for r in recs)
+    click.echo(f"{file}: {len(recs)} recordings OK ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
+
+
+@manifest.command("paired", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--taps", is_flag=True, help="TAPS naming: pXX_uYY_am.wav (outer) / pXX_uYY_tm.wav (in-ear).")
+@click.option("--language", default="de", help="Language of the recordings (espeak-ng code) for G2P.")
+@click.option("--seed", type=int, default=0, help="Seed of the deterministic talker split (when no splits.tsv).")
+@friendly
+def manifest_paired(root, out, taps, language, seed) -> None:
+    """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
+    from augment.recipes.paired import build_paired_manifest
+
+    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed)
+    click.echo(f"{out}: {n} recordings")
+
+
+@manifest.command("commonvoice", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--fraction", type=float, default=1.0, help="Reproducible fraction of rows to keep (paper: 0.1).")
+@click.option("--seed", type=int, default=0, help="Seed of the fraction.")
+@click.option("--tsv", default="validated.tsv", help="TSV file inside ROOT.")
+@friendly
+def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
+    """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
+    from augment.recipes.commonvoice import build_commonvoice_manifest
+
+    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv)
+    click.echo(f"{out}: {n} utterances")
+
+
+@manifest.command("speech", context_settings=CONTEXT)
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--split", type=click.Choice(["train", "val", "test"]), default="train", help="Split of every file.")
+@click.option("--language", default="de", help="Language (espeak-ng code) for G2P of the transcripts.")
+@click.option("--talker-from-name", "talker_regex", metavar="REGEX", default=None,
+              help="Take each file's talker from its name instead: the group `talker` (or group 1) of "
+              "REGEX searched in the file stem, e.g. '^(?P<talker>[^_]+)_'. A file that does not match "
+              "is an error.")
+@click.option("--talker-per-file", is_flag=True,
+              help="Treat each file as its own talker (talkers not known); one talker's files may then "
+              "land in both train and val.")
+@friendly
+def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -> None:
+    """Speech manifest of a folder of audio files (recursive; same-name .txt = transcript).
+
+    \b
+    Talker of a file: the name of its first sub-folder below ROOT,
+      ROOT/<talker>/.../x.wav   (LibriSpeech, VCTK, FLEURS-style layouts)
+    or --talker-from-name REGEX, or --talker-per-file. Files directly in ROOT
+    are an error without one of the two options.
+
+    Hidden and Python folders (.venv, __pycache__), hidden and macOS ._* files
+    and dangling symlinks are skipped and counted. Nothing is written on error.
+    """
+    from augment.recipes.folder import build_speech_manifest
+
+    if talker_regex is not None and talker_per_file:
+        raise click.UsageError("--talker-from-name and --talker-per-file exclude each other; choose one")
+    n = build_speech_manifest(root, out, split=split, language=language, talker_from_name=talker_regex,
+                              talker_per_file=talker_per_file, report=click.echo)
+    click.echo(f"{out}: {n} utterances")
+
+
+@manifest.command("from-lhotse", context_settings=CONTEXT)
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False, exists=True))
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.option("--paired/--speech", "paired", default=None,
+              help="Paired recordings (two channels: outer + in-ear) or a speech corpus (mono). "
+              "[default: paired when every recording has two channels]")
+@click.option("--channels", default="0,1", metavar="OUTER,INEAR", help="With --paired: channel ids of the outer and the in-ear microphone.")
+@click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
+              help="Split of cuts without custom['split']. [default: speech train; paired: a deterministic talker split]")
+@click.option("--language", default=None, help="Language of every record. [default: the supervisions', else de]")
+@click.option("--seed", type=int, default=0, help="Seed of the talker split (paired, no split given).")
+@friendly
+def manifest_from_lhotse(inputs, out, paired, channels, split, language, seed) -> None:
+    """Our manifest (OUT.jsonl) from Lhotse manifests: CutSets, or a RecordingSet with its
+    SupervisionSet (several files are joined, e.g. the train, val and test parts).
+
+    \b
+    Each cut must cover a whole recording whose audio is in files (one mono
+    file per microphone for paired recordings). Paths are written relative
+    to OUT's folder. Needs lhotse: pip install 'ovaug[lhotse]'.
+    """
+    from ..io.lhotse import from_lhotse
+
+    try:
+        outer, inear = (int(c) for c in channels.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{channels!r}: expected two channel ids, e.g. 0,1", param_hint="--channels") from None
+    kind = None if paired is None else ("paired" if paired else "speech")
+    recs = from_lhotse(inputs, out, kind=kind, split=split, language=language, channels=(outer, inear), seed=seed)
+    splits = Counter(r.split for r in recs)
+    what = "recordings" if recs and hasattr(recs[0], "sources") else "utterances"
+    click.echo(f"{out}: {len(recs)} {what} ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
+
+
+@main.group(context_settings=CONTEXT)
+def export() -> None:
+    """Write the corpus manifests in other tools' formats (Lhotse)."""
+
+
+@export.command("lhotse", context_settings=CONTEXT)
+@click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
+              help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus.")
+@click.option("--manifest", "manifests", multiple=True, type=click.Path(dir_okay=False, exists=True),
+              help="Our manifest(s) to export (repeatable). [default: the configuration's recordings and speech]")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder. [default: lhotse/<pipeline name>]")
+@click.option("--alignment", type=click.Choice(["auto", "manifest", "labels", "none"]), default="auto",
+              help="Phone alignment of each supervision: the manifest's, the labels of the work folder "
+              "(`ovaug align`), or none; auto = the manifest's where there is one, else the labels.")
+@click.option("--work-dir", type=click.Path(file_okay=False), default=None,
+              help="Work folder with the labels. [default: from config]")
+@friendly
+def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir) -> None:
+    """Lhotse RecordingSet / SupervisionSet / CutSet of the paired recordings and the speech corpus.
+
+    \b
+    Writes OUT/{paired,speech}_{recordings,supervisions,cuts}_{split}.jsonl.gz.
+    Paired recordings: a two-channel MultiCut per pair, channel 0 the outer and
+    channel 1 the in-ear microphone, with the phone alignment; speech: mono cuts
+    with text, speaker and language. Audio paths are absolute.
+
+    \b
+    Our own manifests (data/toy/recordings.jsonl) only borrow Lhotse's field
+    names: lhotse.load_manifest refuses them ("Unknown type of manifest"), as
+    expected. Load what this command writes instead:
+      lhotse.load_manifest("lhotse/toy/paired_cuts_train.jsonl.gz")
+    Needs lhotse: pip install 'ovaug[lhotse]'.
+    """
+    from ..io.lhotse import export_lhotse
+    from ..stages.pipeline import ensure_toy_corpus
+
+    cfg = _load(config)
+    if not manifests:
+        ensure_toy_corpus(cfg, click.echo)
+        manifests = [cfg["corpus"][k] for k in ("recordings", "speech") if cfg["corpus"][k]]
+        if not manifests:
+            raise click.UsageError("the configuration names no recordings or speech manifest; give --manifest")
+    out = out_dir or str(Path("lhotse") / cfg["pipeline"]["name"])
+    written = export_lhotse(manifests, out, alignment=alignment, work_dir=work_dir or cfg["pipeline"]["work_dir"],
+                            echo=click.echo)
+    click.echo(f"{out}: {len(written)} Lhotse manifests written")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
