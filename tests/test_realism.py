@@ -369,3 +369,24 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     signals, meta = regenerate_sample(load_config(sets["cohon"][0]), key, "random_phoneme")
     assert np.allclose(signals["clean_inear"], on[key][1]["clean_inear"], atol=2 ** -22)
     assert meta["frame_labels"] == on[key][0]["frame_labels"]
+
+
+def test_shuffled_label_control_keeps_segments_and_talker_stats_give_the_spread():
+    from augment.stages.evaluate import shuffled_segments, talker_stats
+
+    labels = np.array([3, 3, 3, 5, 5, 1, 1, 1, 1, 5, 2])
+    a = shuffled_segments(labels, np.random.default_rng(1))
+    b = shuffled_segments(labels, np.random.default_rng(1))
+    assert np.array_equal(a, b) and len(a) == len(labels)
+    seg = lambda x: sorted((int(s[0]), len(s)) for s in np.split(x, np.flatnonzero(np.diff(x)) + 1))  # noqa: E731
+    assert seg(a) == seg(labels) or len(seg(a)) < len(seg(labels))  # neighbours of one label may merge
+    assert sorted(a.tolist()) == sorted(labels.tolist())
+    oct_ = lambda v: {c: v for c in (63.0, 125.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0)}  # noqa: E731
+    per_utt = {u: {"recorded": {"lsd_db": 0.0, "msc_outer_octave": oct_(r)},
+                   "x": {"lsd_db": 1.0, "msc_outer_octave": oct_(s)}}
+               for u, r, s in (("u1", 0.5, 0.6), ("u2", 0.3, 0.5), ("u3", 0.4, 0.4))}
+    st = talker_stats(per_utt, {"u1": "a", "u2": "b", "u3": "b"})
+    assert sorted(st["talkers"]) == ["a", "b"]
+    d = st["msc_outer_dev"]["x"]  # talker a: +0.1; talker b: mean of +0.2 and 0.0 = +0.1
+    assert d["mean"][250.0] == pytest.approx(0.1) and d["se"][250.0] == pytest.approx(0.0, abs=1e-12)
+    assert 4000.0 not in d["mean"]

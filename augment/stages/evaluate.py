@@ -20,6 +20,21 @@ with the coherence-matched model (:mod:`augment.coherence`). ``random_phoneme`` 
 ``[simulate] random_labels`` says; with ``"seen"`` the paper's draw over all labels is the row
 ``"random_phoneme [all labels]"``. The row ``recorded`` is the recorded in-ear signal itself: its
 ``msc_outer`` figures are the outer↔in-ear coherence the simulations should have.
+
+Diagnostics (issue #8; measured, not tuned on):
+
+- ``"speech_dependent_individual [shuffled labels]"`` (and ``"... [<estimator>, shuffled labels]"``
+  per estimator): the SD individual technique with the utterance's label *segments* permuted
+  (durations and label frequencies kept, the match to the speech removed; one permutation per
+  utterance from the run seed). Its distance to the SD row is what the labels' speech dependence
+  is worth on these recordings, the gap random_phoneme can at most open up to SD.
+- ``by_talker``: the measures per held-out talker, and per row the outer↔in-ear MSC deviation from
+  the recorded pairs (mean over talkers and its standard error over talkers): with a few held-out
+  talkers the mean's uncertainty can exceed any tolerance one would like to check.
+- ``estimation_cv`` (talker split, at least 3 estimation talkers, for every ``+coherence``
+  estimator): each estimation talker in turn is simulated with models from the *other* estimation
+  talkers and compared with its own recording, so how well the coherence-matched model transfers
+  to unseen talkers is measured without the held-out talkers.
 """
 
 from __future__ import annotations
@@ -43,6 +58,20 @@ VARIANT_ROWS = tuple(t for t in TECHNIQUES if t != "lowpass")  # rows per extra 
 COHERENCE = "+coherence"  # suffix of an estimator name: with the coherence-matched model
 INDIVIDUAL_ROWS = ("speech_independent_individual", "speech_dependent_individual", "random_phoneme")
 NO_HIGH_BAND = " [no high band]"  # suffix of the rows simulated without the high band
+SD_SHUFFLED_ROW = "speech_dependent_individual"
+SHUFFLED = "shuffled labels"  # control rows "<SD individual> [shuffled labels]": label segments permuted
+MSC_DEV_BANDS = tuple(c for c in OCTAVE_CENTRES_HZ if c <= 2000.0)  # bands of the MSC deviation
+
+
+def shuffled_segments(labels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The label sequence with its segments (runs of one label) in a random order: every segment
+    keeps its length and label, so the label frequencies and durations stay, their match to the
+    speech goes (the shuffled-label control, module docstring). Shape of ``labels``."""
+    labels = np.asarray(labels)
+    if labels.size == 0:
+        return labels.copy()
+    segs = np.split(labels, np.flatnonzero(np.diff(labels)) + 1)
+    return np.concatenate([segs[i] for i in rng.permutation(len(segs))])
 
 
 def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
@@ -77,13 +106,15 @@ def split_records(records, mode: str, held_out: tuple[str, ...] = ()):
 
 def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: float, seed: int,
                        variants: tuple = (), high_band: bool = False, compare_high_band: bool = True,
-                       resampler: str = "sharp", random_labels: str = "all") -> dict:
+                       resampler: str = "sharp", random_labels: str = "all", shuffled: bool = True,
+                       base_rows: bool = True) -> dict:
     """Fidelity of every row for one held-out utterance; ``variants`` are ``(name, models,
     coherence)`` triples of other estimators (``coherence``: with the coherence-matched model),
     evaluated on :data:`VARIANT_ROWS` as ``"<row> [<name>]"``; ``high_band``: model rows with the
     high band, and (``compare_high_band``) each also without it (:data:`NO_HIGH_BAND`);
     ``resampler``: the 5 kHz path's low-pass (``[simulate] resampler``); ``random_labels``: the
-    random_phoneme draw (``[simulate] random_labels``)."""
+    random_phoneme draw (``[simulate] random_labels``); ``shuffled``: the shuffled-label control rows
+    (module docstring); ``base_rows``: False evaluates only the ``variants`` (and ``recorded``)."""
     from ..simulate import random_label_pool
 
     xo, _ = read_mono(audio_paths(work, rec.id, "outer", "16k"), AUDIO_FS)
@@ -97,16 +128,23 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
         individual = [t for t in models.talkers if t != rec.speaker]
     out = {"recorded": fidelity(xi, xi, xo)}
     seen = random_labels == "seen"
-    todo = [(row, row, models, high_band, False, seen) for row in ROWS] + [
+    todo = [(row, row, models, high_band, False, seen) for row in (ROWS if base_rows else ())] + [
         (f"{row} [{name}]", row, m, high_band, coh, seen) for name, m, coh in variants for row in VARIANT_ROWS]
-    if seen:
+    if seen and base_rows:
         todo.append(("random_phoneme [all labels]", "random_phoneme", models, high_band, False, False))
-    if high_band and compare_high_band:
+    if shuffled:
+        todo.append((f"{SD_SHUFFLED_ROW} [{SHUFFLED}]", SD_SHUFFLED_ROW, models, high_band, False, seen))
+        todo += [(f"{SD_SHUFFLED_ROW} [{name}, {SHUFFLED}]", SD_SHUFFLED_ROW, m, high_band, coh, seen)
+                 for name, m, coh in variants]
+    if high_band and compare_high_band and base_rows:
         todo += [(row + NO_HIGH_BAND, row, models, False, False, seen) for row in TECHNIQUES if row != "lowpass"]
     for label, row, mset, hb, coh, pool_seen in todo:
         if row == "unprocessed":
             out[label] = fidelity(xi, xo, xo)
             continue
+        lab = labels
+        if label.endswith(f"{SHUFFLED}]"):
+            lab = shuffled_segments(labels, rng_for(seed, f"evaluate/{rec.id}/shuffle"))
         talkers = individual if row in INDIVIDUAL_ROWS else [None]
         res = []
         for a in talkers:
@@ -115,7 +153,7 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
                 raise StageError("the evaluation's models have no high-band transfer; rebuild them or set "
                                  "[simulate] high_band = false")
             pool = random_label_pool(m.frames, m.fallback) if (pool_seen and row == "random_phoneme") else None
-            y, _ = simulate_inear(xo, row, m.si if m else None, m.sd if m else None, labels, alpha,
+            y, _ = simulate_inear(xo, row, m.si if m else None, m.sd if m else None, lab, alpha,
                                   rng_for(seed, f"evaluate/{rec.id}/{a}"),
                                   hb_rtf=m.hb if (hb and m is not None) else None, resampler=resampler,
                                   label_pool=pool, incoherent=m.incoherent() if (coh and m is not None) else None)
@@ -171,6 +209,62 @@ def _evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_
     return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
 
 
+def talker_stats(per_utt: dict, speaker_of: dict) -> dict:
+    """Per talker the mean of its utterances' measures (LSD, outer↔in-ear MSC per octave band), and
+    per row the deviation of the outer↔in-ear MSC from the recorded pairs' in the bands up to 2 kHz:
+    ``{"talkers": {t: {row: {...}}}, "msc_outer_dev": {row: {"mean": {c: .}, "se": {c: .}}}}``, mean
+    over talkers and its standard error over talkers (``sd / sqrt(n)``; NaN for one talker)."""
+    by = defaultdict(list)
+    for u in sorted(per_utt):
+        by[speaker_of[u]].append(u)
+    rows = list(next(iter(per_utt.values())))
+    talkers = {t: {row: {"lsd_db": float(np.mean([per_utt[u][row]["lsd_db"] for u in us])),
+                         "msc_outer_octave": {c: float(np.mean([per_utt[u][row]["msc_outer_octave"][c] for u in us]))
+                                              for c in MSC_DEV_BANDS}}
+                   for row in rows} for t, us in sorted(by.items())}
+    dev = {}
+    for row in rows:
+        d = np.array([[talkers[t][row]["msc_outer_octave"][c] - talkers[t]["recorded"]["msc_outer_octave"][c]
+                       for c in MSC_DEV_BANDS] for t in talkers])
+        se = d.std(axis=0, ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.full(d.shape[1], np.nan)
+        dev[row] = {"mean": dict(zip(MSC_DEV_BANDS, map(float, d.mean(axis=0)))), "se": dict(zip(MSC_DEV_BANDS, map(float, se)))}
+    return {"talkers": talkers, "msc_outer_dev": dev}
+
+
+def _without(models, talker: str):
+    """The model set without one talker's sums (same estimator)."""
+    from ..models import RTFModelSet
+
+    keep = [t for t in models.talkers if t != talker]
+    return RTFModelSet(models.labels, {t: models.sums[t] for t in keep},
+                       {t: models.utterances.get(t, []) for t in keep}, dict(models.meta),
+                       {t: models.hb_sums[t] for t in keep if t in models.hb_sums})
+
+
+def estimation_cv(cfg, work, models, records, inv, variants) -> dict | None:
+    """Leave-one-estimation-talker-out check of the coherence-matched variants (module docstring):
+    each estimation talker's recordings simulated with models from the other estimation talkers;
+    ``{"talkers": [...], "summary": {row: measures}, "msc_outer_dev": {row: {"mean", "se"}}}`` (as
+    :func:`talker_stats`), or None with fewer than 3 estimation talkers or no ``+coherence`` variant."""
+    from .common import progress_map
+
+    coh = [(name, m) for name, m, c in variants if c]
+    if len(models.talkers) < 3 or not coh:
+        return None
+    alpha = float(cfg["simulate"]["alpha"])
+    seed = int(cfg["pipeline"]["seed"])
+    hb = bool(cfg["simulate"]["high_band"])
+    jobs = [(work, r, _without(models, r.speaker), inv, "talker", alpha, seed,
+             tuple((name, _without(m, r.speaker), True) for name, m in coh), hb, False,
+             str(cfg["simulate"]["resampler"]), str(cfg["simulate"]["random_labels"]), False, False) for r in records]
+    per_utt = {r.id: res for r, res in zip(records, progress_map(_job, jobs, workers_for(cfg), "cross-validate",
+                                                                 unit="utterances"))}
+    stats = talker_stats(per_utt, {r.id: r.speaker for r in records})
+    rows = list(next(iter(per_utt.values())))
+    return {"talkers": sorted(stats["talkers"]), "summary": {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows},
+            "msc_outer_dev": stats["msc_outer_dev"]}
+
+
 def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
                    echo=print, estimators: tuple[str, ...] = ()) -> dict:
     """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
@@ -188,7 +282,12 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
                             seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
     models = load_models(mpath)
-    summary, per_utt = _evaluate_models(cfg, work, models, test, inv, mode, _variants(models, estimators, cfg))
+    variants = _variants(models, estimators, cfg)
+    summary, per_utt = _evaluate_models(cfg, work, models, test, inv, mode, variants)
+    cv = None
+    if mode == "talker":
+        est = {u for us in by_talker.values() for u in us}
+        cv = estimation_cv(cfg, work, models, [r for r in records if r.id in est], inv, variants)
     report = {
         "split": mode,
         "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
@@ -200,6 +299,8 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
         "band_hz": list(BAND_HZ),
         "full_band_hz": list(FULL_BAND_HZ),
         "summary": summary,
+        "by_talker": talker_stats(per_utt, {r.id: r.speaker for r in test}),
+        "estimation_cv": cv,
         "utterances": per_utt,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -297,4 +398,37 @@ def markdown_table(report: dict) -> str:
     note2 = ("\nOuter↔in-ear MSC (the coherence a trainer sees between its two inputs), over the model band "
              "and per octave band; the row `recorded` is the recorded pairs' own; last column: the largest "
              "deviation from it in the bands 63 Hz–2 kHz.\n")
-    return head + "\n".join(lines) + "\n" + note + "\n" + head2 + "\n".join(lines2) + "\n" + note2
+    text = head + "\n".join(lines) + "\n" + note + "\n" + head2 + "\n".join(lines2) + "\n" + note2
+    bt = report.get("by_talker")
+    if bt:
+        text += _talker_tables(bt, report.get("estimation_cv"), get)
+    return text
+
+
+def _dev_lines(dev: dict, get, only=None, lsd: dict | None = None) -> list[str]:
+    out = []
+    for row, d in dev.items():
+        if row == "recorded" or (only and not only(row)):
+            continue
+        cells = " | ".join(f"{get(d['mean'], c):+.2f} ± {get(d['se'], c):.2f}" for c in MSC_DEV_BANDS)
+        worst = max(abs(get(d["mean"], c)) for c in MSC_DEV_BANDS)
+        out.append(f"| {row} | {cells} | {worst:.2f} |" + (f" {lsd[row]['lsd_db']:.2f} |" if lsd else ""))
+    return out
+
+
+def _talker_tables(bt: dict, cv: dict | None, get) -> str:
+    """Markdown: recorded outer↔in-ear MSC per held-out talker; MSC deviation (mean ± standard error
+    over talkers) of the coherence-matched rows; the estimation-talker cross-validation."""
+    cols = " | ".join(f"{c:g} Hz" for c in MSC_DEV_BANDS)
+    sep = "---:|" * len(MSC_DEV_BANDS)
+    t = f"\n| held-out talker: recorded outer↔in-ear MSC | {cols} |\n|---|{sep}\n"
+    t += "\n".join(f"| {tk} | " + " | ".join(f"{get(r['recorded']['msc_outer_octave'], c):.2f}" for c in MSC_DEV_BANDS)
+                   + " |" for tk, r in bt["talkers"].items()) + "\n"
+    coh = lambda row: COHERENCE in row  # noqa: E731
+    t += (f"\n| outer↔in-ear MSC − recorded, mean ± s.e. over the {len(bt['talkers'])} held-out talkers | {cols} "
+          f"| max \\|mean\\| |\n|---|{sep}---:|\n" + "\n".join(_dev_lines(bt["msc_outer_dev"], get, coh)) + "\n")
+    if cv:
+        t += (f"\n| estimation-talker cross-validation ({', '.join(cv['talkers'])}, each from the others): MSC − "
+              f"recorded, mean ± s.e. | {cols} | max \\|mean\\| | LSD / dB |\n|---|{sep}---:|---:|\n"
+              + "\n".join(_dev_lines(cv["msc_outer_dev"], get, lsd=cv["summary"])) + "\n")
+    return t
