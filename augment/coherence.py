@@ -26,8 +26,12 @@ simulated residual has the measured shape also next to deep dips (without it, re
 leaked into bins where the pair is coherent: +2…+6 dB there on TAPS, and in-sample MSC up to
 0.15 too low). On the estimation frames, ``|Ĥ|² A + R = Σ |Yi|²`` for the least-squares ``Ĥ``:
 the simulated in-ear level is the recorded one, and its coherence with the outer signal
-``|Ĥ|² A / Σ |Yi|²`` the recorded pair's (TAPS, each training talker with its own model: within
-0.02 per octave band, 63 Hz–8 kHz).
+``|Ĥ|² A / Σ |Yi|²`` the recorded pair's (TAPS, each training talker with its own model, measured
+with :mod:`augment.fidelity`: within 0.06 per octave band 125 Hz–2 kHz, 0.08 at 63 Hz, which is one
+31 Hz bin of the evaluation grid). Scaling with the frame's energy over *all* bins (rather than
+with the outer power in the bin or an octave around it) is the choice that transfers best to
+talkers outside the model (estimation-talker cross-validation of ``ovaug evaluate``; README,
+"Fidelity on real pairs").
 
 Labels with fewer than :data:`augment.guard.MIN_FRAMES` frames (a residual of 2 frames is itself
 noise, and biased low by a factor (n−1)/n) take the talker's ratio pooled over its labels. With the
