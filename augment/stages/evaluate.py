@@ -196,14 +196,15 @@ def _variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
     return tuple(out)
 
 
-def _evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True) -> tuple[dict, dict]:
+def _evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True,
+                     shuffled=True) -> tuple[dict, dict]:
     from .common import progress_map
 
     alpha = float(cfg["simulate"]["alpha"])
     seed = int(cfg["pipeline"]["seed"])
     hb = bool(cfg["simulate"]["high_band"])
     jobs = [(work, r, models, inv, mode, alpha, seed, variants, hb, compare_high_band,
-             str(cfg["simulate"]["resampler"]), str(cfg["simulate"]["random_labels"])) for r in test]
+             str(cfg["simulate"]["resampler"]), str(cfg["simulate"]["random_labels"]), shuffled) for r in test]
     per_utt = {r.id: res for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate", unit="utterances"))}
     rows = list(next(iter(per_utt.values())))
     return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
@@ -342,7 +343,7 @@ def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int,
                                 manifest_hash=mhash, config={"evaluate": "effort"})
         models = load_models(mpath)
         summary, _ = _evaluate_models(cfg, work, models, test, inv, "talker", _variants(models, estimators, cfg),
-                                      compare_high_band=False)
+                                      compare_high_band=False, shuffled=False)
         results.append({"axis": axis, "value": value, "lsd_db": {k: v["lsd_db"] for k, v in summary.items()}})
         echo(f"effort {axis}={value}: " + ", ".join(
             f"{k} {v['lsd_db']:.2f} dB" for k, v in summary.items() if k.split(" ")[0] in EFFORT_ROWS))
