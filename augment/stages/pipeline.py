@@ -24,7 +24,9 @@ from augment.stages.common import (
 )
 from augment.stages.downsample import AudioItem, recording_items, run_downsample
 from augment.stages.evaluate import (
+    estimation_cv,
     evaluate_models,
+    talker_stats,
     estimator_variants,
     markdown_table,
     split_records,
@@ -330,7 +332,12 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
                             seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
     models = load_models(mpath)
-    summary, per_utt = evaluate_models(cfg, work, models, test, inv, mode, estimator_variants(models, estimators, cfg))
+    variants = estimator_variants(models, estimators, cfg)
+    summary, per_utt = evaluate_models(cfg, work, models, test, inv, mode, variants)
+    cv = None
+    if mode == "talker":
+        est = {u for us in by_talker.values() for u in us}
+        cv = estimation_cv(cfg, work, models, [r for r in records if r.id in est], inv, variants)
     report = {
         "split": mode,
         "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
@@ -342,6 +349,8 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
         "band_hz": list(BAND_HZ),
         "full_band_hz": list(FULL_BAND_HZ),
         "summary": summary,
+        "by_talker": talker_stats(per_utt, {r.id: r.speaker for r in test}),
+        "estimation_cv": cv,
         "utterances": per_utt,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -380,7 +389,7 @@ def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int,
                                 manifest_hash=mhash, config={"evaluate": "effort"})
         models = load_models(mpath)
         summary, _ = evaluate_models(cfg, work, models, test, inv, "talker", estimator_variants(models, estimators, cfg),
-                                      compare_high_band=False)
+                                      compare_high_band=False, shuffled=False)
         results.append({"axis": axis, "value": value, "lsd_db": {k: v["lsd_db"] for k, v in summary.items()}})
         echo(f"effort {axis}={value}: " + ", ".join(
             f"{k} {v['lsd_db']:.2f} dB" for k, v in summary.items() if k.split(" ")[0] in EFFORT_ROWS))
