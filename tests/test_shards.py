@@ -14,7 +14,6 @@ import webdataset as wds
 
 from augment.io.shards import (
     AUDIO_FIELDS,
-    ShardWriter,
     encode_audio,
     make_sample,
     plan_shards,
@@ -151,12 +150,10 @@ def test_encode_audio_checks():
         encode_audio(np.array([np.nan]), FS)
 
 
-def test_shard_writer_rolls_over_and_index_validates(tmp_path):
+def test_planned_shards_and_index_validate(tmp_path):
     samples, ids, _ = _samples(7)
-    with ShardWriter(tmp_path, "train", max_count=3) as w:
-        for s in samples:
-            w.write(s)
-    infos = w.shards
+    groups = plan_shards(range(len(samples)), 3)
+    infos = [write_shard(tmp_path / f"train-{i:06d}.tar", [samples[j] for j in g]) for i, g in enumerate(groups)]
     assert [i["nsamples"] for i in infos] == [3, 3, 1]
     assert sorted(p.name for p in tmp_path.iterdir()) == [f"train-{i:06d}.tar" for i in range(3)]
 
@@ -179,27 +176,6 @@ def test_shard_writer_rolls_over_and_index_validates(tmp_path):
     (tmp_path / urls[0]).write_bytes(b"\0" * 1024)
     rep = verify_shards(tmp_path)
     assert not rep.ok and any(urls[0] in p for p in rep.problems)
-
-
-def test_shard_writer_rolls_over_by_bytes(tmp_path):
-    samples, _, _ = _samples(5)
-    one = write_shard(tmp_path / "probe" / "x.tar", samples[:1])["nbytes"]
-    out = tmp_path / "out"
-    with ShardWriter(out, "test", max_count=100, max_bytes=int(2.5 * one)) as w:
-        for s in samples:
-            w.write(s)
-    assert all(i["nbytes"] <= int(2.5 * one) for i in w.shards)
-    assert len(w.shards) >= 2 and sum(i["nsamples"] for i in w.shards) == 5
-
-
-def test_shard_writer_discards_unfinished_shard_on_error(tmp_path):
-    samples, _, _ = _samples(4)
-    with pytest.raises(RuntimeError):
-        with ShardWriter(tmp_path, "train", max_count=3) as w:
-            for s in samples:
-                w.write(s)
-            raise RuntimeError("boom")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["train-000000.tar"]
 
 
 def test_split_stats(tmp_path):

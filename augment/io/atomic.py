@@ -1,4 +1,8 @@
-"""Atomic file writes: a temporary file in the same folder, flushed, fsynced, renamed."""
+"""Atomic file writes: a temporary file in the same folder, flushed, fsynced, renamed.
+
+:class:`AtomicFile` is the one primitive (the shard writer uses it directly, to keep a file open
+across calls); :func:`atomic_open` is the context-manager form for everything else.
+"""
 
 from __future__ import annotations
 
@@ -11,36 +15,76 @@ from typing import IO, Any
 
 PathLike = str | os.PathLike
 
+__all__ = ["AtomicFile", "atomic_open", "fsync_dir"]
+
+
+class AtomicFile:
+    """``path`` written under a temporary name ``.<name>.<random>.tmp`` in the same folder.
+
+    ``file`` is the open temporary file. :meth:`commit` flushes, fsyncs and closes it, sets
+    ``file_mode`` (mkstemp would leave 0600), ``os.replace``'s it onto ``path`` and fsyncs the
+    folder; :meth:`abort` closes and removes it, leaving ``path`` untouched. The temporary name
+    never matches ``*.tar`` or ``*.jsonl``.
+    """
+
+    def __init__(self, path: PathLike, mode: str = "wb", file_mode: int = 0o644):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.file_mode = file_mode
+        fd, self.tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
+        try:
+            self.file: IO[Any] = os.fdopen(fd, mode)
+        except BaseException:
+            os.close(fd)
+            os.unlink(self.tmp)
+            raise
+        self.done = False
+
+    def commit(self) -> Path:
+        """Publish the file under ``path`` (durably); returns ``path``."""
+        if self.done:
+            raise ValueError(f"{self.path}: already committed or aborted")
+        try:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+            os.chmod(self.tmp, self.file_mode)
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        self.done = True
+        fsync_dir(self.path.parent)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the temporary file (idempotent)."""
+        self.done = True
+        try:
+            self.file.close()
+        finally:
+            try:
+                os.unlink(self.tmp)
+            except FileNotFoundError:
+                pass
+
 
 @contextmanager
 def atomic_open(path: PathLike, mode: str = "wb", file_mode: int = 0o644) -> Iterator[IO[Any]]:
-    """Open a temporary file next to ``path``; on clean exit flush, fsync and ``os.replace`` it.
-
-    The temporary name is ``.<name>.<random>.tmp`` in the same folder (never matches ``*.tar`` or
-    ``*.jsonl``). On an exception the temporary file is removed and ``path`` is left untouched.
-    ``file_mode`` sets the permissions of the final file (mkstemp would leave 0600).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Open a temporary file next to ``path``; on clean exit flush, fsync and ``os.replace`` it
+    (:class:`AtomicFile`). On an exception the temporary file is removed and ``path`` is left
+    untouched. ``file_mode`` sets the permissions of the final file."""
+    f = AtomicFile(path, mode, file_mode)
     try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, file_mode)
-        os.replace(tmp, path)
+        yield f.file
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        f.abort()
         raise
-    _fsync_dir(path.parent)
+    f.commit()
 
 
-def _fsync_dir(folder: Path) -> None:
-    """Persist a rename (best effort; not all platforms allow fsync on a directory)."""
+def fsync_dir(folder: PathLike) -> None:
+    """Persist a rename in ``folder`` (best effort; not all platforms allow fsync on a directory)."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -51,3 +95,6 @@ def _fsync_dir(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+_fsync_dir = fsync_dir  # the old private name, still imported by io/manifest.py

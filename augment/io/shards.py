@@ -18,9 +18,12 @@ A sample is a dict ``{"__key__": key, "<field>": bytes, ...}``; the tar holds on
 ``.npy`` (float32, mono); metadata is ``json`` (UTF-8, sorted keys).
 
 Reproducibility: members get ``mtime=0``, ``uid=gid=0``, ``uname=gname="ovaug"``, mode 0444, so the
-same samples in the same order give byte-identical shards (same md5). Atomicity: each shard is written
-to ``.<name>.<random>.tmp`` in the target folder, flushed, fsynced and ``os.replace``'d; a partial
-``.tar`` never appears under its final name. Keys are sanitized with :func:`sanitize_key`.
+same samples in the same order give byte-identical shards (same md5). The tar is written by
+:class:`augment.io.tar_writer.TarStream` (the bytes ``webdataset.TarWriter`` writes with these settings,
+without importing webdataset and with it torch: webdataset is only the reading side). Atomicity: each
+shard is written to ``.<name>.<random>.tmp`` in the target folder (:class:`augment.io.atomic.AtomicFile`),
+flushed, fsynced and ``os.replace``'d; a partial ``.tar`` never appears under its final name. Keys are
+sanitized with :func:`sanitize_key`.
 """
 
 from __future__ import annotations
@@ -28,11 +31,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import math
 import os
 import re
-import tarfile
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Union
@@ -40,7 +40,8 @@ from typing import Any, Union
 import numpy as np
 import soundfile as sf
 
-from .atomic import _fsync_dir, atomic_open
+from .atomic import AtomicFile, atomic_open
+from .tar_writer import TarStream
 
 __all__ = [
     "AUDIO_FIELDS",
@@ -56,7 +57,6 @@ __all__ = [
     "encode_json",
     "make_sample",
     "write_shard",
-    "ShardWriter",
     "write_shard_index",
     "write_split_stats",
     "shard_index_path",
@@ -75,8 +75,6 @@ TAR_USER = "ovaug"  # uname and gname of every member (uid = gid = 0)
 TAR_MODE = 0o444
 _KEY_OK = re.compile(r"^[A-Za-z0-9_-]+$")
 _FIELD_OK = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
-_TAR_BLOCK = 512
-_TAR_RECORD = tarfile.RECORDSIZE  # 10240 bytes: a stream-mode tar is padded to a multiple of this
 _INDEX_KIND = "wids-shard-index-v1"
 
 
@@ -273,13 +271,6 @@ def _encode_fields(sample: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _tar_size(encoded: Mapping[str, Any]) -> int:
-    """Bytes a sample adds to a tar: one 512-byte header plus the 512-padded data per field."""
-    return sum(
-        _TAR_BLOCK + _TAR_BLOCK * math.ceil(len(v) / _TAR_BLOCK) for k, v in encoded.items() if k != "__key__"
-    )
-
-
 # ----------------------------------------------------------------------------------------------
 # Writing one shard
 # ----------------------------------------------------------------------------------------------
@@ -292,56 +283,39 @@ class _HashingWriter:
         self.raw = raw
         self.md5 = hashlib.md5(usedforsecurity=False)
         self.nbytes = 0
-        self.discard = False  # set on abort: swallow the tar stream's final writes
 
     def write(self, data: bytes) -> int:
-        if self.discard:
-            return len(data)
         self.md5.update(data)
         self.nbytes += len(data)
         return self.raw.write(data)
 
-    def flush(self) -> None:
-        self.raw.flush()
-
 
 class _ShardFile:
-    """One shard being written to a temporary file; :meth:`commit` publishes it atomically."""
+    """One shard being written to a temporary file (:class:`~augment.io.atomic.AtomicFile`);
+    :meth:`commit` publishes it atomically."""
 
     def __init__(self, path: PathLike):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        self.raw = os.fdopen(fd, "wb")
-        self.sink = _HashingWriter(self.raw)
-        import webdataset  # imported here: it imports torch when torch is installed (~1 s once)
-
-        # fields are encoded already (encoder=False); mtime=0 and fixed owner/mode make the bytes
-        # depend on the samples only
-        self.tar = webdataset.TarWriter(self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE,
-                                        mtime=0, encoder=False, compress=False)
+        self.file = AtomicFile(self.path)
+        self.sink = _HashingWriter(self.file.file)
+        # fields are encoded already; mtime=0 and fixed owner/mode make the bytes depend on the
+        # samples only (the bytes of webdataset.TarWriter with these settings: io/tar_writer.py)
+        self.tar = TarStream(self.sink, user=TAR_USER, group=TAR_USER, mode=TAR_MODE, mtime=0)
         self.keys: set[str] = set()
         self.nsamples = 0
-        self.size = 2 * _TAR_BLOCK  # end-of-archive blocks
 
     def write_encoded(self, encoded: dict[str, Any]) -> None:
         key = encoded["__key__"]
         if key in self.keys:
             raise ValueError(f"{self.path}: duplicate sample key {key!r} (after sanitize_key)")
         self.keys.add(key)
-        self.tar.write(encoded)
+        self.tar.write_sample(encoded)
         self.nsamples += 1
-        self.size += _tar_size(encoded)
 
     def commit(self) -> dict[str, Any]:
         """Close the tar, fsync, rename into place; returns ``{url, nsamples, md5, nbytes}``."""
         self.tar.close()
-        self.raw.flush()
-        os.fsync(self.raw.fileno())
-        self.raw.close()
-        os.chmod(self.tmp, 0o644)
-        os.replace(self.tmp, self.path)
-        _fsync_dir(self.path.parent)
+        self.file.commit()
         return {
             "url": self.path.name,
             "nsamples": self.nsamples,
@@ -351,15 +325,7 @@ class _ShardFile:
 
     def abort(self) -> None:
         """Drop the temporary file; the final name is never touched."""
-        self.sink.discard = True
-        try:
-            self.tar.close()  # releases the tar stream (its writes now go nowhere)
-            self.raw.close()
-        finally:
-            try:
-                os.unlink(self.tmp)
-            except FileNotFoundError:
-                pass
+        self.file.abort()
 
 
 def write_shard(path: PathLike, samples: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
@@ -379,77 +345,6 @@ def write_shard(path: PathLike, samples: Iterable[Mapping[str, Any]]) -> dict[st
     except BaseException:
         shard.abort()
         raise
-
-
-class ShardWriter:
-    """Write a stream of samples to ``out_dir/{split}-%06d.tar``, rolling over by count and size.
-
-    A new shard starts before a sample that would make the current one exceed ``max_count`` samples
-    or ``max_bytes`` bytes (a single larger sample gets a shard of its own). Every shard is published
-    atomically when complete. Use as a context manager: on an exception the unfinished shard is
-    discarded (already completed shards stay). ``shards`` lists the infos of the written shards.
-    """
-
-    def __init__(
-        self,
-        out_dir: PathLike,
-        split: str,
-        max_count: int = 1000,
-        max_bytes: int = 1 << 30,
-        start_shard: int = 0,
-    ):
-        if max_count < 1 or max_bytes < 1:
-            raise ValueError("max_count and max_bytes must be >= 1")
-        self.out_dir = Path(out_dir)
-        self.split = split
-        self.max_count = max_count
-        self.max_bytes = max_bytes
-        self.next_index = start_shard
-        self.shards: list[dict[str, Any]] = []
-        self._current: _ShardFile | None = None
-        shard_name(split, 0)  # validates the split name
-
-    def write(self, sample: Mapping[str, Any]) -> None:
-        """Append one sample (see :func:`write_shard` for its form)."""
-        encoded = _encode_fields(sample)
-        cur = self._current
-        if cur is not None and (
-            cur.nsamples >= self.max_count or _padded(cur.size + _tar_size(encoded)) > self.max_bytes
-        ):
-            self._finish()
-        if self._current is None:
-            self._current = _ShardFile(self.out_dir / shard_name(self.split, self.next_index))
-            self.next_index += 1
-        self._current.write_encoded(encoded)
-
-    def _finish(self) -> None:
-        if self._current is not None:
-            cur, self._current = self._current, None
-            self.shards.append(cur.commit())
-
-    def close(self) -> list[dict[str, Any]]:
-        """Publish the last shard; returns all shard infos."""
-        self._finish()
-        return self.shards
-
-    def abort(self) -> None:
-        """Discard the unfinished shard."""
-        if self._current is not None:
-            cur, self._current = self._current, None
-            cur.abort()
-
-    def __enter__(self) -> "ShardWriter":
-        return self
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
-
-def _padded(size: int) -> int:
-    return _TAR_RECORD * math.ceil(size / _TAR_RECORD)
 
 
 # ----------------------------------------------------------------------------------------------
