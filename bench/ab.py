@@ -23,7 +23,7 @@ sys.path.insert(0, str(HERE))
 
 
 def main(argv=None) -> int:
-    import bench
+    import harness
 
     ap = argparse.ArgumentParser()
     ap.add_argument("work")
@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     tasks = {
         "dsp": ("dsp", {**base, "n": 150, "reps": 1}, [("pipeline_ms", "DSP pipeline, ms per sample"),
                                                          ("chain_over_pipeline", "DSP chain / pipeline"),
-                                                         ("encode_six_fields_ms", "encode 6 FLAC + json, ms")]),
+                                                         ("encode_fields_ms", "encode fields + json, ms")]),
         "shards": ("shards", {**base, "impl": "pipeline", "workers": a.workers, "tag": "ab"},
                    [("rt", f"pipeline end-to-end, {a.workers} worker(s), x real time"),
                     ("cpu_ms_per_sample", "pipeline end-to-end, CPU ms per sample"),
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
             task, args, _ = tasks[what]
             for variant, root in (("after", None), ("before", a.before)) if k % 2 == 0 else (
                     ("before", a.before), ("after", None)):
-                r = bench.run_child(task, args, package_root=root)
+                r = harness.run_child(task, args, package_root=root)
                 got.setdefault((what, variant), []).append(r)
                 print(f"round {k + 1} {what} {variant}: " + ", ".join(
                     f"{key} {r[key]:.2f}" for key, _ in tasks[what][2]), file=sys.stderr, flush=True)

@@ -17,7 +17,9 @@
     the pipeline (same techniques, models, HRIRs, segment length, SNR range, white noise,
     clipping guard, normalization statistics) but is not bit-compatible with it.
 
-Both take the same job tuples and return ``(name, nsamples, nbytes)``.
+Both take the same job tuples ``(split, index, specs, ctx, out_dir[, fields])`` (``fields``: a reduced
+stored-field set, ``[shards] fields``, honoured by the floor) and return ``(name, nsamples, nbytes)``.
+``peer_dsp`` is the chain's work between decoding and encoding, for the DSP-only comparison.
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ import io
 import json
 import os
 import tarfile
-import time
 from functools import lru_cache
 from pathlib import Path
 
@@ -42,31 +43,38 @@ FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear"
 # --------------------------------------------------------------------------------------------
 
 
-def _speech_path(ctx, spec) -> str:
+def speech_path(ctx, spec) -> str:
     from augment.stages.downsample import audio_paths
 
     return str(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"))
 
 
-def _noise_for(ctx, spec):
-    """The noise the pipeline would pick for this sample, through the pipeline's cache."""
-    import augment.stages.shards as S
+@lru_cache(maxsize=4)
+def _noise_list(path: str) -> list:
+    return json.loads(Path(path).read_text())  # [[noise id, 16 kHz path], ...] (stages.shards.Context)
+
+
+@lru_cache(maxsize=64)
+def _noise(path: str) -> np.ndarray:
+    from augment.stages.common import read_mono
+
+    return read_mono(path, AUDIO_FS)[0]
+
+
+def noise_for(ctx, spec):
+    """The noise the pipeline picks for this sample (its draw), decoded once per process as the
+    pipeline's per-process cache does: ``(noise id, signal)``."""
     from augment.stages.common import rng_for
 
-    if hasattr(ctx, "noise_list"):  # the noise list lives in a JSON file read once per worker
-        entries, n = S._noise_list(ctx.noise_list), ctx.n_noise
-    else:
-        entries, n = ctx.noise, len(ctx.noise)
-    nid, npath = entries[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(n))]
-    return nid, S._noise(npath, os.stat(npath).st_mtime_ns)
+    nid, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))]
+    return nid, _noise(npath)
 
 
 def _same_process_settings():
-    """Whatever per-process setting the pipeline applies to itself, for a like-for-like run."""
-    import augment.recipe as recipe
+    """The per-process allocator setting the pipeline applies to itself, for a like-for-like run."""
+    from augment.recipe import tune_allocator
 
-    if hasattr(recipe, "tune_allocator"):
-        recipe.tune_allocator()
+    tune_allocator()
 
 
 def floor_shard_job(args):
@@ -74,13 +82,13 @@ def floor_shard_job(args):
     from augment.stages.common import read_mono, write_json_atomic
 
     _same_process_settings()
-    split, index, specs, ctx, out_dir = args
+    split, index, specs, ctx, out_dir, fields = (tuple(args) + (None,))[:6]
     name = f"{split}-{index:06d}.tar"
     seg = ctx.seg_len
     samples = []
     for spec in specs:
-        speech, _ = read_mono(_speech_path(ctx, spec), AUDIO_FS)
-        nid, noise = _noise_for(ctx, spec)
+        speech, _ = read_mono(speech_path(ctx, spec), AUDIO_FS)
+        nid, noise = noise_for(ctx, spec)
         s = np.zeros(seg)
         s[: min(seg, len(speech))] = speech[:seg]
         v = noise[:seg] if len(noise) >= seg else np.resize(noise, seg)
@@ -88,11 +96,13 @@ def floor_shard_job(args):
             "outer": 0.5 * (s + v), "inear": 0.25 * s + 0.1 * v, "clean": 0.5 * s,
             "clean_inear": 0.25 * s, "noise_outer": 0.5 * v, "noise_inear": 0.1 * v,
         }
+        if fields:  # a reduced stored-field set ([shards] fields)
+            signals = {k: x for k, x in signals.items() if k in fields}
         meta = {"key": spec.key, "source_id": spec.source_id, "split": spec.split, "noise_file": nid,
                 "frame_labels": [0] * (seg // 64 + 1), "snr_db": 0.0}
         samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt))
     info = write_shard(Path(out_dir) / name, samples)
-    write_json_atomic(Path(out_dir) / f"{name}.json", info)
+    write_json_atomic(Path(out_dir) / f".{name}.json", info)
     return name, info["nsamples"], info["nbytes"]
 
 
@@ -237,8 +247,8 @@ def _peer_inputs(spec, ctx):
     """Decoding (soundfile) of one sample's speech; the noise through the pipeline's cache."""
     import soundfile as sf
 
-    speech, _ = sf.read(_speech_path(ctx, spec), dtype="float64")
-    _, noise = _noise_for(ctx, spec)
+    speech, _ = sf.read(speech_path(ctx, spec), dtype="float64")
+    _, noise = noise_for(ctx, spec)
     return speech, noise
 
 
@@ -258,7 +268,7 @@ def chain_shard_job(args):
     from augment.stages.common import rng_for
 
     _same_process_settings()
-    split, index, specs, ctx, out_dir = args
+    split, index, specs, ctx, out_dir = tuple(args)[:5]  # a field set is the pipeline's and floor's only
     name = f"{split}-{index:06d}.tar"
     path = Path(out_dir) / name
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -276,21 +286,3 @@ def chain_shard_job(args):
         fh.flush()
         os.fsync(fh.fileno())
     return name, n, path.stat().st_size
-
-
-# --------------------------------------------------------------------------------------------
-# DSP-only timing of the three chains on pre-decoded inputs (one process)
-# --------------------------------------------------------------------------------------------
-
-
-def time_chain_dsp(specs, ctx, inputs) -> list[float]:
-    """Seconds of ``peer_dsp`` per sample; ``inputs[key] = (speech, noise)`` pre-decoded."""
-    from augment.stages.common import rng_for
-
-    out = []
-    for spec in specs:
-        speech, noise = inputs[spec.key]
-        t = time.perf_counter()
-        peer_dsp(speech, noise, spec, ctx, rng_for(ctx.seed, spec.key))
-        out.append(time.perf_counter() - t)
-    return out

@@ -1,0 +1,174 @@
+"""The benchmark's report: targets, the markdown tables of one run, before/after tables."""
+
+from __future__ import annotations
+
+from harness import ratio
+from tasks import SEG_S
+
+RSS_TARGET_MB = 200
+
+
+def targets(res: dict) -> dict:
+    """The targets of the issues, from one run's results."""
+    W, sh, dsp = res["workers"], res["shards"], res["dsp"]
+    P, F = sh[f"pipeline_w{W}"], sh[f"floor_w{W}"]
+    est = res["estimate_replicated"]
+    one = res["align"].get("1_worker", {})
+    over_floor = ratio(F["rt"], P["rt"])
+    rss = max(P["peak_rss_sidecar_mb"] or 0.0, P["peak_rss_worker_mb"])
+    est_s = est["wall_s"] * (12 * 306) / est["utterances"]
+    return {
+        "dsp_chain_over_pipeline": {"value": dsp["chain_over_pipeline"], "target": ">= 3",
+                                    "met": dsp["chain_over_pipeline"] >= 3},
+        "pipeline_over_floor": {"value": over_floor, "target": "<= 1.3", "met": over_floor <= 1.3},
+        "worker_peak_rss_mb": {"value": rss, "target": f"<= {RSS_TARGET_MB} (torch installed)",
+                               "met": rss <= RSS_TARGET_MB, "torch_installed": res["machine"]["torch_installed"]},
+        "shards_rt": {"value": P["rt"], "target": ">= 650 (2 cores)", "met": P["rt"] >= 650},
+        "estimate_12x306_s": {"value": est_s, "target": "<= 60", "met": est_s <= 60,
+                              "measured": est["utterances"] == 12 * 306},
+        "align_rt_per_core": {"value": one.get("rt_per_core"), "target": ">= 30",
+                              "met": bool(one) and one["rt_per_core"] >= 30},
+    }
+
+
+def _met(t: dict, key: str) -> str:
+    return "met" if t[key]["met"] else "**missed**"
+
+
+def report(res: dict) -> str:
+    """The markdown tables (and notes) of one run."""
+    m, sh, dsp, t = res["machine"], res["shards"], res["dsp"], res["targets"]
+    W, names = res["workers"], res["variant_names"]
+    P, F, C = sh[f"pipeline_w{W}"], sh[f"floor_w{W}"], sh[f"chain_w{W}"]
+    al, est, mod, ps = res["align"], res["estimate_replicated"], res["models"], res["prep_speech"]
+    L = [
+        f"Machine: {m['nproc']} cores, {m['cpu_model']}; Python {m['python']}, numpy {m['numpy']}, "
+        f"scipy {m['scipy']}, libsndfile {m['libsndfile']}, torch {'installed' if m['torch_installed'] else 'not installed'}. "
+        f"{'Quick' if res['quick'] else 'Full'} run, {W} workers, technique `{P['technique']}`: {P['samples']} samples "
+        f"of {SEG_S:g} s ({P['output_audio_s'] / 60:.1f} min of output) from {ps['audio_s'] / 60:.1f} min of speech; "
+        f"real-time factor = audio seconds / wall seconds (shards: seconds of output).",
+        "",
+        "| stage / chain | wall s | real-time factor | CPU ms per sample | side by side | target |",
+        "|---|---:|---:|---:|---|---|",
+    ]
+    one, many = al.get("1_worker"), al.get(f"{W}_workers")
+    if one:
+        L.append(f"| alignment, forced, 1 worker ({one['utterances']} utt., {one['audio_s']:.0f} s) | "
+                 f"{one['wall_s']:.2f} | {one['rt_per_core']:.1f}x per core | | | >= 30x per core: "
+                 f"{_met(t, 'align_rt_per_core')} |")
+    if many and W > 1:
+        L.append(f"| alignment, forced, {W} workers ({many['utterances']} utt., {many['audio_s']:.0f} s) | "
+                 f"{many['wall_s']:.2f} | {many['rt']:.1f}x | | {many['rt_per_core']:.1f}x per core | |")
+    L.append(f"| models build: downsample + align (manifest) + estimate, {mod['utterances']} pairs "
+             f"({mod['audio_s']:.0f} s) | {mod['wall_s']:.2f} | {mod['audio_s'] / mod['wall_s']:.0f}x | | | |")
+    L.append(f"| estimate {est['talkers']} talkers x {est['utterances_per_talker']} utt. ({est['audio_s'] / 60:.0f} min) | "
+             f"{est['wall_s']:.2f} | {est['rt']:.0f}x | | {est['ms_per_utterance']:.2f} ms per utt. | "
+             f"12 x 306 <= 60 s: {_met(t, 'estimate_12x306_s')} |")
+    L.append(f"| downsample speech corpus ({ps['utterances']} utt., 22.05 -> 16 kHz) | {ps['wall_s']:.2f} | "
+             f"{ps['rt']:.0f}x | | | |")
+    for key, r in sorted(sh.items(), key=lambda kv: (-kv[1]["workers"], res["variant_order"].index(kv[1]["tag"]))):
+        side, target = "", ""
+        if r is P:
+            side = (f"{ratio(F['rt'], P['rt']):.2f}x the floor's time "
+                    f"({ratio(P['cpu_ms_per_sample'], F['cpu_ms_per_sample']):.2f}x its CPU)")
+            target = f">= 650x: {_met(t, 'shards_rt')}; <= 1.3x floor: {_met(t, 'pipeline_over_floor')}"
+        elif r is C:
+            side = f"{ratio(P['rt'], C['rt']):.2f}x the pipeline's time"
+        elif r["workers"] == 1 and f"{r['tag']}_w{W}" in sh and W > 1:
+            side = f"speed-up with {W} workers: {ratio(sh[r['tag'] + f'_w{W}']['rt'], r['rt']):.2f}x"
+        elif r["workers"] == W and r["impl"] == "pipeline":
+            side = f"{ratio(F['rt'], r['rt']):.2f}x the floor's time"
+        L.append(f"| shards end-to-end, {names[r['tag']]}, {r['workers']} worker{'s' if r['workers'] > 1 else ''} | "
+                 f"{r['wall_s']:.2f} | {r['rt']:.0f}x | {r['cpu_ms_per_sample']:.1f} | {side} | {target} |")
+    L.append(f"| DSP only, (c) pipeline, 1 process ({dsp['samples']} samples) | | {dsp['pipeline_rt_core']:.0f}x | "
+             f"{dsp['pipeline_ms']:.2f} | | |")
+    L.append(f"| DSP only, (b) peer-style chain, 1 process | | {dsp['chain_rt_core']:.0f}x | {dsp['chain_ms']:.2f} | "
+             f"{dsp['chain_over_pipeline']:.2f}x the pipeline's time | >= 3x: {_met(t, 'dsp_chain_over_pipeline')} |")
+    L.append(f"| codec only, 1 process | | | {dsp['decode_speech_ms'] + dsp['encode_fields_ms']:.2f} | "
+             f"decode speech {dsp['decode_speech_ms']:.2f} + encode {dsp['encoded_fields']} FLAC + json "
+             f"{dsp['encode_fields_ms']:.2f} | |")
+    L += ["", memory_table(res)]
+    runs = res.get("shard_runs", [])
+    if runs:
+        spread: dict = {}
+        for r in runs:
+            spread.setdefault(f"{r['tag']}_w{r['workers']}", []).append(r["rt"])
+        L += ["", "All shard runs (x real time, in order of rounds): " + "; ".join(
+            f"{k} " + " / ".join(f"{x:.0f}" for x in v) for k, v in spread.items()) + "."]
+    if "pipeline_outputs_identical_1_vs_W_workers" in res:
+        L += ["", f"Pipeline shards with 1 and {W} workers byte-identical: "
+                  f"{res['pipeline_outputs_identical_1_vs_W_workers']}."]
+    L += ["", "Other processes' (and the hypervisor's) share of the machine during the counted runs: " + ", ".join(
+        f"{k} {100 * v.get('foreign_share', 0):.0f} % ({100 * v.get('steal_share', 0):.0f} %)"
+        for k, v in sorted(sh.items())) + f"; DSP run {100 * dsp.get('foreign_share', 0):.0f} %."]
+    return "\n".join(L)
+
+
+def memory_table(res: dict) -> str:
+    """Peak RSS per shard worker of every shard run (torch installed or not: the machine line)."""
+    sh, names, t = res["shards"], res["variant_names"], res["targets"]
+    W = res["workers"]
+    L = ["| shard run | workers | peak RSS per worker, MiB (sidecars) | ru_maxrss of the workers, MiB | "
+         "heavy modules in the workers | target |", "|---|---:|---:|---:|---|---|"]
+    for key, r in sorted(sh.items(), key=lambda kv: (-kv[1]["workers"], res["variant_order"].index(kv[1]["tag"]))):
+        side = r.get("peak_rss_sidecar_mb")
+        target = f"<= {RSS_TARGET_MB} MiB: {_met(t, 'worker_peak_rss_mb')}" if key == f"pipeline_w{W}" else ""
+        L.append(f"| {names[r['tag']]} | {r['workers']} | {'' if side is None else f'{side:.0f}'} | "
+                 f"{r['peak_rss_worker_mb']:.0f} | {', '.join(r.get('worker_modules') or []) or 'none'} | {target} |")
+    est = res["estimate_replicated"]
+    L.append(f"| (estimation, for scale) | {est['workers']} | | {est['peak_rss_worker_mb']:.0f} | | |")
+    return "\n".join(L)
+
+
+def before_after(res: dict) -> str:
+    """Before/after table of one run with ``--before`` (interleaved runs, best of each)."""
+    W, sh, d, b = res["workers"], res["shards"], res["dsp"], res["dsp_before"]
+    L = ["| measurement | before | after | after / before |", "|---|---:|---:|---:|"]
+
+    def row(name, x, y, fmt="{:.2f}"):
+        L.append(f"| {name} | {fmt.format(x)} | {fmt.format(y)} | {ratio(y, x):.2f} |")
+
+    for w in sorted({W, 1}, reverse=True):
+        if f"pipeline_before_w{w}" in sh:
+            pb, pa = sh[f"pipeline_before_w{w}"], sh[f"pipeline_w{w}"]
+            row(f"shards end-to-end, pipeline, {w} worker(s), x real time", pb["rt"], pa["rt"], "{:.0f}")
+            row(f"shards end-to-end, pipeline, {w} worker(s), CPU ms per sample", pb["cpu_ms_per_sample"],
+                pa["cpu_ms_per_sample"], "{:.1f}")
+            row(f"peak RSS per pipeline worker ({w} worker(s)), MiB", pb["peak_rss_worker_mb"],
+                pa["peak_rss_worker_mb"], "{:.0f}")
+    if f"floor_before_w{W}" in sh:
+        fb, fa = sh[f"floor_before_w{W}"], sh[f"floor_w{W}"]
+        row(f"shards end-to-end, codec floor, {W} workers, x real time", fb["rt"], fa["rt"], "{:.0f}")
+        row(f"pipeline / floor (time), {W} workers", fb["rt"] / sh[f"pipeline_before_w{W}"]["rt"],
+            fa["rt"] / sh[f"pipeline_w{W}"]["rt"])
+    row("DSP only, pipeline, ms per sample", b["pipeline_ms"], d["pipeline_ms"])
+    row("DSP only, peer chain / pipeline", b["chain_over_pipeline"], d["chain_over_pipeline"])
+    row("decode speech + encode fields + json, ms per sample", b["decode_speech_ms"] + b["encode_fields_ms"],
+        d["decode_speech_ms"] + d["encode_fields_ms"])
+    return "\n".join(L)
+
+
+def compare(new: dict, old: dict) -> str:
+    """Before/after table of two result files (same machine assumed); rows missing in either are left out."""
+    W = new["workers"]
+    rows = [
+        ("alignment, 1 worker, x real time", lambda r: r["align"]["1_worker"]["rt_per_core"]),
+        ("estimate 12 x 306 (or quick), s", lambda r: r["estimate_replicated"]["wall_s"]),
+        ("downsample speech corpus, x real time", lambda r: r["prep_speech"]["rt"]),
+        (f"shards (a) floor, {W} workers, x real time", lambda r: r["shards"][f"floor_w{W}"]["rt"]),
+        (f"shards (b) chain, {W} workers, x real time", lambda r: r["shards"][f"chain_w{W}"]["rt"]),
+        (f"shards (c) pipeline, {W} workers, x real time", lambda r: r["shards"][f"pipeline_w{W}"]["rt"]),
+        ("shards (c) pipeline, 1 worker, x real time", lambda r: r["shards"]["pipeline_w1"]["rt"]),
+        ("pipeline / floor (time)", lambda r: r["targets"]["pipeline_over_floor"]["value"]),
+        ("DSP pipeline, ms per sample", lambda r: r["dsp"]["pipeline_ms"]),
+        ("DSP chain / pipeline", lambda r: r["dsp"]["chain_over_pipeline"]),
+        (f"peak RSS per pipeline worker ({W}w), MiB", lambda r: r["shards"][f"pipeline_w{W}"]["peak_rss_worker_mb"]),
+    ]
+    L = ["| measurement | before | after | after / before |", "|---|---:|---:|---:|"]
+    for name, get in rows:
+        try:
+            a, b = get(old), get(new)
+            L.append(f"| {name} | {a:.2f} | {b:.2f} | {b / a:.2f} |")
+        except (KeyError, TypeError, ZeroDivisionError):
+            continue
+    return "\n".join(L)

@@ -1,0 +1,343 @@
+"""The benchmark's measurements. Each task runs in its own child process (harness.run_child),
+takes a JSON-able dict and returns one, and uses the package's public functions only (nothing
+is monkeypatched): ``augment.stages.pipeline.build_models``, ``augment.stages.align.run_align``,
+``augment.stages.estimate.run_estimate``, ``augment.stages.shards.prepare_speech`` /
+``prepare_noise`` / ``plan_set`` / ``build_shards`` / ``regenerate_sample``,
+``augment.recipe.render_sample``.
+
+Common arguments: ``config`` (the benchmark's TOML), ``work`` (the work folder) and ``extra``
+(optional config keys merged over the configuration, e.g. ``{"shards": {"fields": [...]}}``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from functools import lru_cache
+from pathlib import Path
+
+from harness import (Measure, load_cfg, peak_rss_children_mb, peak_rss_self_mb, probe_workers, shutdown_workers,
+                     warm_workers)
+
+SEG_S = 3.0  # segment length of a sample (pipeline default)
+QUIET = lambda *a, **k: None  # noqa: E731
+
+
+def task_models(args: dict) -> dict:
+    """``build_models`` (downsample -> align (manifest) -> estimate -> HDF5), timed as a whole."""
+    from augment.stages.pipeline import build_models, load_recordings
+
+    cfg = load_cfg(args)
+    with Measure() as m:
+        rep = build_models(cfg, echo=QUIET)
+    records, _, _ = load_recordings(cfg)
+    return {"wall_s": m.wall, "cpu_s": m.cpu, "utterances": len(records), "audio_s": sum(r.duration for r in records),
+            "talkers": len({r.speaker for r in records}), "rebuilt": rep.rebuilt,
+            "workers": cfg["pipeline"]["workers"], "foreign_share": m.foreign_share}
+
+
+def task_align(args: dict) -> dict:
+    """Forced alignment (espeak G2P + PocketSphinx) of the recordings' outer channels.
+
+    The first half of the utterances is aligned with 1 worker (per-core figure, decoder created
+    beforehand on one extra utterance), the second half with ``workers`` workers."""
+    from augment.align.inventory import GERMAN_INVENTORY
+    from augment.stages.align import run_align
+    from augment.stages.common import Failures
+    from augment.stages.downsample import audio_paths
+    from augment.stages.pipeline import align_items, load_recordings
+
+    cfg = load_cfg(args)
+    workers = int(cfg["pipeline"]["workers"])
+    src_work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(args["work"]) / "align"
+    shutil.rmtree(work, ignore_errors=True)
+    records, _, _ = load_recordings(cfg)
+    items = align_items(records)
+    dur = {r.id: r.duration for r in records}
+    for it in items:
+        dst = audio_paths(work, it.id, "outer", "16k")
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(audio_paths(src_work, it.id, "outer", "16k"), dst)
+    fails = Failures("align", work / "failures.jsonl", fault_tolerant=True, max_rate=1.0)
+    first, rest = items[:1], items[1:]
+    half = max(1, len(rest) // 2)
+    one, many = rest[:half], rest[half:]
+    run_align(first, work, "forced", "", GERMAN_INVENTORY, fails, 1)  # decoder + G2P engine
+    out = {}
+    for name, group, w in (("1_worker", one, 1), (f"{workers}_workers", many, workers)):
+        if not group:
+            continue
+        with Measure() as m:
+            st = run_align(group, work, "forced", "", GERMAN_INVENTORY, fails, w)
+        audio = sum(dur[i.id] for i in group)
+        out[name] = {"workers": w, "utterances": len(group), "audio_s": audio, "wall_s": m.wall,
+                     "rt": audio / m.wall, "rt_per_core": audio / m.wall / w, "cpu_s": m.cpu,
+                     "foreign_share": m.foreign_share,
+                     "methods": {k: list(st.values()).count(k) for k in set(st.values())}}
+    out["failed"] = len(fails.items)
+    return out
+
+
+def task_estimate_replicated(args: dict) -> dict:
+    """``run_estimate`` for T talkers x U utterances: the downsampled audio and label files of
+    the real recordings are symlinked under new ids (utterance j of a talker -> its recording
+    j mod n), so the estimator reads, analyses and accumulates T*U real utterances."""
+    from augment.align.inventory import GERMAN_INVENTORY
+    from augment.stages.align import label_path
+    from augment.stages.common import Failures
+    from augment.stages.downsample import audio_paths
+    from augment.stages.estimate import run_estimate
+    from augment.stages.pipeline import load_recordings
+
+    cfg = load_cfg(args)
+    workers = int(cfg["pipeline"]["workers"])
+    src = Path(cfg["pipeline"]["work_dir"])
+    work = Path(args["work"]) / "estimate_replicated"
+    shutil.rmtree(work, ignore_errors=True)
+    records, _, _ = load_recordings(cfg)
+    by_talker: dict = {}
+    for r in records:
+        by_talker.setdefault(r.speaker, []).append(r)
+    T, U = int(args["talkers"]), int(args["utterances"])
+    subset, seconds = {}, 0.0
+    for t in sorted(by_talker)[:T]:
+        recs = sorted(by_talker[t], key=lambda r: r.id)
+        ids = []
+        for j in range(U):
+            r = recs[j % len(recs)]
+            uid = f"{t}_rep{j:03d}"
+            for ch in ("outer", "inear"):
+                for rate in ("5k", "16k"):  # the estimator reads 5k; the inputs hash fingerprints both
+                    d = audio_paths(work, uid, ch, rate)
+                    d.parent.mkdir(parents=True, exist_ok=True)
+                    os.symlink(audio_paths(src, r.id, ch, rate), d)
+            d = label_path(work, uid)
+            d.parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(label_path(src, r.id), d)
+            ids.append(uid)
+            seconds += r.duration
+        subset[t] = ids
+    with Measure() as m:
+        run_estimate(subset, work, GERMAN_INVENTORY, work / "models.h5", Failures("estimate", None), workers=workers)
+    shutdown_workers()
+    n = sum(len(v) for v in subset.values())
+    return {"talkers": len(subset), "utterances_per_talker": U, "utterances": n, "audio_s": seconds,
+            "wall_s": m.wall, "rt": seconds / m.wall, "ms_per_utterance": 1e3 * m.wall / n, "workers": workers,
+            "cpu_s": m.cpu, "foreign_share": m.foreign_share,
+            "peak_rss_parent_mb": peak_rss_self_mb(), "peak_rss_worker_mb": peak_rss_children_mb()}
+
+
+def task_prep_speech(args: dict) -> dict:
+    """Downsample (and label, manifest backend) the speech corpus, then the noise corpus."""
+    from augment.stages.shards import prepare_noise, prepare_speech
+
+    cfg = load_cfg(args)
+    workers = int(cfg["pipeline"]["workers"])
+    with Measure() as m:
+        ok = prepare_speech(cfg, workers, need_labels=True)
+    with Measure() as mn:
+        noise = prepare_noise(cfg, workers)
+    seconds = sum(r.duration for r in ok)
+    return {"utterances": len(ok), "audio_s": seconds, "wall_s": m.wall, "rt": seconds / m.wall,
+            "noise_files": len(noise), "noise_wall_s": mn.wall, "workers": workers}
+
+
+def task_shards(args: dict) -> dict:
+    """One end-to-end shard run: ``impl`` = pipeline | floor | chain with ``workers`` workers.
+
+    ``extra``: config keys of this variant (the floor encodes ``[shards] fields`` when given);
+    ``preload``: modules the workers import before the run (e.g. webdataset, to show what the
+    old writer's import cost). Peak RSS per worker: the largest ``worker_peak_rss_kb`` of the
+    pipeline's shard sidecars, and ``ru_maxrss`` of the ended workers (the process itself with
+    1 worker); ``worker_modules``: the heavy modules (webdataset, torch) found in the workers."""
+    from augment.stages.common import progress_map
+    from augment.stages.shards import build_shards, plan_set
+
+    impl, workers = args["impl"], int(args["workers"])
+    out_dir = Path(args["work"]) / "out" / f"{args.get('tag', impl)}_w{workers}"
+    shutil.rmtree(out_dir, ignore_errors=True)
+    cfg = load_cfg(args, {"pipeline": {"workers": workers}, "shards": {"out_dir": str(out_dir)}})
+    t = time.perf_counter()
+    plan = plan_set(cfg, echo=QUIET)  # everything upstream is cached: planning only
+    t_plan = time.perf_counter() - t
+    warm_s = warm_workers(workers, tuple(args.get("preload", ())))
+    nsamples = sum(len(g) for sh in plan.shards.values() for g in sh)
+    folder = out_dir / plan.technique
+    md5, sidecar_rss = None, None
+    if impl == "pipeline":
+        with Measure() as m:
+            rep = build_shards(cfg, echo=QUIET)
+        done = sum(rep.samples.values())
+        nbytes = sum(p.stat().st_size for p in folder.glob("*.tar"))
+        md5 = {}
+        for idx in sorted(folder.glob(".*-shardindex.json")):
+            for e in json.loads(idx.read_text())["shardlist"]:
+                md5[e["url"]] = e["md5"]
+        sidecar_rss = max(json.loads(p.read_text())["worker_peak_rss_kb"] for p in folder.glob(".*.tar.json")) / 1024
+    else:
+        import baselines
+
+        fn = baselines.floor_shard_job if impl == "floor" else baselines.chain_shard_job
+        fields = cfg["shards"].get("fields")
+        jobs = [(split, i, group, plan.ctx, str(folder), fields) for split, sh in plan.shards.items()
+                for i, group in enumerate(sh)]
+        with Measure() as m:
+            res = list(progress_map(fn, jobs, workers, show=False))
+        done = sum(r[1] for r in res)
+        nbytes = sum(r[2] for r in res)
+    probes = probe_workers(workers)
+    out = {"impl": impl, "workers": workers, "samples": done, "planned": nsamples, "extra": args.get("extra"),
+           "preload": list(args.get("preload", ())),
+           "shards": sum(len(sh) for sh in plan.shards.values()), "output_audio_s": done * SEG_S,
+           "wall_s": m.wall, "rt": done * SEG_S / m.wall, "ms_per_sample_core": 1e3 * m.wall * workers / done,
+           "bytes": nbytes, "plan_s": t_plan, "warm_s": warm_s, "technique": plan.technique, "md5": md5,
+           "cpu_s": m.cpu, "cpu_ms_per_sample": 1e3 * m.cpu / done, "foreign_share": m.foreign_share,
+           "steal_share": m.steal_share, "peak_rss_sidecar_mb": sidecar_rss,
+           "worker_modules": sorted({mod for _, mods, _ in probes for mod in mods}),
+           "worker_pids_probed": len({pid for pid, _, _ in probes})}
+    if workers > 1:
+        shutdown_workers()
+        out["peak_rss_worker_mb"] = peak_rss_children_mb()
+        out["peak_rss_parent_mb"] = peak_rss_self_mb()
+    else:
+        out["peak_rss_worker_mb"] = peak_rss_self_mb()  # the only process does the work
+    shutil.rmtree(out_dir, ignore_errors=True)
+    return out
+
+
+# --- DSP only ---------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=4)
+def _models(path: str):
+    from augment.io.model_store import load_models
+
+    return load_models(path)
+
+
+@lru_cache(maxsize=4)
+def _noise_list(path: str) -> list:
+    return json.loads(Path(path).read_text())  # [[noise id, 16 kHz path], ...] (stages.shards.Context)
+
+
+@lru_cache(maxsize=64)
+def _noise(path: str):
+    from augment.stages.common import read_mono
+
+    return read_mono(path, 16000)[0]
+
+
+def pipeline_dsp(speech, spec, ctx):
+    """What ``stages.shards`` does for one synthetic sample between decoding its speech and
+    encoding it, through public functions: talker and noise draws, model RTFs, frame labels,
+    device HRIRs (cached per process, as in the pipeline), ``render_sample``."""
+    from augment.align.inventory import Inventory
+    from augment.recipe import ModelRTFs, render_sample
+    from augment.simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool
+    from augment.stages.align import frame_labels
+    from augment.stages.common import rng_for
+    from augment.stages.shards import hrtf_file_for, load_device
+
+    technique = ctx.technique
+    talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
+    rtfs = labels = None
+    if technique != "lowpass":
+        model = _models(ctx.models_path).model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
+        pool = None
+        if technique == "random_phoneme" and ctx.random_labels == "seen":
+            pool = random_label_pool(model.frames, model.fallback)
+        rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
+                         model.incoherent() if ctx.coherence_matched else None, pool)
+    if technique in LABEL_TECHNIQUES:
+        labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, model_length(len(speech)),
+                              Inventory(ctx.labels))
+    _, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))]
+    device = load_device(str(hrtf_file_for(ctx.hrtf, talker)), ctx.outer_receiver, ctx.inear_receiver,
+                         ctx.derived_inear)
+    return render_sample(
+        speech, _noise(npath), device, rng_for(ctx.seed, spec.key), technique=technique, rtfs=rtfs,
+        labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, snr_db=spec.snr_db, snr_range=ctx.snr_range,
+        resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
+    )
+
+
+def task_dsp(args: dict) -> dict:
+    """DSP only, one process, the same samples for both: :func:`pipeline_dsp` vs the peer chain's
+    ``baselines.peer_dsp`` on the same decoded inputs (interleaved, best of ``reps``); plus the
+    codec's share (decode the speech, encode six fields + json). The first sample is checked to
+    equal ``regenerate_sample`` (what the shard holds) exactly, so the DSP timed is the pipeline's."""
+    import numpy as np
+
+    import baselines
+    from augment.io.shards import make_sample
+    from augment.recipe import tune_allocator
+    from augment.stages.common import read_mono, rng_for
+    from augment.stages.shards import plan_set, regenerate_sample
+
+    tune_allocator()  # what render_sample's processes do
+    cfg = load_cfg(args, {"pipeline": {"workers": 1}})
+    plan = plan_set(cfg, echo=QUIET)
+    ctx = plan.ctx
+    specs = [s for s in plan.specs if s.kind != "recorded"][: int(args["n"])]
+    speech = {s.key: read_mono(baselines.speech_path(ctx, s), 16000)[0] for s in specs}
+    noise = {s.key: baselines.noise_for(ctx, s)[1] for s in specs}
+    ref, _ = regenerate_sample(cfg, specs[0].key)
+    got, _ = pipeline_dsp(speech[specs[0].key], specs[0], ctx)
+    if sorted(got) != sorted(ref) or any(not np.array_equal(got[k], ref[k]) for k in ref):
+        raise SystemExit("bench: pipeline_dsp does not reproduce the pipeline's sample; update bench/tasks.py")
+    for spec in specs[: min(8, len(specs))]:  # warm: model file, devices, caches
+        pipeline_dsp(speech[spec.key], spec, ctx)
+        baselines.peer_dsp(speech[spec.key], noise[spec.key], spec, ctx, np.random.default_rng(0))
+
+    def pipeline_times():
+        out = []
+        for spec in specs:
+            t = time.perf_counter()
+            pipeline_dsp(speech[spec.key], spec, ctx)
+            out.append(time.perf_counter() - t)
+        return out
+
+    def chain_times():
+        out = []
+        for spec in specs:
+            t = time.perf_counter()
+            baselines.peer_dsp(speech[spec.key], noise[spec.key], spec, ctx, rng_for(ctx.seed, spec.key))
+            out.append(time.perf_counter() - t)
+        return out
+
+    pts, cts = [], []
+    with Measure() as m:
+        for _ in range(int(args.get("reps", 1))):  # interleaved: drifts of the machine hit both alike
+            pts.append(pipeline_times())
+            cts.append(chain_times())
+    pt, ct = min(pts, key=sum), min(cts, key=sum)
+    res = {"samples": len(specs), "technique": ctx.technique, "foreign_share": m.foreign_share,
+           "steal_share": m.steal_share, "mean_utterance_s": float(np.mean([len(x) / 16000 for x in speech.values()])),
+           "pipeline_ms": 1e3 * float(np.mean(pt)), "chain_ms": 1e3 * float(np.mean(ct)),
+           "pipeline_rt_core": SEG_S / float(np.mean(pt)), "chain_rt_core": SEG_S / float(np.mean(ct)),
+           "chain_over_pipeline": float(np.sum(ct) / np.sum(pt)), "matches_pipeline": True}
+    sig, meta = regenerate_sample(cfg, specs[0].key)
+    n = min(20, len(specs))
+    t = time.perf_counter()
+    for spec in specs[:n]:
+        make_sample(spec.key, sig, 16000, meta, fmt=ctx.fmt)
+    res["encode_fields_ms"] = 1e3 * (time.perf_counter() - t) / n
+    res["encoded_fields"] = len(sig)
+    t = time.perf_counter()
+    for spec in specs[:n]:
+        read_mono(baselines.speech_path(ctx, spec), 16000)
+    res["decode_speech_ms"] = 1e3 * (time.perf_counter() - t) / n
+    return res
+
+
+TASKS = {
+    "models": task_models,
+    "align": task_align,
+    "estimate_replicated": task_estimate_replicated,
+    "prep_speech": task_prep_speech,
+    "shards": task_shards,
+    "dsp": task_dsp,
+}
