@@ -11,88 +11,157 @@ from __future__ import annotations
 import copy
 import json
 import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .constants import SEED, SEGMENT_SECONDS, SMOOTHING_ALPHA, SNR_RANGE_DB, TEST_SNRS_DB
 from .errors import OvaugError
 
-DEFAULTS: dict = {
-    "pipeline": {
-        "name": "",  # names the default outputs; "" = the configuration file's stem ("toy" without one)
-        "seed": SEED,
-        "workers": 1,  # joblib processes; -1 = all cores
-        "backend": "loky",  # loky (processes on this machine) | dask (a Dask cluster)
-        "scheduler": "",  # Dask scheduler address for backend = dask ("" = a local cluster)
-        "work_dir": "",  # intermediate files (resampled audio, labels); "" = work/<name>
-        "fault_tolerant": False,  # False: stop at the first bad input (fast fail)
-        "max_failure_rate": 0.05,  # fault-tolerant mode: stop when more items of a stage fail
-    },
-    "corpus": {
-        "toy": True,  # generate and use the embedded toy corpus in toy_dir
-        "toy_dir": "",  # "" = data/toy (data/toy-seed<N>-u<M> for another seed / toy_utterances)
-        "toy_utterances": 2,  # paired recordings per toy talker (5 talkers)
-        "recordings": "",  # JSONL manifest of paired own-voice recordings (toy: toy_dir/recordings.jsonl)
-        "speech": "",  # JSONL manifest of the single-channel speech corpus
-        "noise": "",  # folder of noise files (recursive)
-        "hrtf": "",  # folder of SOFA files, one per talker (or one shared)
-    },
-    "align": {
-        "backend": "auto",  # auto | forced | phone_loop | textgrid | manifest
-        "language": "de",  # espeak-ng language for G2P
-        "textgrid_dir": "",  # for backend = textgrid: <dir>/<utterance id>.TextGrid
-    },
-    "estimate": {
-        "talkers": 0,  # recording-effort subset: number of train talkers (0 = all)
-        "utterances": 0,  # utterances per talker (0 = all)
-        "output": "",  # "" = models/<name>.h5
-        # guarded (default: the paper's ratio where a label has the evidence, augment/guard.py) |
-        # least-squares (the paper's eqs. 5-8 exactly) | shrinkage | power-matched (augment/estimators.py)
-        "estimator": "guarded",
-        "n_prior_frames": 20.0,  # shrinkage: weight of the prior in frames of average energy
-        "prior": "speech_independent",  # shrinkage / guarded prior: speech_independent | talker_average
-    },
-    "simulate": {
-        "technique": "speech_dependent_individual",  # or TECHNIQUE= / --technique
-        "alpha": SMOOTHING_ALPHA,  # recursive RTF smoothing, eq. (11); 0 = none
-        "high_band": True,  # add the high-band transfer above 2.1-2.4 kHz (augment/high_band.py); false = the paper
-        # the 5 kHz path's low-pass (augment/resample.py), also for the recordings' 5 kHz copies:
-        # sharp (flat to 2.3 kHz, -60 dB folding below 2.4 kHz) | scipy-default (the filter before issue #8)
-        "resampler": "sharp",
-        # add the incoherent in-ear part the transfers leave out (augment/coherence.py); false = the paper
-        "coherence_matched": True,
-        # random_phoneme draws from: seen (talker a's labels with frames, no sil) | all (the paper's P labels)
-        "random_labels": "seen",
-    },
-    "mix": {
-        "segment_seconds": SEGMENT_SECONDS,  # s (paper: 3 s)
-        "snr_min_db": SNR_RANGE_DB[0],  # dB, SNR at the outer mic, uniform (paper: -10 ... 25)
-        "snr_max_db": SNR_RANGE_DB[1],
-        "test_snrs_db": list(TEST_SNRS_DB),  # dB, fixed SNRs of the test set (paper)
-    },
-    "spatial": {
-        # device receivers by name or index in the SOFA files; "" = head HRIRs: receiver 0 is
-        # the outer mic and the in-ear mic is derived with the insertion-loss filter.
-        # The toy sets have device receivers "outer" and "inear" (set for toy = true).
-        "outer_receiver": "",
-        "inear_receiver": "",
-        # head-only sets: the derived in-ear path (augment/spatial.py device_from_head_hrirs):
-        # leakage (direction dependent, issue #8) | insertion_loss (outer path x one filter, before)
-        "derived_inear": "leakage",
-        # pseudo-diffuse copies: file_offsets (each direction its own part of the noise file, issue #8)
-        # | circular_shifts (circular shifts of one crop, before)
-        "diffuse_copies": "file_offsets",
-    },
-    "shards": {
-        "out_dir": "",  # "" = shards/<name>; a set goes to <out_dir>/<technique>[-T<N>-U<M>]
-        "max_count": 500,  # samples per shard at most
-        "max_bytes": 1_000_000_000,  # bytes per shard at most (estimated from raw PCM size)
-        "format": "flac24",  # flac24 | npy (float32)
-        "samples_per_utterance": 1,
-        # speech corpora without a "val" split (CommonVoice's validated.tsv): this fraction of
-        # the talkers (by blake2b of seed:speaker, so no talker straddles) becomes validation
-        "val_fraction": 0.05,
-    },
-}
+# --- typed configuration -------------------------------------------------------------------
+# One dataclass per TOML table; the defaults are the embedded toy corpus and the paper's constants.
+# The key comments here are the reference of every key (pipelines/*.toml repeat the ones they set).
+
+
+@dataclass
+class PipelineConfig:
+    name: str = ""  # names the default outputs; "" = the configuration file's stem ("toy" without one)
+    seed: int = SEED
+    workers: int = 1  # joblib processes; -1 = all cores
+    backend: str = "loky"  # loky (processes on this machine) | dask (a Dask cluster)
+    scheduler: str = ""  # Dask scheduler address for backend = dask ("" = a local cluster)
+    work_dir: str = ""  # intermediate files (resampled audio, labels); "" = work/<name>
+    fault_tolerant: bool = False  # False: stop at the first bad input (fast fail)
+    max_failure_rate: float = 0.05  # fault-tolerant mode: stop when more items of a stage fail
+
+
+@dataclass
+class CorpusConfig:
+    toy: bool = True  # generate and use the embedded toy corpus in toy_dir
+    toy_dir: str = ""  # "" = data/toy (data/toy-seed<N>-u<M> for another seed / toy_utterances)
+    toy_utterances: int = 2  # paired recordings per toy talker (5 talkers)
+    recordings: str = ""  # JSONL manifest of paired own-voice recordings (toy: toy_dir/recordings.jsonl)
+    speech: str = ""  # JSONL manifest of the single-channel speech corpus
+    noise: str = ""  # folder of noise files (recursive)
+    hrtf: str = ""  # folder of SOFA files, one per talker (or one shared)
+
+
+@dataclass
+class AlignConfig:
+    backend: str = "auto"  # auto | forced | phone_loop | textgrid | manifest
+    language: str = "de"  # espeak-ng language for G2P
+    textgrid_dir: str = ""  # for backend = textgrid: <dir>/<utterance id>.TextGrid
+
+
+@dataclass
+class EstimateConfig:
+    talkers: int = 0  # recording-effort subset: number of train talkers (0 = all)
+    utterances: int = 0  # utterances per talker (0 = all)
+    output: str = ""  # "" = models/<name>.h5
+    # guarded (default: the paper's ratio where a label has the evidence, augment/dsp/guard.py) |
+    # least-squares (the paper's eqs. 5-8 exactly) | shrinkage | power-matched (augment/dsp/estimators.py)
+    estimator: str = "guarded"
+    n_prior_frames: float = 20.0  # shrinkage: weight of the prior in frames of average energy
+    prior: str = "speech_independent"  # shrinkage / guarded prior: speech_independent | talker_average
+
+
+@dataclass
+class SimulateConfig:
+    technique: str = "speech_dependent_individual"  # or TECHNIQUE= / --technique
+    alpha: float = SMOOTHING_ALPHA  # recursive RTF smoothing, eq. (11); 0 = none
+    high_band: bool = True  # add the high-band transfer above 2.1-2.4 kHz (augment/dsp/high_band.py); false = the paper
+    # the 5 kHz path's low-pass (augment/dsp/resample.py), also for the recordings' 5 kHz copies:
+    # sharp (flat to 2.3 kHz, -60 dB folding below 2.4 kHz) | scipy-default (the filter before issue #8)
+    resampler: str = "sharp"
+    # add the incoherent in-ear part the transfers leave out (augment/dsp/coherence.py); false = the paper
+    coherence_matched: bool = True
+    # random_phoneme draws from: seen (talker a's labels with frames, no sil) | all (the paper's P labels)
+    random_labels: str = "seen"
+
+
+@dataclass
+class MixConfig:
+    segment_seconds: float = SEGMENT_SECONDS  # s (paper: 3 s)
+    snr_min_db: float = SNR_RANGE_DB[0]  # dB, SNR at the outer mic, uniform (paper: -10 ... 25)
+    snr_max_db: float = SNR_RANGE_DB[1]
+    test_snrs_db: list = field(default_factory=lambda: list(TEST_SNRS_DB))  # dB, fixed SNRs of the test set (paper)
+
+
+@dataclass
+class SpatialConfig:
+    # device receivers by name or index in the SOFA files; "" = head HRIRs: receiver 0 is
+    # the outer mic and the in-ear mic is derived (derived_inear).
+    # The toy sets have device receivers "outer" and "inear" (set for toy = true).
+    outer_receiver: str = ""
+    inear_receiver: str = ""
+    # head-only sets: the derived in-ear path (augment/dsp/hrir.py device_from_head_hrirs):
+    # leakage (direction dependent, issue #8) | insertion_loss (outer path x one filter, before)
+    derived_inear: str = "leakage"
+    # pseudo-diffuse copies: file_offsets (each direction its own part of the noise file, issue #8)
+    # | circular_shifts (circular shifts of one crop, before)
+    diffuse_copies: str = "file_offsets"
+
+
+@dataclass
+class ShardsConfig:
+    out_dir: str = ""  # "" = shards/<name>; a set goes to <out_dir>/<technique>[-T<N>-U<M>]
+    max_count: int = 500  # samples per shard at most
+    max_bytes: int = 1_000_000_000  # bytes per shard at most (estimated from raw PCM size)
+    format: str = "flac24"  # flac24 | npy (float32)
+    samples_per_utterance: int = 1
+    # speech corpora without a "val" split (CommonVoice's validated.tsv): this fraction of
+    # the talkers (by blake2b of seed:speaker, so no talker straddles) becomes validation
+    val_fraction: float = 0.05
+
+
+SECTIONS = {"pipeline": PipelineConfig, "corpus": CorpusConfig, "align": AlignConfig, "estimate": EstimateConfig,
+            "simulate": SimulateConfig, "mix": MixConfig, "spatial": SpatialConfig, "shards": ShardsConfig}
+
+
+@dataclass
+class Config:
+    """A loaded pipeline configuration (:func:`load_config`): one typed section per TOML table,
+    plus where it came from and this run's id. ``to_dict`` gives the TOML's nesting (for hashes,
+    provenance and the dataset card); ``from_dict`` the reverse, defaults for missing keys."""
+
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    corpus: CorpusConfig = field(default_factory=CorpusConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    simulate: SimulateConfig = field(default_factory=SimulateConfig)
+    mix: MixConfig = field(default_factory=MixConfig)
+    spatial: SpatialConfig = field(default_factory=SpatialConfig)
+    shards: ShardsConfig = field(default_factory=ShardsConfig)
+    origin: str = "defaults"  # the file (or "defaults") the values came from: named in messages
+    run_id: str = ""  # this run's id, made on first use (augment.stages.common.run_id_of)
+
+    def to_dict(self, sections=None) -> dict:
+        """``{section: {key: value}}`` of every (or the named) section; lists are copies."""
+        return {s: copy.deepcopy(vars(getattr(self, s))) for s in SECTIONS if sections is None or s in sections}
+
+    @classmethod
+    def from_dict(cls, data: dict, origin: str = "defaults") -> "Config":
+        """A configuration from ``{section: {key: value}}`` (missing sections and keys: defaults;
+        unknown ones are an error). No range checks: :func:`load_config` does those."""
+        unknown = set(data) - set(SECTIONS)
+        if unknown:
+            raise ConfigError(f"{origin}: unknown sections {sorted(unknown)}; known: {', '.join(SECTIONS)}")
+        try:
+            return cls(**{s: SECTIONS[s](**copy.deepcopy(data.get(s, {}))) for s in SECTIONS}, origin=origin)
+        except TypeError as e:
+            raise ConfigError(f"{origin}: {e}") from None
+
+    def replace(self, **sections: dict) -> "Config":
+        """A copy with some keys changed: ``cfg.replace(estimate={"talkers": 2})``."""
+        d = self.to_dict()
+        for s, vals in sections.items():
+            d[s].update(vals)
+        out = Config.from_dict(d, self.origin)
+        out.run_id = self.run_id
+        return out
+
+
+#: The defaults as nested dicts (the TOML's shape), e.g. to write a complete pipeline file.
+DEFAULTS: dict = Config().to_dict()
 
 
 class ConfigError(OvaugError, ValueError):
@@ -120,12 +189,12 @@ def _merge(base: dict, over: dict, where: str, origin: str) -> dict:
     return out
 
 
-def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
     """The configuration from ``path`` (TOML) merged over :data:`DEFAULTS`, then ``overrides``.
 
     ``overrides`` uses the same nesting, e.g. ``{"estimate": {"talkers": 3}}``; ``None`` values
     are ignored (an option not given on the command line). Every value is checked against
-    :data:`SCHEMA` (types, ranges, cross-field rules) before anything runs; the message names the
+    the schema (types, ranges, cross-field rules) before anything runs; the message names the
     file, the key, the value and what is allowed. Output paths left empty are derived from the
     pipeline name (:func:`derive_paths`).
     """
@@ -148,24 +217,24 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         clean = {s: {k: v for k, v in t.items() if v is not None} for s, t in overrides.items()}
         cfg = _merge(cfg, clean, "", "command line")
     validate_config(cfg, "command line" if overrides else origin)
-    cfg["_origin"] = origin
     derive_paths(cfg)
+    out = Config.from_dict(cfg, origin)
     explicit_output = bool(((overrides or {}).get("estimate") or {}).get("output"))
-    if subset_suffix(cfg) and not explicit_output:
+    if subset_suffix(out) and not explicit_output:
         # a recording-effort subset never overwrites the full models: <output stem>-T<N>-U<M>.h5
-        out = Path(cfg["estimate"]["output"])
-        cfg["estimate"]["output"] = str(out.with_name(f"{out.stem}{subset_suffix(cfg)}{out.suffix}"))
-    c = cfg["corpus"]
-    if c["toy"]:
-        toy = c["toy_dir"]
-        c["recordings"] = c["recordings"] or f"{toy}/recordings.jsonl"
-        c["speech"] = c["speech"] or f"{toy}/speech.jsonl"
-        c["noise"] = c["noise"] or f"{toy}/noise"
-        c["hrtf"] = c["hrtf"] or f"{toy}/hrtf"
-        sp = cfg["spatial"]
-        if c["hrtf"] == f"{toy}/hrtf" and not (sp["outer_receiver"] or sp["inear_receiver"]):
-            sp["outer_receiver"], sp["inear_receiver"] = "outer", "inear"  # the toy device sets
-    return cfg
+        m = Path(out.estimate.output)
+        out.estimate.output = str(m.with_name(f"{m.stem}{subset_suffix(out)}{m.suffix}"))
+    c = out.corpus
+    if c.toy:
+        toy = c.toy_dir
+        c.recordings = c.recordings or f"{toy}/recordings.jsonl"
+        c.speech = c.speech or f"{toy}/speech.jsonl"
+        c.noise = c.noise or f"{toy}/noise"
+        c.hrtf = c.hrtf or f"{toy}/hrtf"
+        sp = out.spatial
+        if c.hrtf == f"{toy}/hrtf" and not (sp.outer_receiver or sp.inear_receiver):
+            sp.outer_receiver, sp.inear_receiver = "outer", "inear"  # the toy device sets
+    return out
 
 
 def parse_assignment(text: str) -> tuple[str, str, object]:
@@ -189,7 +258,7 @@ def parse_assignment(text: str) -> tuple[str, str, object]:
 
 
 def derive_paths(cfg: dict) -> None:
-    """Fill the empty output paths from the pipeline name (in place).
+    """Fill the empty output paths of a configuration dict from the pipeline name (in place).
 
     ``[pipeline] name`` (default: the configuration file's stem, ``toy`` without a file) names
     ``work/<name>/``, ``models/<name>.h5`` and ``shards/<name>/``, so two pipelines never write
@@ -210,23 +279,23 @@ def derive_paths(cfg: dict) -> None:
     cfg["shards"]["out_dir"] = cfg["shards"]["out_dir"] or f"shards/{name}"
 
 
-def subset_suffix(cfg: dict) -> str:
+def subset_suffix(cfg: Config) -> str:
     """``-T<N>-U<M>`` for a recording-effort subset of the models, else ``""``."""
-    e = cfg["estimate"]
-    return f"-T{e['talkers']}-U{e['utterances']}" if (e["talkers"] or e["utterances"]) else ""
+    e = cfg.estimate
+    return f"-T{e.talkers}-U{e.utterances}" if (e.talkers or e.utterances) else ""
 
 
-def corpus_source(cfg: dict, key: str, what: str) -> Path:
+def corpus_source(cfg: Config, key: str, what: str) -> Path:
     """The path of ``[corpus] <key>``; an unset key is an error naming it (never ``.``).
 
     A pipeline that does not use the embedded toy corpus must name every source it uses: an
     empty path used to mean the current folder, which scanned the virtualenv and the run's own
     work folder for "noise".
     """
-    v = cfg["corpus"][key]
+    v = getattr(cfg.corpus, key)
     if not v:
         raise ConfigError(
-            f"{cfg.get('_origin', 'configuration')}: [corpus] {key} is not set; name {what} "
+            f"{cfg.origin}: [corpus] {key} is not set; name {what} "
             f"(a pipeline without the toy corpus must name its recordings, speech, noise and hrtf)"
         )
     return Path(v)
@@ -344,9 +413,8 @@ def validate_config(cfg: dict, origin: str) -> None:
                           f"{m['segment_seconds']:g} s ({need} bytes in {sh['format']}); allowed: ≥ {need}")
 
 
-def config_hash(cfg: dict, sections: tuple[str, ...] | None = None) -> str:
+def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:
+    """Stable hash (blake2b, 16 hex digits) of the whole configuration or of some sections."""
     from .io.hashing import digest_hex
 
-    """Stable hash (blake2b, 16 hex digits) of the whole configuration or of some sections."""
-    data = {k: v for k, v in cfg.items() if not k.startswith("_") and (sections is None or k in sections)}
-    return digest_hex(json.dumps(data, sort_keys=True, separators=(",", ":")), 8)
+    return digest_hex(json.dumps(cfg.to_dict(sections), sort_keys=True, separators=(",", ":")), 8)

@@ -10,7 +10,7 @@ import tomllib
 from click.testing import CliRunner
 
 from augment.cli import main
-from augment.config import DEFAULTS, config_hash, load_config
+from augment.config import Config, config_hash, load_config
 from augment.stages.card import CARD_NAME, CONFIG_NAME, config_toml, public_config
 from augment.io.shards.verify import verify_shards
 
@@ -90,22 +90,23 @@ def test_older_visible_layout_verifies_and_is_cleaned_up(rp_shards, tmp_path):
 
 
 def test_config_toml_round_trips_any_value(tmp_path):
-    cfg = json.loads(json.dumps(DEFAULTS))
-    cfg["_origin"] = "internal"
-    cfg["pipeline"]["name"] = "odd"
-    cfg["corpus"]["noise"] = 'dir with "quotes", \\backslash, ümlaut, tab\t, del\x7f'
-    cfg["mix"]["snr_min_db"] = 1e-05
-    cfg["mix"]["test_snrs_db"] = [-7.5, 0, 12.25]
-    cfg["estimate"].update(talkers=2, utterances=1, output="models/odd-T2-U1.h5")  # as load_config derives it
+    cfg = Config()
+    cfg.origin = "internal"
+    cfg.pipeline.name = "odd"
+    cfg.corpus.noise = 'dir with "quotes", \\backslash, ümlaut, tab\t, del\x7f'
+    cfg.mix.snr_min_db = 1e-05
+    cfg.mix.test_snrs_db = [-7.5, 0, 12.25]
+    cfg.estimate.talkers, cfg.estimate.utterances = 2, 1
+    cfg.estimate.output = "models/odd-T2-U1.h5"  # as load_config derives it
     text = config_toml(cfg, "a header\nof two lines")
     assert text.startswith("# a header\n# of two lines\n") and "_origin" not in text
     data = tomllib.loads(text)
-    assert data["corpus"]["noise"] == cfg["corpus"]["noise"] and data["mix"]["snr_min_db"] == 1e-05
+    assert data["corpus"]["noise"] == cfg.corpus.noise and data["mix"]["snr_min_db"] == 1e-05
     assert data["estimate"]["output"] == "models/odd.h5"  # load_config adds the subset suffix again
     p = tmp_path / "c.toml"
     p.write_text(text, encoding="utf-8")
     again = load_config(p)
-    assert again["estimate"]["output"] == "models/odd-T2-U1.h5" and again["mix"]["test_snrs_db"] == [-7.5, 0, 12.25]
+    assert again.estimate.output == "models/odd-T2-U1.h5" and again.mix.test_snrs_db == [-7.5, 0, 12.25]
 
 
 def test_subset_set_config_reloads_to_the_same_hash(toy_root):

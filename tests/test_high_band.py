@@ -228,7 +228,7 @@ def test_high_band_setting_is_checked(tmp_path):
     p.write_text('[simulate]\nhigh_band = "yes"\n')
     with pytest.raises(ConfigError, match="high_band"):
         load_config(p)
-    assert load_config(None)["simulate"]["high_band"] is True
+    assert load_config(None).simulate.high_band is True
 
 
 def _shards(cfg_path, out=None, technique="speech_dependent_averaged"):
@@ -260,7 +260,8 @@ def test_high_band_off_gives_the_paper_shards_and_on_adds_only_the_high_band(toy
     not prove: equality with shards made by the code before #13 (checked by hand: README).
     ``high_band = true``: the same draws, the low band below the crossover unchanged, the high
     band present, and the same bytes again for the same seed."""
-    from augment.config import config_hash, load_config
+    from augment.config import load_config
+    from augment.io.hashing import digest_hex
     from augment.io.model_store import load_models, read_attrs, save_models
 
     cfg_off = write_config(toy_root / "hboff.toml", toy_root, "hboff", align={"backend": "manifest"},
@@ -269,9 +270,10 @@ def test_high_band_off_gives_the_paper_shards_and_on_adds_only_the_high_band(toy
     out_off = toy_root / "shards" / "hboff" / "speech_dependent_averaged"
     off = _samples(out_off)
     cfg = load_config(cfg_off)
-    paper = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "high_band"})
+    paper = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    del paper["simulate"]["high_band"]  # hashed as if the key did not exist
     assert {m["config_hash"] for m, _ in off.values()} == {
-        config_hash(paper, ("mix", "spatial", "simulate", "estimate", "align", "corpus"))}
+        digest_hex(json.dumps(paper, sort_keys=True, separators=(",", ":")), 8)}
     assert not any("high_band" in m for m, _ in off.values())
     # the same configuration with a model file without any high band: the same bytes
     mpath = toy_root / "models" / "hboff.h5"

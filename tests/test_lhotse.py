@@ -144,7 +144,7 @@ def test_alignment_from_the_work_folder_labels(toy_models, toy_root, tmp_path):
     assert r.exit_code == 0, r.output
     assert not list(tmp_path.glob("speech_*"))
     for cut in lhotse.load_manifest(tmp_path / "paired_cuts_train.jsonl.gz"):
-        lab = load_labels(cfg["pipeline"]["work_dir"], cut.id)
+        lab = load_labels(cfg.pipeline.work_dir, cut.id)
         sup = cut.supervisions[0]
         assert sup.custom["alignment_source"] == f"labels:{lab['method']}"
         assert [list(a)[:3] for a in sup.alignment["phones"]] == [list(p) for p in lab["phones"]]

@@ -93,7 +93,7 @@ def test_leakage_model_needs_a_contralateral_ear_and_is_a_checked_setting(head, 
     with pytest.raises(ValueError, match="model"):
         device_from_head_hrirs(head, model="foam")
     cfg = load_config()
-    assert cfg["spatial"]["derived_inear"] == "leakage" and cfg["spatial"]["diffuse_copies"] == "file_offsets"
+    assert cfg.spatial.derived_inear == "leakage" and cfg.spatial.diffuse_copies == "file_offsets"
     for key, bad in (("derived_inear", "foam"), ("diffuse_copies", "shuffle")):
         with pytest.raises(ConfigError, match=key):
             load_config(overrides={"spatial": {key: bad}})

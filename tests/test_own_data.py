@@ -85,7 +85,7 @@ def test_bad_command_line_values_are_one_line(tmp_path, monkeypatch, opt, key):
 
 def test_good_config_values_still_load():
     cfg = load_config(None, {"pipeline": {"workers": -1, "seed": 7}, "mix": {"snr_min_db": 0.0, "snr_max_db": 0.0}})
-    assert cfg["pipeline"]["workers"] == -1 and cfg["mix"]["snr_min_db"] == cfg["mix"]["snr_max_db"]
+    assert cfg.pipeline.workers == -1 and cfg.mix.snr_min_db == cfg.mix.snr_max_db
 
 
 # --- explicit inputs --------------------------------------------------------------------------
@@ -124,11 +124,11 @@ def test_outputs_are_named_after_the_pipeline(tmp_path):
     stem.write_text("[pipeline]\nseed = 0\n")
     for path, name in ((named, "dev1"), (stem, "mine")):
         c = load_config(path)
-        assert (c["pipeline"]["work_dir"], c["estimate"]["output"], c["shards"]["out_dir"]) == (
+        assert (c.pipeline.work_dir, c.estimate.output, c.shards.out_dir) == (
             f"work/{name}", f"models/{name}.h5", f"shards/{name}")
     c = load_config(None, {"pipeline": {"seed": 3}})  # another toy corpus: never data/toy in place
-    assert (c["corpus"]["toy_dir"], c["estimate"]["output"]) == ("data/toy-seed3", "models/toy-seed3.h5")
-    assert load_config(None)["corpus"]["toy_dir"] == "data/toy"
+    assert (c.corpus.toy_dir, c.estimate.output) == ("data/toy-seed3", "models/toy-seed3.h5")
+    assert load_config(None).corpus.toy_dir == "data/toy"
 
 
 def test_a_subset_gets_its_own_shard_folder(toy_models, toy_root):
@@ -145,7 +145,7 @@ def test_outputs_made_from_other_recordings_are_refused(toy_models, toy_root, tm
     with both origins named; --force overwrites."""
     cfg_a = toy_models["gt"][0]
     a = load_config(cfg_a)
-    model = Path(a["estimate"]["output"])
+    model = Path(a.estimate.output)
     before = hashlib.md5(model.read_bytes()).hexdigest()
     # the same recordings under another path: other sources as far as the outputs know
     other = tmp_path / "other"
@@ -159,9 +159,9 @@ def test_outputs_made_from_other_recordings_are_refused(toy_models, toy_root, tm
     assert hashlib.md5(model.read_bytes()).hexdigest() == before
     # the same work folder
     cfg_c = write_config(tmp_path / "c.toml", tmp_path, "c", corpus={"toy": True, "toy_dir": str(other)},
-                         pipeline={"work_dir": a["pipeline"]["work_dir"]})
+                         pipeline={"work_dir": a.pipeline.work_dir})
     r = run(["models", "build", "--config", str(cfg_c)])
-    assert r.exit_code == 1 and f"{a['pipeline']['work_dir']}/ was made by pipeline 'gt'" in r.output, r.output
+    assert r.exit_code == 1 and f"{a.pipeline.work_dir}/ was made by pipeline 'gt'" in r.output, r.output
     assert not (tmp_path / "models").exists()
     # --force overwrites (into a private model path, to leave the session's models alone)
     priv = tmp_path / "m.h5"

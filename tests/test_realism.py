@@ -2,6 +2,8 @@
 residual powers in the model file, the coherence-matched simulation, the random_phoneme draw, the
 evaluation band, the schema refusal and determinism."""
 
+import json
+
 import h5py
 import numpy as np
 import pytest
@@ -346,7 +348,8 @@ def _shard_samples(folder):
 
 
 def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
-    from augment.config import config_hash, load_config
+    from augment.config import load_config
+    from augment.io.hashing import digest_hex
     from augment.stages.pipeline import regenerate_sample
 
     from conftest import write_config
@@ -360,9 +363,10 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
         sets[name] = (cfg_path, _shard_samples(toy_root / "shards" / name / "random_phoneme"))
     off, on = sets["cohoff"][1], sets["cohon"][1]
     cfg = load_config(sets["cohoff"][0])
-    before = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "coherence_matched"})
+    before = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    del before["simulate"]["coherence_matched"]  # hashed as if the key did not exist
     assert {m["config_hash"] for m, _ in off.values()} == {
-        config_hash(before, ("mix", "spatial", "simulate", "estimate", "align", "corpus"))}
+        digest_hex(json.dumps(before, sort_keys=True, separators=(",", ":")), 8)}
     assert not any("coherence_matched" in m for m, _ in off.values())
     assert sorted(on) == sorted(off)
     for key, (m_on, s_on) in on.items():

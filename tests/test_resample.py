@@ -162,7 +162,7 @@ def test_resampler_setting_is_checked_and_selects_the_work_files(tmp_path):
     from augment.stages.downsample import AudioItem, is_current, resample_item
     from augment.io.workdir import audio_paths
 
-    assert load_config()["simulate"]["resampler"] == "sharp"
+    assert load_config().simulate.resampler == "sharp"
     with pytest.raises(ConfigError, match="resampler"):
         load_config(overrides={"simulate": {"resampler": "best"}})
     x = 0.1 * np.random.default_rng(1).standard_normal(AUDIO_FS)

@@ -14,6 +14,7 @@ import soundfile as sf
 from click.testing import CliRunner
 
 from augment.cli import main
+from augment.config import Config
 from augment.io.scan import ScanResult, scan_audio
 from augment.stages import pipeline as pipeline_stage
 from augment.stages import shard_plan
@@ -114,11 +115,11 @@ def test_noise_files_never_returns_the_work_dir(tmp_path):
 def test_prepare_noise_excludes_work_and_shard_folders(tmp_path, monkeypatch, caplog):
     root = _messy_tree(tmp_path / "noise")
     _wav(root / "shards" / "train-000000.wav")
-    cfg = {
+    cfg = Config.from_dict({
         "corpus": {"noise": str(root)},
         "pipeline": {"work_dir": str(root / "work"), "fault_tolerant": False, "max_failure_rate": 0.0},
         "shards": {"out_dir": str(root / "shards")},
-    }
+    })
     seen = []
 
     def fake_downsample(items, work, failures, workers, label="downsample"):

@@ -174,11 +174,11 @@ def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir) -> None:
     cfg = _load(config)
     if not manifests:
         ensure_toy_corpus(cfg, click.echo)
-        manifests = [cfg["corpus"][k] for k in ("recordings", "speech") if cfg["corpus"][k]]
+        manifests = [getattr(cfg.corpus, k) for k in ("recordings", "speech") if getattr(cfg.corpus, k)]
         if not manifests:
             raise click.UsageError("the configuration names no recordings or speech manifest; give --manifest")
-    out = out_dir or str(Path("lhotse") / cfg["pipeline"]["name"])
-    written = export_lhotse(manifests, out, alignment=alignment, work_dir=work_dir or cfg["pipeline"]["work_dir"],
+    out = out_dir or str(Path("lhotse") / cfg.pipeline.name)
+    written = export_lhotse(manifests, out, alignment=alignment, work_dir=work_dir or cfg.pipeline.work_dir,
                             echo=click.echo)
     click.echo(f"{out}: {len(written)} Lhotse manifests written")
 

@@ -3,6 +3,11 @@ configuration, summaries."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import functools
 import os
 import sys
@@ -10,7 +15,6 @@ from collections import Counter
 from pathlib import Path
 
 import click
-
 
 CONTEXT = {"show_default": True, "help_option_names": ["-h", "--help"]}
 
@@ -117,7 +121,7 @@ SET_OR_WHICH_OPTION = click.option(
     "fixed test SNRs) picks the set; SECTION.KEY=VALUE overrides a configuration key (repeatable).")
 
 
-def _load(config=None, **sections) -> dict:
+def _load(config=None, **sections) -> Config:
     """The configuration of this command: ``--config`` (or ``config``), the shared run options,
     ``--set`` and the command's own options (``section__key=value``; None = not given)."""
     from ..config import load_config
@@ -137,13 +141,14 @@ def _load(config=None, **sections) -> dict:
 
 
 
-def _failure_note(cfg: dict) -> None:
+def _failure_note(cfg: Config) -> None:
     """One line about the inputs skipped in fault-tolerant mode in this run (the details are in the
     log, which keeps the skips of earlier runs too)."""
-    from ..stages.common import run_failures
     from augment.stages.common import run_id_of
 
-    log = Path(cfg["pipeline"]["work_dir"]) / "failures.jsonl"
+    from ..stages.common import run_failures
+
+    log = Path(cfg.pipeline.work_dir) / "failures.jsonl"
     entries = run_failures(run_id_of(cfg))
     if entries:
         stages = Counter(e["stage"] for e in entries)

@@ -84,7 +84,7 @@ def downsample() -> None:
     cfg = _load()
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
-    st = run_downsample(recording_items(records, mdir, cfg["simulate"]["resampler"]), Path(cfg["pipeline"]["work_dir"]),
+    st = run_downsample(recording_items(records, mdir, cfg.simulate.resampler), Path(cfg.pipeline.work_dir),
                         failures_for(cfg, "downsample"), workers_for(cfg))
     click.echo(f"downsample: {_summary(st)}")
 
@@ -110,8 +110,8 @@ def align(ctx, labeller) -> None:
 
     cfg = _load(align__backend=labeller)
     records, _, _ = load_recordings(cfg)
-    a = cfg["align"]
-    st = run_align(align_items(records, a["language"]), Path(cfg["pipeline"]["work_dir"]), a["backend"], a["textgrid_dir"],
+    a = cfg.align
+    st = run_align(align_items(records, a.language), Path(cfg.pipeline.work_dir), a.backend, a.textgrid_dir,
                    inventory_for(cfg), failures_for(cfg, "align"), workers_for(cfg))
     click.echo(f"align: {_summary(st)}")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -63,7 +64,15 @@ def file_fingerprint(path: str | os.PathLike) -> str:
 
 def stable_hash(*parts: object, digest_size: int = 8) -> str:
     """blake2b over the JSON of ``parts`` (hex); stable across processes and runs."""
-    return digest_hex(json.dumps(parts, sort_keys=True, default=str, separators=(",", ":")), digest_size)
+    return digest_hex(json.dumps(parts, sort_keys=True, default=_plain, separators=(",", ":")), digest_size)
+
+
+def _plain(obj: object) -> str:
+    """``str`` of a path or the like; a dataclass (a configuration section) must be passed as a
+    dict, since its ``str`` would silently make the hash depend on its repr."""
+    if dataclasses.is_dataclass(obj):
+        raise TypeError(f"stable_hash: pass {type(obj).__name__} as a dict (vars() or asdict())")
+    return str(obj)
 
 def stable_seed(*parts: object) -> int:
     """A 64-bit integer seed from ``parts`` (never Python's salted ``hash()``)."""

@@ -13,6 +13,11 @@ that scan the folder do not see it); a model file keeps it in its ``config`` att
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import json
 import logging
 import os
@@ -33,12 +38,12 @@ SOURCES = {
 }
 
 
-def output_origin(cfg: dict, kind: str) -> dict:
+def output_origin(cfg: Config, kind: str) -> dict:
     """``{"pipeline", "config", "sources": {key: resolved path}}`` of an output of ``kind``."""
-    c = cfg["corpus"]
-    paths = dict(c, models=cfg["estimate"]["output"])
+    c = cfg.corpus
+    paths = dict(vars(c), models=cfg.estimate.output)
     sources = {k: (str(Path(paths[k]).resolve()) if paths[k] else "") for k in SOURCES[kind]}
-    return {"pipeline": cfg["pipeline"]["name"], "config": cfg.get("_origin", ""), "sources": sources}
+    return {"pipeline": cfg.pipeline.name, "config": cfg.origin, "sources": sources}
 
 
 def _describe(o: dict) -> str:

@@ -18,6 +18,11 @@ sequence on the 5 kHz grid is derived from them where it is needed
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,7 +171,7 @@ def align_items(records, language: str = "de") -> list[AlignItem]:
     return out
 
 
-def alignment_accuracy(cfg: dict) -> dict:
+def alignment_accuracy(cfg: Config) -> dict:
     """Frame accuracy of the cached labels against the manifest's reference alignment.
 
     Frames are those of the 5 kHz model grid (12.8 ms hop). Returns ``{"methods": {method:
@@ -180,7 +185,7 @@ def alignment_accuracy(cfg: dict) -> dict:
 
     records, _, _ = load_recordings(cfg)
     inv = inventory_for(cfg)
-    work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(cfg.pipeline.work_dir)
     per_method: dict[str, list] = {}
     rows = []
     for r in records:

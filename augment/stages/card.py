@@ -18,6 +18,11 @@ written atomically and only when their bytes change, so a rerun leaves them byte
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import json
 import math
 import tomllib
@@ -84,15 +89,11 @@ def _toml_value(v) -> str:
     raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
 
 
-def public_config(cfg: dict) -> dict:
-    """``cfg`` without internal keys (those starting with ``_``, at any depth), as written to
-    ``config.toml``. A recording-effort subset's model path is written without its ``-T<N>-U<M>``
+def public_config(cfg: Config) -> dict:
+    """``cfg`` as the TOML's nested dicts (no origin or run id), as written to ``config.toml``. A recording-effort subset's model path is written without its ``-T<N>-U<M>``
     suffix, which :func:`augment.config.load_config` adds again."""
 
-    def clean(d):
-        return {k: (clean(v) if isinstance(v, dict) else v) for k, v in d.items() if not str(k).startswith("_")}
-
-    out = clean(cfg)
+    out = cfg.to_dict()
     suffix = subset_suffix(cfg)
     est = out.get("estimate", {})
     if suffix and isinstance(est.get("output"), str):
@@ -102,7 +103,7 @@ def public_config(cfg: dict) -> dict:
     return out
 
 
-def config_toml(cfg: dict, header: str = "") -> str:
+def config_toml(cfg: Config, header: str = "") -> str:
     """The resolved configuration as TOML (sections as tables, in the configuration's order);
     ``header`` becomes leading ``#`` comment lines. Checked to read back equal."""
     data = public_config(cfg)
@@ -173,18 +174,18 @@ def _fmt_db(x: float) -> str:
     return f"{x:g}".replace("-", "−")
 
 
-def dataset_card(cfg: dict, plan, stats: dict) -> str:
+def dataset_card(cfg: Config, plan, stats: dict) -> str:
     """The ``README.md`` of a shard set (see the module docstring)."""
     ctx = plan.ctx
     out_dir = Path(plan.out_dir)
     splits = [s for s in ("train", "val", "test") if s in plan.shards] + sorted(set(plan.shards) - set(HF_SPLIT))
     test_set = "test" in plan.shards
-    name = cfg["pipeline"]["name"]
+    name = cfg.pipeline.name
     title = f"{name} / {out_dir.name}"
     ext = "npy" if ctx.fmt == "npy" else "flac"
     build = (f"ovaug shards build --config {out_dir.as_posix()}/{CONFIG_NAME} "
              + ("--set test" if test_set else f"--technique {plan.technique}"))
-    c, m = cfg["corpus"], cfg["mix"]
+    c, m = cfg.corpus, cfg.mix
 
     y = ["---", f"pretty_name: {_toml_str(f'ovaug {title}')}", "task_categories:", "- audio-to-audio",
          "tags:", "- audio", "- own-voice", "- hearables", "- speech-enhancement", "- webdataset",
@@ -200,7 +201,7 @@ def dataset_card(cfg: dict, plan, stats: dict) -> str:
         "Two-microphone own-voice samples for a hearable (outer and in-ear microphone) made by "
         f"[ovaug](https://arxiv.org/abs/2405.11592) {__version__}: {what}; noise spatialized with "
         "the device HRTFs (point source or pseudo-diffuse) and added at both microphones. "
-        f"Each sample is {m['segment_seconds']:g} s at {AUDIO_FS} Hz "
+        f"Each sample is {m.segment_seconds:g} s at {AUDIO_FS} Hz "
         f"with six mono audio fields ({'24-bit FLAC' if ext == 'flac' else 'float32 npy'}): `outer.{ext}` "
         f"(noisy outer), `inear.{ext}` (noisy in-ear), `clean.{ext}` (target: clean outer own voice), "
         f"`clean_inear.{ext}`, `noise_outer.{ext}`, `noise_inear.{ext}` (`outer = clean + noise_outer` "
@@ -214,12 +215,12 @@ def dataset_card(cfg: dict, plan, stats: dict) -> str:
         f"| technique | `{plan.technique}`{' (test set)' if test_set else ''} |",
     ]
     if plan.technique not in ("recorded", "lowpass"):
-        L.append(f"| models file | `{cfg['estimate']['output']}` (inputs hash `{plan.models_hash}`, "
+        L.append(f"| models file | `{cfg.estimate.output}` (inputs hash `{plan.models_hash}`, "
                  f"{len(ctx.model_talkers)} talkers: {', '.join(ctx.model_talkers)}) |")
         L.append(f"| smoothing α | {ctx.alpha:g} |")
     L += [
         f"| seed | {ctx.seed} |",
-        ("| SNR | fixed: " + ", ".join(f"{_fmt_db(float(x))} dB" for x in m["test_snrs_db"]) + " |") if test_set else
+        ("| SNR | fixed: " + ", ".join(f"{_fmt_db(float(x))} dB" for x in m.test_snrs_db) + " |") if test_set else
         f"| SNR | uniform in [{_fmt_db(ctx.snr_range[0])}, {_fmt_db(ctx.snr_range[1])}] dB at the outer microphone |",
         f"| configuration | [`{CONFIG_NAME}`]({CONFIG_NAME}) (hash `{config_hash(cfg)}`; samples store `{ctx.config_hash}`) |",
         f"| rebuild | `{build}` |",
@@ -239,20 +240,20 @@ def dataset_card(cfg: dict, plan, stats: dict) -> str:
                  f"{talkers} | {st.get('failures', 0)} |")
     L += ["", "## Inputs and licences", ""]
     if plan.technique == "recorded" or test_set:
-        L.append(f"- paired recordings: `{c['recordings']}`")
+        L.append(f"- paired recordings: `{c.recordings}`")
     else:
-        L.append(f"- speech corpus: `{c['speech']}`")
-        L.append(f"- models estimated from the paired recordings `{c['recordings']}`")
-    L.append(f"- noise: `{c['noise']}` ({ctx.n_noise} files)")
-    L.append(f"- HRTF sets: `{c['hrtf']}`")
+        L.append(f"- speech corpus: `{c.speech}`")
+        L.append(f"- models estimated from the paired recordings `{c.recordings}`")
+    L.append(f"- noise: `{c.noise}` ({ctx.n_noise} files)")
+    L.append(f"- HRTF sets: `{c.hrtf}`")
     L.append("")
-    if c.get("toy"):
+    if c.toy:
         L.append(TOY_LICENCE)
     else:
-        used = [c["recordings"]] + ([] if plan.technique == "recorded" or test_set else [c["speech"]])
+        used = [c.recordings] + ([] if plan.technique == "recorded" or test_set else [c.speech])
         lic = sorted({x for p in used for x in _manifest_licences(p)})
         L.append("Licences named by the manifests (`custom.license`): " + (", ".join(lic) if lic else "none") + ".")
-    sofa = _sofa_licences(c["hrtf"])
+    sofa = _sofa_licences(c.hrtf)
     if sofa:
         L.append(f"The SOFA files name their licence as: {', '.join(sofa)}.")
     L.append("Name these sources, under their licences, in anything made from this set.")
@@ -311,7 +312,7 @@ def _write_if_changed(path: Path, text: str) -> None:
         raise output_error(e, path) from None
 
 
-def write_set_docs(cfg: dict, plan, stats: dict) -> tuple[Path, Path]:
+def write_set_docs(cfg: Config, plan, stats: dict) -> tuple[Path, Path]:
     """Write ``config.toml`` and ``README.md`` into the set's folder; returns their paths."""
     out_dir = Path(plan.out_dir)
     test_set = "test" in plan.shards

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import os
 from pathlib import Path
 
-from ..config import ConfigError, corpus_source, shard_bytes_per_sample, subset_suffix
+from ..config import Config, ConfigError, corpus_source, shard_bytes_per_sample, subset_suffix
 from ..constants import AUDIO_FS
 from ..errors import OvaugError
 
@@ -71,7 +71,7 @@ def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counte
     return seconds, rates
 
 
-def _manifest(cfg: dict, key: str, what: str, rep: CheckReport):
+def _manifest(cfg: Config, key: str, what: str, rep: CheckReport):
     """``(path, records, seconds, rates, talkers per split)`` of ``[corpus] <key>``, or None
     (the problem appended) when it is unset, missing or malformed."""
     from augment.io.manifest.jsonl import read_manifest
@@ -91,7 +91,7 @@ def _manifest(cfg: dict, key: str, what: str, rep: CheckReport):
     return path, records, seconds, rates, talkers
 
 
-def _recordings(cfg: dict, rep: CheckReport) -> list:
+def _recordings(cfg: Config, rep: CheckReport) -> list:
     found = _manifest(cfg, "recordings", "paired recordings", rep)
     if found is None:
         return []
@@ -102,35 +102,35 @@ def _recordings(cfg: dict, rep: CheckReport) -> list:
              f"transcripts: {with_text} of {len(records)}"]
     if not talkers.get("train"):
         rep.problems.append(f"{path}: no recordings in the train split (the models need at least one train talker)")
-    e = cfg["estimate"]
+    e = cfg.estimate
     n_train = len(talkers.get("train", ()))
-    if e["talkers"] > n_train:
-        rep.problems.append(f"[estimate] talkers = {e['talkers']}, but the train split has {n_train} talkers")
+    if e.talkers > n_train:
+        rep.problems.append(f"[estimate] talkers = {e.talkers}, but the train split has {n_train} talkers")
     rep.sections.append(("recordings", lines))
     return records
 
 
-def _labels(cfg: dict, records, speech, rep: CheckReport) -> None:
+def _labels(cfg: Config, records, speech, rep: CheckReport) -> None:
     from augment.stages.common import inventory_for
 
-    a = cfg["align"]
+    a = cfg.align
     inv = inventory_for(cfg)
     have = sum(1 for r in list(records) + list(speech) if r.text)
     total = len(records) + len(speech)
     how = {"auto": f"forced alignment for the {have} of {total} utterances with a transcript, phone loop for the rest",
            "forced": "forced alignment (every utterance needs a transcript)",
            "phone_loop": "phone loop (no transcripts used)",
-           "textgrid": f"TextGrids from {a['textgrid_dir'] or '(textgrid_dir not set)'}",
-           "manifest": "the manifests' own alignments"}[a["backend"]]
-    lines = [f"labeller {a['backend']}: {how}", f"inventory: {len(inv.symbols)} labels ({' '.join(inv.symbols[:12])} …)"]
-    if a["backend"] == "forced" and have < total:
+           "textgrid": f"TextGrids from {a.textgrid_dir or '(textgrid_dir not set)'}",
+           "manifest": "the manifests' own alignments"}[a.backend]
+    lines = [f"labeller {a.backend}: {how}", f"inventory: {len(inv.symbols)} labels ({' '.join(inv.symbols[:12])} …)"]
+    if a.backend == "forced" and have < total:
         rep.problems.append(f"[align] backend = 'forced', but {total - have} utterances have no transcript")
-    if a["backend"] == "textgrid" and not (a["textgrid_dir"] and Path(a["textgrid_dir"]).is_dir()):
-        rep.problems.append(f"[align] textgrid_dir = {a['textgrid_dir']!r}: not a folder")
+    if a.backend == "textgrid" and not (a.textgrid_dir and Path(a.textgrid_dir).is_dir()):
+        rep.problems.append(f"[align] textgrid_dir = {a.textgrid_dir!r}: not a folder")
     rep.sections.append(("labels", lines))
 
 
-def _speech(cfg: dict, rep: CheckReport) -> list:
+def _speech(cfg: Config, rep: CheckReport) -> list:
     found = _manifest(cfg, "speech", "speech corpus", rep)
     if found is None:
         return []
@@ -146,14 +146,14 @@ def _speech(cfg: dict, rep: CheckReport) -> list:
     return records
 
 
-def _noise(cfg: dict, rep: CheckReport) -> int:
+def _noise(cfg: Config, rep: CheckReport) -> int:
     import soundfile as sf
 
     from augment.stages.shard_plan import scan_noise
 
     try:
         root = corpus_source(cfg, "noise", "the folder of noise files")
-        scan = scan_noise(str(root), (cfg["pipeline"]["work_dir"], cfg["shards"]["out_dir"]))
+        scan = scan_noise(str(root), (cfg.pipeline.work_dir, cfg.shards.out_dir))
     except OvaugError as e:
         rep.problems.append(str(e))
         return 0
@@ -172,7 +172,7 @@ def _noise(cfg: dict, rep: CheckReport) -> int:
     return len(scan.files)
 
 
-def _hrtf(cfg: dict, talkers: list[str], rep: CheckReport) -> None:
+def _hrtf(cfg: Config, talkers: list[str], rep: CheckReport) -> None:
     from augment.stages.shard_plan import hrtf_file_for, load_device
 
     try:
@@ -180,20 +180,20 @@ def _hrtf(cfg: dict, talkers: list[str], rep: CheckReport) -> None:
     except OvaugError as e:
         rep.problems.append(str(e))
         return
-    sp = cfg["spatial"]
+    sp = cfg.spatial
     lines, seen = [], {}
     for t in talkers:
         try:
-            path = hrtf_file_for(cfg["corpus"]["hrtf"], t)
+            path = hrtf_file_for(cfg.corpus.hrtf, t)
         except OvaugError as e:
             rep.problems.append(str(e))
             continue
         if path not in seen:
             try:
-                d = load_device(str(path), str(sp["outer_receiver"]), str(sp["inear_receiver"]), str(sp["derived_inear"]))
+                d = load_device(str(path), str(sp.outer_receiver), str(sp.inear_receiver), str(sp.derived_inear))
                 az = " ".join(f"{a:.0f}" for a in d.azimuth_deg)
                 el = " ".join(f"{e:.0f}" for e in d.meta.get("elevation_deg", []))
-                kind = (f"in-ear path derived (head HRIRs, {sp['derived_inear']} model)" if d.inear_derived
+                kind = (f"in-ear path derived (head HRIRs, {sp.derived_inear} model)" if d.inear_derived
                         else "measured in-ear receiver")
                 seen[path] = f"{d.n_directions} directions, azimuth {az}°, elevation {el}°; {kind}"
             except (OvaugError, ValueError) as e:
@@ -203,56 +203,56 @@ def _hrtf(cfg: dict, talkers: list[str], rep: CheckReport) -> None:
     rep.sections.append(("HRTF sets", lines))
 
 
-def _outputs(cfg: dict, rep: CheckReport) -> None:
+def _outputs(cfg: Config, rep: CheckReport) -> None:
     from ..io.origin import check_origin, output_origin, read_folder_origin
     from augment.stages.common import claim_model_file
 
-    p, e, sh = cfg["pipeline"], cfg["estimate"], cfg["shards"]
-    lines = [f"pipeline {p['name']!r}: work {p['work_dir']}/, models {e['output']}, "
-             f"shards {sh['out_dir']}/<technique>{subset_suffix(cfg)}/"]
+    p, e, sh = cfg.pipeline, cfg.estimate, cfg.shards
+    lines = [f"pipeline {p.name!r}: work {p.work_dir}/, models {e.output}, "
+             f"shards {sh.out_dir}/<technique>{subset_suffix(cfg)}/"]
     try:
-        check_origin(read_folder_origin(Path(p["work_dir"])), output_origin(cfg, "work"), f"{p['work_dir']}/", False)
-        claim_model_file(cfg, Path(e["output"]), False)
+        check_origin(read_folder_origin(Path(p.work_dir)), output_origin(cfg, "work"), f"{p.work_dir}/", False)
+        claim_model_file(cfg, Path(e.output), False)
     except OvaugError as err:
         rep.problems.append(str(err))
     rep.sections.insert(0, ("outputs", lines))
 
 
-def _plan(cfg: dict, speech, rep: CheckReport) -> None:
+def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     """Samples, hours, shards and bytes the speech corpus gives (train + val)."""
     from augment.stages.shard_plan import plan_samples, samples_per_shard  # the same rules as shards build
 
-    m, sh = cfg["mix"], cfg["shards"]
+    m, sh = cfg.mix, cfg.shards
     try:
         specs = plan_samples(cfg, "speech_dependent_individual", False, speech, [])
     except OvaugError as e:
         rep.problems.append(str(e))
         specs = []
     splits = Counter(s.split for s in specs)
-    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"])
-    count = samples_per_shard(sh["max_count"], sh["max_bytes"], int(round(m["segment_seconds"] * AUDIO_FS)), sh["format"])
+    per = shard_bytes_per_sample(m.segment_seconds, sh.format)
+    count = samples_per_shard(sh.max_count, sh.max_bytes, int(round(m.segment_seconds * AUDIO_FS)), sh.format)
     shards = sum(-(-n // count) for n in splits.values())
     n = len(specs)
     if speech and not splits.get("train"):
-        rep.problems.append(f"{cfg['corpus']['speech']}: no train samples (check the manifest's split values)")
+        rep.problems.append(f"{cfg.corpus.speech}: no train samples (check the manifest's split values)")
     if speech and not splits.get("val"):
         rep.notes.append(f"no validation samples: no speech talker falls into val (val_fraction = "
-                         f"{sh['val_fraction']:g} of {len({r.speaker or r.id for r in speech})} talkers); "
+                         f"{sh.val_fraction:g} of {len({r.speaker or r.id for r in speech})} talkers); "
                          f"raise [shards] val_fraction or give the manifest a val split")
     rep.sections.append(("shards (per technique, train + val)", [
         f"{n} samples ({', '.join(f'{c} {s}' for s, c in sorted(splits.items())) or 'none'}) of "
-        f"{m['segment_seconds']:g} s = {_hours(n * m['segment_seconds'])}, "
-        f"{shards} shards of ≤ {count} samples, ≤ {n * per / 1e6:.1f} MB ({sh['format']})",
-        f"SNR uniform in [{m['snr_min_db']:g}, {m['snr_max_db']:g}] dB; test set at {', '.join(f'{x:g}' for x in m['test_snrs_db'])} dB",
+        f"{m.segment_seconds:g} s = {_hours(n * m.segment_seconds)}, "
+        f"{shards} shards of ≤ {count} samples, ≤ {n * per / 1e6:.1f} MB ({sh.format})",
+        f"SNR uniform in [{m.snr_min_db:g}, {m.snr_max_db:g}] dB; test set at {', '.join(f'{x:g}' for x in m.test_snrs_db)} dB",
     ]))
 
 
-def check_inputs(cfg: dict) -> CheckReport:
+def check_inputs(cfg: Config) -> CheckReport:
     """Everything a run of ``cfg`` would use, and every problem found; writes nothing."""
     rep = CheckReport()
-    c = cfg["corpus"]
-    if c["toy"] and not Path(c["recordings"]).is_file():
-        rep.sections.append(("toy corpus", [f"{c['toy_dir']}: not generated yet; the first run generates it"]))
+    c = cfg.corpus
+    if c.toy and not Path(c.recordings).is_file():
+        rep.sections.append(("toy corpus", [f"{c.toy_dir}: not generated yet; the first run generates it"]))
         _outputs(cfg, rep)
         return rep
     records = _recordings(cfg, rep)
@@ -270,7 +270,7 @@ def check_inputs(cfg: dict) -> CheckReport:
 N_TIMED_SAMPLES = 3  # samples rendered (in memory) to estimate the time of a set
 
 
-def _stand_in_rtfs(cfg: dict):
+def _stand_in_rtfs(cfg: Config):
     """Flat RTFs of the model's shapes: simulating with them costs what the real models cost."""
     import numpy as np
 
@@ -280,11 +280,11 @@ def _stand_in_rtfs(cfg: dict):
     from augment.stages.common import inventory_for
 
     n_labels = len(inventory_for(cfg).symbols)
-    hb = np.full(HB_BINS, 0.01, complex) if cfg["simulate"].get("high_band") else None
+    hb = np.full(HB_BINS, 0.01, complex) if cfg.simulate.high_band else None
     return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb), n_labels
 
 
-def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
+def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default",
                   technique: str = "lowpass") -> float | None:
     """Seconds per sample of a small in-memory render (read, resample, simulate with flat stand-in
     RTFs of the models' shapes, spatialize, mix, encode), or None when no input can be read.
@@ -306,11 +306,11 @@ def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
     from augment.stages.shard_plan import hrtf_file_for, load_device, scan_noise
 
     try:
-        noise_file = scan_noise(cfg["corpus"]["noise"], (cfg["pipeline"]["work_dir"], cfg["shards"]["out_dir"])).files[0]
+        noise_file = scan_noise(cfg.corpus.noise, (cfg.pipeline.work_dir, cfg.shards.out_dir)).files[0]
         nz, fs = read_mono(noise_file)
         noise = resample(nz, fs, AUDIO_FS)
-        sp = cfg["spatial"]
-        seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
+        sp = cfg.spatial
+        seg_len = int(round(cfg.mix.segment_seconds * AUDIO_FS))
         times = []
         for r in list(records)[:N_TIMED_SAMPLES]:
             t0 = time.perf_counter()
@@ -325,27 +325,27 @@ def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
                 x, f = read_mono(resolve(r.source, r.origin.dir) if r.origin else r.path())
                 speech, inear = resample(x, f, AUDIO_FS), None
             talker = r.speaker if kind == "recorded" else model_talker
-            device = load_device(str(hrtf_file_for(cfg["corpus"]["hrtf"], talker)), str(sp["outer_receiver"]),
-                                 str(sp["inear_receiver"]), str(sp["derived_inear"]))
+            device = load_device(str(hrtf_file_for(cfg.corpus.hrtf, talker)), str(sp.outer_receiver),
+                                 str(sp.inear_receiver), str(sp.derived_inear))
             rtfs, labels = None, None
             if technique not in ("recorded", "lowpass"):
                 rtfs, n_labels = _stand_in_rtfs(cfg)
                 if technique in LABEL_TECHNIQUES:
                     labels = np.arange(n_frames(model_length(len(speech)))) % n_labels
             signals, recipe = render_sample(speech, noise, device, rng_for(0, r.id), technique=technique, rtfs=rtfs,
-                                            labels=labels, alpha=float(cfg["simulate"]["alpha"]), seg_len=seg_len,
+                                            labels=labels, alpha=float(cfg.simulate.alpha), seg_len=seg_len,
                                             inear=inear,
-                                            snr_range=(cfg["mix"]["snr_min_db"], cfg["mix"]["snr_max_db"]),
-                                            resampler=str(cfg["simulate"]["resampler"]),
-                                            diffuse_copies=str(sp["diffuse_copies"]))
-            make_sample("k", signals, AUDIO_FS, recipe, fmt=cfg["shards"]["format"])
+                                            snr_range=(cfg.mix.snr_min_db, cfg.mix.snr_max_db),
+                                            resampler=str(cfg.simulate.resampler),
+                                            diffuse_copies=str(sp.diffuse_copies))
+            make_sample("k", signals, AUDIO_FS, recipe, fmt=cfg.shards.format)
             times.append(time.perf_counter() - t0)
     except (OvaugError, IndexError, OSError):
         return None
     return min(times) if times else None
 
 
-def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = False) -> CheckReport:
+def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = False) -> CheckReport:
     """``ovaug shards plan``: per split the samples, hours of audio, shards and bytes a set will
     have, and an estimate of the time (from a small measured render); builds no models and
     writes nothing."""
@@ -354,13 +354,13 @@ def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = Fal
     from augment.stages.shard_plan import plan_samples, shards_per_split
 
     rep = CheckReport()
-    technique = "recorded" if test_set else (technique or cfg["simulate"]["technique"])
+    technique = "recorded" if test_set else (technique or cfg.simulate.technique)
     if technique not in SHARD_TECHNIQUES:
         rep.problems.append(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
         return rep
-    c = cfg["corpus"]
-    if c["toy"] and not Path(c["recordings"]).is_file():
-        rep.problems.append(f"{c['toy_dir']}: the toy corpus is not generated yet (`ovaug toy`), so there is nothing to plan")
+    c = cfg.corpus
+    if c.toy and not Path(c.recordings).is_file():
+        rep.problems.append(f"{c.toy_dir}: the toy corpus is not generated yet (`ovaug toy`), so there is nothing to plan")
         return rep
     try:
         recordings = list(read_manifest(corpus_source(cfg, "recordings", "the paired recordings manifest")))
@@ -369,22 +369,22 @@ def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = Fal
     except OvaugError as e:
         rep.problems.append(str(e))
         return rep
-    m, sh = cfg["mix"], cfg["shards"]
-    seg_len = int(round(m["segment_seconds"] * AUDIO_FS))
-    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
-    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"])
+    m, sh = cfg.mix, cfg.shards
+    seg_len = int(round(m.segment_seconds * AUDIO_FS))
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format)
+    per = shard_bytes_per_sample(m.segment_seconds, sh.format)
     lines = []
     for split, groups in shards.items():
         n = sum(len(g) for g in groups)
-        lines.append(f"{split}: {n} samples, {_hours(n * m['segment_seconds'])} of audio, {len(groups)} shards, "
+        lines.append(f"{split}: {n} samples, {_hours(n * m.segment_seconds)} of audio, {len(groups)} shards, "
                      f"≤ {n * per / 1e6:.1f} MB")
-    out = Path(sh["out_dir"]) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
+    out = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     rep.sections.append((f"{out}/ ({technique})", lines or ["no samples"]))
     sources = recordings if technique == "recorded" else speech
     train_talkers = sorted({r.speaker for r in recordings if r.split == "train"}) or ["default"]
     t = _timed_render(cfg, [r for r in sources if not test_set or r.split == "test"],
                       "recorded" if technique == "recorded" else "speech", train_talkers[0], technique)
-    workers = int(cfg["pipeline"]["workers"])
+    workers = int(cfg.pipeline.workers)
     w = (os.cpu_count() or 1) if workers == -1 else workers
     if t is not None and specs:
         total = t * len(specs) / max(1, w)

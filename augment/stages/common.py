@@ -3,6 +3,11 @@ input fingerprints, failure handling, and parallel maps with a progress bar."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import json
 import logging
 import os
@@ -95,9 +100,9 @@ class Workers:
     backend: str = "loky"
     scheduler: str = ""
 
-def workers_for(cfg: dict) -> Workers:
-    p = cfg["pipeline"]
-    return Workers(int(p["workers"]), str(p.get("backend", "loky")), str(p.get("scheduler", "")))
+def workers_for(cfg: Config) -> Workers:
+    p = cfg.pipeline
+    return Workers(int(p.workers), str(p.backend), str(p.scheduler))
 
 def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], None] = lambda i: None) -> list:
     """``[fn(i) for i in items]`` on a Dask cluster, in input order; ``done(index)`` is called as
@@ -231,7 +236,7 @@ def progress_map(
             yield r
 
 
-def inventory_for(cfg: dict):
+def inventory_for(cfg: Config):
     """The label inventory of a pipeline: the German inventory whatever ``[align] language``
     says (espeak-ng's G2P takes the language; the labels, the phone loop's phone set and the
     model files' label axis are the German 65, README "Alignment")."""
@@ -239,18 +244,19 @@ def inventory_for(cfg: dict):
 
     return GERMAN_INVENTORY
 
-def run_id_of(cfg: dict) -> str:
-    """The run id of this loaded configuration (made on first use, stored as ``cfg["_run"]``, which
+def run_id_of(cfg: Config) -> str:
+    """The run id of this loaded configuration (made on first use, stored as ``cfg.run_id``, which
     :func:`augment.config.config_hash` ignores): one per CLI invocation."""
+    if not cfg.run_id:
+        cfg.run_id = new_run_id()
+    return cfg.run_id
 
-    return cfg.setdefault("_run", new_run_id())
+def failures_for(cfg: Config, stage: str) -> Failures:
+    p = cfg.pipeline
+    return Failures(stage, Path(p.work_dir) / "failures.jsonl", bool(p.fault_tolerant),
+                    float(p.max_failure_rate), run=run_id_of(cfg))
 
-def failures_for(cfg: dict, stage: str) -> Failures:
-    p = cfg["pipeline"]
-    return Failures(stage, Path(p["work_dir"]) / "failures.jsonl", bool(p["fault_tolerant"]),
-                    float(p["max_failure_rate"]), run=run_id_of(cfg))
-
-def load_recordings(cfg: dict):
+def load_recordings(cfg: Config):
     """The validated paired-recording records of the configuration, and the manifest hash."""
     from augment.io.manifest.jsonl import manifest_hash, read_manifest
     from augment.io.manifest.validate import validate_recordings
@@ -265,7 +271,7 @@ def load_recordings(cfg: dict):
         raise StageError(f"{path}: the manifest has no recordings")
     return records, path.parent, manifest_hash(path)
 
-def claim_model_file(cfg: dict, output: Path, overwrite: bool) -> dict:
+def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
     """Refuse to overwrite a model file made from other recordings; return our origin record."""
     from ..io.model_store import ModelFileError, read_attrs
     from ..io.origin import check_origin, output_origin

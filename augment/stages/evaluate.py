@@ -39,6 +39,11 @@ Diagnostics (issue #8; measured, not tuned on):
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 from collections import defaultdict
 from pathlib import Path
 
@@ -177,7 +182,7 @@ def _mean(rows: list[dict]) -> dict:
                              for c in rows[0]["msc_outer_octave"]},
     }
 
-def estimator_variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
+def estimator_variants(models, estimators: tuple[str, ...], cfg: Config) -> tuple:
     from augment.dsp.estimators import ESTIMATORS
 
     out = []
@@ -189,22 +194,22 @@ def estimator_variants(models, estimators: tuple[str, ...], cfg: dict) -> tuple:
         if est == "least-squares" and not coh:
             continue  # the rows without a bracket
         params = {}
-        e = cfg["estimate"]
+        e = cfg.estimate
         if est == "shrinkage":
-            params = {"n_prior_frames": float(e["n_prior_frames"]), "prior": e["prior"]}
+            params = {"n_prior_frames": float(e.n_prior_frames), "prior": e.prior}
         elif est == "guarded":
-            params = {"prior": e["prior"]}
+            params = {"prior": e.prior}
         out.append((name, models.with_estimator(est, **params), coh))
     return tuple(out)
 
 def evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True,
                     shuffled=True) -> tuple[dict, dict]:
     """Every row for every held-out utterance of ``test`` (in parallel), and their means."""
-    alpha = float(cfg["simulate"]["alpha"])
-    seed = int(cfg["pipeline"]["seed"])
-    hb = bool(cfg["simulate"]["high_band"])
+    alpha = float(cfg.simulate.alpha)
+    seed = int(cfg.pipeline.seed)
+    hb = bool(cfg.simulate.high_band)
     jobs = [(work, r, models, inv, mode, alpha, seed, variants, hb, compare_high_band,
-             str(cfg["simulate"]["resampler"]), str(cfg["simulate"]["random_labels"]), shuffled) for r in test]
+             str(cfg.simulate.resampler), str(cfg.simulate.random_labels), shuffled) for r in test]
     per_utt = {r.id: res for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate", unit="utterances"))}
     rows = list(next(iter(per_utt.values())))
     return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
@@ -250,12 +255,12 @@ def estimation_cv(cfg, work, models, records, inv, variants) -> dict | None:
     coh = [(name, m) for name, m, c in variants if c]
     if len(models.talkers) < 3 or not coh:
         return None
-    alpha = float(cfg["simulate"]["alpha"])
-    seed = int(cfg["pipeline"]["seed"])
-    hb = bool(cfg["simulate"]["high_band"])
+    alpha = float(cfg.simulate.alpha)
+    seed = int(cfg.pipeline.seed)
+    hb = bool(cfg.simulate.high_band)
     jobs = [(work, r, _without(models, r.speaker), inv, "talker", alpha, seed,
              tuple((name, _without(m, r.speaker), True) for name, m in coh), hb, False,
-             str(cfg["simulate"]["resampler"]), str(cfg["simulate"]["random_labels"]), False, False) for r in records]
+             str(cfg.simulate.resampler), str(cfg.simulate.random_labels), False, False) for r in records]
     per_utt = {r.id: res for r, res in zip(records, progress_map(_job, jobs, workers_for(cfg), "cross-validate",
                                                                  unit="utterances"))}
     stats = talker_stats(per_utt, {r.id: r.speaker for r in records})

@@ -46,7 +46,7 @@ from augment.stages.shards import (
     shard_config_hash,
 )
 
-from ..config import config_hash, subset_suffix
+from ..config import Config, config_hash, subset_suffix
 from ..constants import (
     AUDIO_FS,
     MIN_NOISE_SECONDS,
@@ -82,30 +82,30 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
         generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
         return True
 
-def ensure_toy_corpus(cfg: dict, echo=print) -> None:
+def ensure_toy_corpus(cfg: Config, echo=print) -> None:
     """Generate the embedded toy corpus if the configuration uses it and it is missing (under the
     toy folder's lock: see :func:`generate_toy_locked`)."""
-    c = cfg["corpus"]
-    if not c["toy"]:
+    c = cfg.corpus
+    if not c.toy:
         return
-    generate_toy_locked(c["toy_dir"], cfg["pipeline"]["seed"], int(c["toy_utterances"]), echo=echo)
+    generate_toy_locked(c.toy_dir, cfg.pipeline.seed, int(c.toy_utterances), echo=echo)
 
-def estimator_of(cfg: dict) -> dict:
+def estimator_of(cfg: Config) -> dict:
     """The configured RTF estimator and its parameters."""
     from augment.dsp.estimators import ESTIMATORS, PRIORS
 
     from ..config import ConfigError
 
-    e = cfg["estimate"]
-    if e["estimator"] not in ESTIMATORS:
-        raise ConfigError(f"{cfg['_origin']}: [estimate] estimator = {e['estimator']!r}; choose one of {', '.join(ESTIMATORS)}")
-    if e["prior"] not in PRIORS:
-        raise ConfigError(f"{cfg['_origin']}: [estimate] prior = {e['prior']!r}; choose one of {', '.join(PRIORS)}")
-    if e["estimator"] == "shrinkage":
-        return {"name": "shrinkage", "n_prior_frames": float(e["n_prior_frames"]), "prior": e["prior"]}
-    if e["estimator"] == "guarded":
-        return {"name": "guarded", "prior": e["prior"]}
-    return {"name": e["estimator"]}
+    e = cfg.estimate
+    if e.estimator not in ESTIMATORS:
+        raise ConfigError(f"{cfg.origin}: [estimate] estimator = {e.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    if e.prior not in PRIORS:
+        raise ConfigError(f"{cfg.origin}: [estimate] prior = {e.prior!r}; choose one of {', '.join(PRIORS)}")
+    if e.estimator == "shrinkage":
+        return {"name": "shrinkage", "n_prior_frames": float(e.n_prior_frames), "prior": e.prior}
+    if e.estimator == "guarded":
+        return {"name": "guarded", "prior": e.prior}
+    return {"name": e.estimator}
 
 @dataclass
 class ModelsReport:
@@ -114,7 +114,7 @@ class ModelsReport:
     downsample: dict
     align: dict
 
-def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = False) -> ModelsReport:
+def build_models(cfg: Config, echo=print, force: bool = False, overwrite: bool = False) -> ModelsReport:
     """downsample -> align -> estimate -> store for the configuration's paired recordings.
 
     Holds the work directory's lock: a second run on the same work directory at the same time
@@ -126,51 +126,51 @@ def build_models(cfg: dict, echo=print, force: bool = False, overwrite: bool = F
     from ..io.origin import claim_folder, output_origin
 
     ensure_toy_corpus(cfg, echo)
-    work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(cfg.pipeline.work_dir)
     recordings = load_recordings(cfg)  # a missing or malformed manifest is named before any folder is made
     with OutputLock(work, "ovaug models build"):
         claim_folder(work, output_origin(cfg, "work"), overwrite)
         return _build_models(cfg, work, recordings, force, overwrite)
 
-def _build_models(cfg: dict, work: Path, recordings, force: bool, overwrite: bool = False) -> ModelsReport:
+def _build_models(cfg: Config, work: Path, recordings, force: bool, overwrite: bool = False) -> ModelsReport:
     """The stages of :func:`build_models` for ``recordings`` = ``load_recordings(cfg)``."""
     workers = workers_for(cfg)
     records, mdir, mhash = recordings
-    ds = run_downsample(recording_items(records, mdir, cfg["simulate"]["resampler"]), work,
+    ds = run_downsample(recording_items(records, mdir, cfg.simulate.resampler), work,
                         failures_for(cfg, "downsample"), workers,
                         "downsample recordings")
     ok = [r for r in records if ds.get(r.id) != "failed"]
-    a = cfg["align"]
-    al = run_align(align_items(ok, a["language"]), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
+    a = cfg.align
+    al = run_align(align_items(ok, a.language), work, a.backend, a.textgrid_dir, inventory_for(cfg),
                    failures_for(cfg, "align"), workers, "align recordings")
     usable = [r for r in ok if al.get(r.id) != "failed"]
     out, rebuilt = _estimate(cfg, work, usable, mhash, force, overwrite)
     return ModelsReport(out, rebuilt, ds, al)
 
-def _estimate(cfg: dict, work: Path, records, mhash: str, force: bool, overwrite: bool = False) -> tuple[Path, bool]:
+def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 for the train split of ``records`` (downsampled and labelled already)."""
     by_talker = defaultdict(list)
     for r in records:
         if r.split == "train":
             by_talker[r.speaker].append(r.id)
     if not by_talker:
-        raise StageError(f"{cfg['corpus']['recordings']}: no recordings in the train split")
-    e, a = cfg["estimate"], cfg["align"]
-    origin = claim_model_file(cfg, Path(e["output"]), overwrite)
+        raise StageError(f"{cfg.corpus.recordings}: no recordings in the train split")
+    e, a = cfg.estimate, cfg.align
+    origin = claim_model_file(cfg, Path(e.output), overwrite)
     return run_estimate(
-        dict(by_talker), work, inventory_for(cfg), Path(e["output"]), failures_for(cfg, "estimate"),
-        n_talkers=int(e["talkers"]), n_utterances=int(e["utterances"]), seed=int(cfg["pipeline"]["seed"]),
-        manifest_hash=mhash, config={"hash": config_hash(cfg), "align": a, "estimate": e, "origin": origin},
+        dict(by_talker), work, inventory_for(cfg), Path(e.output), failures_for(cfg, "estimate"),
+        n_talkers=int(e.talkers), n_utterances=int(e.utterances), seed=int(cfg.pipeline.seed),
+        manifest_hash=mhash, config={"hash": config_hash(cfg), "align": vars(a).copy(), "estimate": vars(e).copy(), "origin": origin},
         workers=workers_for(cfg), force=force, estimator=estimator_of(cfg),
     )
 
-def estimate_models(cfg: dict, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
+def estimate_models(cfg: Config, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
     resampled file or label cache is an error that names the stage to run)."""
     from augment.io.lock import OutputLock
     from augment.io.workdir import audio_paths, label_path
 
-    work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(cfg.pipeline.work_dir)
     with OutputLock(work, "ovaug estimate"):
         records, _, mhash = load_recordings(cfg)
         for r in records:
@@ -186,7 +186,7 @@ def estimate_models(cfg: dict, force: bool = False, overwrite: bool = False) -> 
 # --- the stage ------------------------------------------------------------------------------
 
 
-def prepare_speech(cfg: dict, workers, need_labels: bool):
+def prepare_speech(cfg: Config, workers, need_labels: bool):
     """Downsample (and label) the single-channel speech corpus; returns its usable records."""
     from augment.io.manifest.jsonl import read_manifest
     from augment.io.manifest.records import resolve
@@ -200,14 +200,14 @@ def prepare_speech(cfg: dict, workers, need_labels: bool):
     records = list(read_manifest(path))
     if not records:
         raise StageError(f"{path}: the speech manifest is empty")
-    work = Path(cfg["pipeline"]["work_dir"]) / "speech"
+    work = Path(cfg.pipeline.work_dir) / "speech"
     items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
                        MIN_SPEECH_SECONDS, "speech utterance") for r in records]
     st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
     ok = [r for r in records if st.get(r.id) != "failed"]
     if need_labels:
-        a = cfg["align"]
-        al = run_align(align_items(ok, a["language"]), work, a["backend"], a["textgrid_dir"], inventory_for(cfg),
+        a = cfg.align
+        al = run_align(align_items(ok, a.language), work, a.backend, a.textgrid_dir, inventory_for(cfg),
                        failures_for(cfg, "align"), workers, "align speech")
         ok = [r for r in ok if al.get(r.id) != "failed"]
     return ok
@@ -218,15 +218,15 @@ def _noise_list_changed(path: Path, noise) -> bool:
     except (OSError, ValueError):
         return True
 
-def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
+def prepare_noise(cfg: Config, workers) -> tuple[tuple[str, str], ...]:
     from ..config import corpus_source
 
     root = corpus_source(cfg, "noise", "the folder of noise files")
-    own = [Path(cfg["pipeline"]["work_dir"]).resolve(), Path(cfg["shards"]["out_dir"]).resolve()]
+    own = [Path(cfg.pipeline.work_dir).resolve(), Path(cfg.shards.out_dir).resolve()]
     scan = scan_noise(str(root), exclude=own)  # never the run's own resampled copies or shards
     logging.getLogger("ovaug").info("noise %s: %s", root, scan.summary())
     files = scan.files
-    work = Path(cfg["pipeline"]["work_dir"]) / "noise"
+    work = Path(cfg.pipeline.work_dir) / "noise"
     items = [AudioItem(noise_id(p, root), (("noise", str(p)),), ("16k",), MIN_NOISE_SECONDS, "noise recording")
              for p in files]
     st = run_downsample(items, work, failures_for(cfg, "noise"), workers, "downsample noise")
@@ -235,18 +235,18 @@ def prepare_noise(cfg: dict, workers) -> tuple[tuple[str, str], ...]:
         raise StageError(f"{root}: no usable noise file")
     return out
 
-def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
+def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,
              overwrite: bool = False) -> ShardPlan:
     """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
     from ..io.model_store import load_models
 
-    technique = technique or cfg["simulate"]["technique"]
+    technique = technique or cfg.simulate.technique
     if test_set:
         technique = "recorded"
     if technique not in SHARD_TECHNIQUES:
         raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
-    p = cfg["pipeline"]
-    workers, seed = workers_for(cfg), int(p["seed"])
+    p = cfg.pipeline
+    workers, seed = workers_for(cfg), int(p.seed)
     from ..config import corpus_source
 
     # every source this set needs is named before any work starts (no models built in vain)
@@ -263,35 +263,35 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
         speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
     noise = prepare_noise(cfg, workers)
     models = load_models(models_path)
-    noise_list = Path(p["work_dir"]) / "noise" / "noise_list.json"
+    noise_list = Path(p.work_dir) / "noise" / "noise_list.json"
     if _noise_list_changed(noise_list, noise):
         write_json_atomic(noise_list, [list(n) for n in noise])
-    seg_len = int(round(cfg["mix"]["segment_seconds"] * AUDIO_FS))
-    sp = cfg["spatial"]
+    seg_len = int(round(cfg.mix.segment_seconds * AUDIO_FS))
+    sp = cfg.spatial
     ctx = Context(
-        technique=technique, alpha=float(cfg["simulate"]["alpha"]), seed=seed, seg_len=seg_len,
-        snr_range=(float(cfg["mix"]["snr_min_db"]), float(cfg["mix"]["snr_max_db"])),
-        fmt=cfg["shards"]["format"], work_dir=p["work_dir"], speech_work_dir=str(Path(p["work_dir"]) / "speech"),
+        technique=technique, alpha=float(cfg.simulate.alpha), seed=seed, seg_len=seg_len,
+        snr_range=(float(cfg.mix.snr_min_db), float(cfg.mix.snr_max_db)),
+        fmt=cfg.shards.format, work_dir=p.work_dir, speech_work_dir=str(Path(p.work_dir) / "speech"),
         models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
         noise_list=str(noise_list), n_noise=len(noise),
-        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg["corpus"]["hrtf"], outer_receiver=str(sp["outer_receiver"]),
-        inear_receiver=str(sp["inear_receiver"]),
-        config_hash=shard_config_hash(cfg), high_band=bool(cfg["simulate"]["high_band"]),
-        resampler=str(cfg["simulate"]["resampler"]), derived_inear=str(sp["derived_inear"]),
-        diffuse_copies=str(sp["diffuse_copies"]),
-        coherence_matched=bool(cfg["simulate"]["coherence_matched"]),
-        random_labels=str(cfg["simulate"]["random_labels"]),
+        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg.corpus.hrtf, outer_receiver=str(sp.outer_receiver),
+        inear_receiver=str(sp.inear_receiver),
+        config_hash=shard_config_hash(cfg), high_band=bool(cfg.simulate.high_band),
+        resampler=str(cfg.simulate.resampler), derived_inear=str(sp.derived_inear),
+        diffuse_copies=str(sp.diffuse_copies),
+        coherence_matched=bool(cfg.simulate.coherence_matched),
+        random_labels=str(cfg.simulate.random_labels),
     )
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
-    sh = cfg["shards"]
-    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
+    sh = cfg.shards
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format)
     # a recording-effort subset of the models gets its own folder; recorded sets use no models
-    out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
+    out_dir = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
 
-def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_set: bool = False):
+def regenerate_sample(cfg: Config, key: str, technique: str | None = None, test_set: bool = False):
     """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
 
     Gives exactly what the shard holds (before the 24-bit encoding)."""
@@ -301,7 +301,7 @@ def regenerate_sample(cfg: dict, key: str, technique: str | None = None, test_se
             return _sample(spec, plan.ctx)
     raise StageError(f"no sample with key {key!r} in this set")
 
-def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False, echo=print,
+def build_shards(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,
                  overwrite: bool = False) -> ShardsReport:
     """Build one set of shards (see module docstring); a second run on the same output folder
     at the same time is refused (:class:`augment.io.lock.OutputLock`), and so is a folder
@@ -316,7 +316,7 @@ def build_shards(cfg: dict, technique: str | None = None, test_set: bool = False
         return write_set(cfg, plan)
 
 
-def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
+def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
                    echo=print, estimators: tuple[str, ...] = ()) -> dict:
     """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
     from ..io.model_store import load_models
@@ -326,11 +326,11 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     records, _, mhash = load_recordings(cfg)
     records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
     by_talker, test = split_records(records, mode, held_out)
-    work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(cfg.pipeline.work_dir)
     out = Path(out_dir or work / f"evaluate-{mode}")
     inv = inventory_for(cfg)
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
-                            seed=int(cfg["pipeline"]["seed"]), manifest_hash=mhash, config={"evaluate": mode})
+                            seed=int(cfg.pipeline.seed), manifest_hash=mhash, config={"evaluate": mode})
     models = load_models(mpath)
     variants = estimator_variants(models, estimators, cfg)
     summary, per_utt = evaluate_models(cfg, work, models, test, inv, mode, variants)
@@ -342,10 +342,10 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
         "split": mode,
         "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
         "held_out": sorted(per_utt),
-        "alpha": float(cfg["simulate"]["alpha"]),
-        "high_band": bool(cfg["simulate"]["high_band"]),
-        "resampler": str(cfg["simulate"]["resampler"]),
-        "random_labels": str(cfg["simulate"]["random_labels"]),
+        "alpha": float(cfg.simulate.alpha),
+        "high_band": bool(cfg.simulate.high_band),
+        "resampler": str(cfg.simulate.resampler),
+        "random_labels": str(cfg.simulate.random_labels),
         "band_hz": list(BAND_HZ),
         "full_band_hz": list(FULL_BAND_HZ),
         "summary": summary,
@@ -359,7 +359,7 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
     try:
         from augment.stages.plots import plot_fidelity
 
-        plot_fidelity(work, test[0], models, inv, float(cfg["simulate"]["alpha"]), int(cfg["pipeline"]["seed"]),
+        plot_fidelity(work, test[0], models, inv, float(cfg.simulate.alpha), int(cfg.pipeline.seed),
                       out / "fidelity.png", mode)
     except RuntimeError as e:  # matplotlib missing
         echo(f"no PNG: {e}")
@@ -367,7 +367,7 @@ def run_evaluation(cfg: dict, mode: str = "talker", held_out: tuple[str, ...] = 
 
 EFFORT_ROWS = ("speech_independent_averaged", "speech_dependent_averaged", "speech_dependent_individual")
 
-def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
+def run_effort_sweep(cfg: Config, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
                      echo=print, estimators: tuple[str, ...] = ()) -> dict:
     """Fidelity against recording effort (talker split): models from N of the train talkers
     (all their utterances) and from M utterances of every train talker, drawn reproducibly
@@ -378,14 +378,14 @@ def run_effort_sweep(cfg: dict, talkers: tuple[int, ...], utterances: tuple[int,
     records, _, mhash = load_recordings(cfg)
     records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
     by_talker, test = split_records(records, "talker")
-    work = Path(cfg["pipeline"]["work_dir"])
+    work = Path(cfg.pipeline.work_dir)
     out = Path(out_dir or work / "evaluate-effort")
     inv = inventory_for(cfg)
     points = [("talkers", n, n, 0) for n in talkers] + [("utterances", m, 0, m) for m in utterances]
     results = []
     for axis, value, nt, nu in points:
         mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
-                                n_talkers=nt, n_utterances=nu, seed=int(cfg["pipeline"]["seed"]),
+                                n_talkers=nt, n_utterances=nu, seed=int(cfg.pipeline.seed),
                                 manifest_hash=mhash, config={"evaluate": "effort"})
         models = load_models(mpath)
         summary, _ = evaluate_models(cfg, work, models, test, inv, "talker", estimator_variants(models, estimators, cfg),

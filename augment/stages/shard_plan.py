@@ -3,6 +3,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 from functools import lru_cache
@@ -99,7 +104,7 @@ def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_ine
 # --- planning -------------------------------------------------------------------------------
 
 
-def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
+def plan_samples(cfg: Config, technique: str, test_set: bool, speech_records, recordings) -> list[SampleSpec]:
     """All samples of a set, in a stable order (split, then key)."""
     from augment.io.shards.write import sanitize_key
 
@@ -108,7 +113,7 @@ def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, reco
         for r in recordings:
             if r.split != "test":
                 continue
-            for snr in cfg["mix"]["test_snrs_db"]:
+            for snr in cfg.mix.test_snrs_db:
                 key = sanitize_key(f"{r.id}_snr{snr:+g}".replace("+", "p").replace("-", "m"))
                 specs.append(SampleSpec(key, r.id, "test", "recorded", r.text, r.speaker, float(snr), r.speaker))
     elif technique == "recorded":
@@ -116,10 +121,10 @@ def plan_samples(cfg: dict, technique: str, test_set: bool, speech_records, reco
             if r.split in ("train", "val"):
                 specs.append(SampleSpec(sanitize_key(r.id), r.id, r.split, "recorded", r.text, r.speaker, None, r.speaker))
     else:
-        k = int(cfg["shards"]["samples_per_utterance"])
+        k = int(cfg.shards.samples_per_utterance)
         has_val = any(r.split == "val" for r in speech_records)
-        vf = float(cfg["shards"]["val_fraction"])
-        to_val = set() if has_val else val_talkers(speech_records, vf, cfg["pipeline"]["seed"])
+        vf = float(cfg.shards.val_fraction)
+        to_val = set() if has_val else val_talkers(speech_records, vf, cfg.pipeline.seed)
         for r in speech_records:
             split = r.split
             if split == "train" and (r.speaker or r.id) in to_val:

@@ -20,6 +20,11 @@ type per field (:mod:`augment.io.sample_meta`). Next to the shards go the resolv
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from augment.config import Config
+
 import json
 import os
 from collections import Counter
@@ -45,9 +50,9 @@ from augment.stages.common import progress_map, workers_for
 from augment.stages.shard_plan import SampleSpec, hrtf_file_for, load_device
 
 from .. import __version__
-from ..config import config_hash
 from ..constants import AUDIO_FS
 from ..errors import OutputError, OvaugError
+from ..io.hashing import digest_hex
 from ..io.sample_meta import SAMPLE_META_VERSION, typed_meta
 
 FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
@@ -228,35 +233,32 @@ class ShardPlan:
     technique: str
     models_hash: str
 
-def shard_config_hash(cfg: dict) -> str:
+def shard_config_hash(cfg: Config) -> str:
     """The configuration hash stored in every sample: the sections that shape a sample.
 
     ``[simulate] high_band = false`` (the paper's chain) is hashed as if the key did not exist, so
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
     ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8)."""
-    if not cfg["simulate"].get("high_band", False):
-        cfg = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "high_band"})
-    if cfg["simulate"].get("resampler", "scipy-default") == "scipy-default":
-        cfg = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "resampler"})
-    if not cfg["simulate"].get("coherence_matched", False):
-        cfg = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "coherence_matched"})
-    if cfg["simulate"].get("random_labels", "all") == "all":
-        cfg = dict(cfg, simulate={k: v for k, v in cfg["simulate"].items() if k != "random_labels"})
+    d = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    sim, sp = d["simulate"], d["spatial"]
+    for key, before in (("high_band", False), ("resampler", "scipy-default"), ("coherence_matched", False),
+                        ("random_labels", "all")):
+        if sim[key] == before:
+            del sim[key]
     # [spatial] derived_inear = "insertion_loss", diffuse_copies = "circular_shifts": before issue #8
     old = {"derived_inear": "insertion_loss", "diffuse_copies": "circular_shifts"}
-    if any(cfg["spatial"].get(k, v) == v for k, v in old.items()):
-        cfg = dict(cfg, spatial={k: v for k, v in cfg["spatial"].items() if old.get(k) != v})
-    return config_hash(cfg, ("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    if any(sp.get(k, v) == v for k, v in old.items()):
+        d["spatial"] = {k: v for k, v in sp.items() if old.get(k) != v}
+    return digest_hex(json.dumps(d, sort_keys=True, separators=(",", ":")), 8)
 
-def write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
+def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
     from augment.io.shards.index import write_shard_index, write_split_stats
-
     from augment.stages.common import failures_for
 
     ctx, out_dir = plan.ctx, plan.out_dir
-    p = cfg["pipeline"]
+    p = cfg.pipeline
     workers = workers_for(cfg)
     failures = failures_for(cfg, "shards")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -271,7 +273,7 @@ def write_set(cfg: dict, plan: ShardPlan) -> ShardsReport:
             if info is not None:
                 cached[name] = info
             else:
-                jobs.append((split, i, group, ctx, str(out_dir), ihash, bool(p["fault_tolerant"])))
+                jobs.append((split, i, group, ctx, str(out_dir), ihash, bool(p.fault_tolerant)))
     _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.shards.items() for i in range(len(sh_))})
     infos = dict(cached)
     n_fail = 0
