@@ -81,6 +81,20 @@ def _active_samples(x: np.ndarray, frame_len: int, threshold_db: float) -> np.nd
     return np.repeat(_active_frames(x, frame_len, threshold_db), frame_len)[: x.size]
 
 
+def _active_counts_per_start(x: np.ndarray, seg_len: int, fs: int, frame_s: float,
+                             active_threshold_db: float) -> np.ndarray:
+    """Active samples in ``x[s : s + seg_len]`` for every start s, shape (N - seg_len + 1,), for
+    N > seg_len (integers; :func:`active_fraction_per_start` divides by seg_len)."""
+    frame_len = max(1, int(round(frame_s * fs)))
+    act = _active_samples(x, frame_len, active_threshold_db)
+    # cum[m] = active samples in [0, m]; a crop [s, s + seg_len) holds cum[s+seg_len-1] - cum[s-1]
+    cum = np.cumsum(act, dtype=np.int64 if x.size >= 2**31 else np.int32)
+    n_starts = x.size - seg_len + 1
+    out = cum[seg_len - 1 :].copy()
+    out[1:] -= cum[: n_starts - 1]
+    return out
+
+
 def active_fraction_per_start(
     speech, seg_len: int, *, fs: int = AUDIO_FS, frame_s: float = 0.02, active_threshold_db: float = -40.0
 ) -> np.ndarray:
@@ -98,17 +112,20 @@ def active_fraction_per_start(
         raise ValueError(f"seg_len must be positive, got {seg_len}")
     if x.size == 0:
         return np.zeros(1)
-    frame_len = max(1, int(round(frame_s * fs)))
-    act = _active_samples(x, frame_len, active_threshold_db)
     if x.size <= seg_len:
-        return np.array([np.count_nonzero(act) / seg_len])
-    # cum[m] = active samples in [0, m]; a crop [s, s + seg_len) holds cum[s+seg_len-1] - cum[s-1]
-    cum = np.cumsum(act, dtype=np.int64 if x.size >= 2**31 else np.int32)
-    n_starts = x.size - seg_len + 1
-    lo = np.empty(n_starts, dtype=cum.dtype)
-    lo[0] = 0
-    lo[1:] = cum[: n_starts - 1]
-    return (cum[seg_len - 1 :] - lo) / seg_len
+        frame_len = max(1, int(round(frame_s * fs)))
+        return np.array([np.count_nonzero(_active_samples(x, frame_len, active_threshold_db)) / seg_len])
+    return _active_counts_per_start(x, seg_len, fs, frame_s, active_threshold_db) / seg_len
+
+
+def _min_count(fraction: float, seg_len: int) -> int:
+    """The smallest integer c with ``c / seg_len >= fraction`` (the float comparison, exactly)."""
+    c = int(np.ceil(fraction * seg_len))
+    while c > 0 and (c - 1) / seg_len >= fraction:
+        c -= 1
+    while c / seg_len < fraction:
+        c += 1
+    return c
 
 
 def choose_segment(
@@ -133,15 +150,19 @@ def choose_segment(
     the crop with zeros at the end (the SNR is then computed over the padded 3 s segment).
 
     Returns the start sample (int); apply the same start to outer and in-ear clean speech.
+    (The admissible starts are found on the integer counts of active samples, the same set as
+    comparing the fractions of :func:`active_fraction_per_start`.)
     """
-    frac = active_fraction_per_start(
-        speech, seg_len, fs=fs, frame_s=frame_s, active_threshold_db=active_threshold_db
-    )
-    if frac.size == 1:
+    x = _as_1d(speech, "speech")
+    seg_len = int(seg_len)
+    if seg_len <= 0:
+        raise ValueError(f"seg_len must be positive, got {seg_len}")
+    if x.size <= seg_len:
         return 0
-    ok = np.flatnonzero(frac >= min_active_fraction)
+    counts = _active_counts_per_start(x, seg_len, fs, frame_s, active_threshold_db)
+    ok = np.flatnonzero(counts >= _min_count(float(min_active_fraction), seg_len))
     if ok.size == 0:
-        return int(np.argmax(frac))
+        return int(np.argmax(counts))
     return int(ok[rng.integers(ok.size)])
 
 
@@ -212,6 +233,22 @@ def snr_gain(speech_outer, noise_outer, snr_db: float) -> float:
     return float(np.sqrt(ps / (pn * 10.0 ** (snr_db / 10.0))))
 
 
+def _power_finite(a: np.ndarray, name: str) -> float:
+    """Mean-square power of a 1-D float64 array; a NaN/inf anywhere makes it non-finite (one
+    pass instead of a separate finiteness check)."""
+    p = float(np.mean(a * a)) if a.size else 0.0
+    if not np.isfinite(p):
+        raise ValueError(f"{name} contains NaN/inf")
+    return p
+
+
+def _as_1d_array(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
+    return a
+
+
 def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float) -> dict[str, Any]:
     """Mix clean own voice with spatialized noise at ``snr_db`` (outer mic), paper Sec. V-B.
 
@@ -222,15 +259,25 @@ def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float
     ``g * noise``), ``noisy_outer, noisy_inear`` (all (N,) float64), ``noise_gain`` (g),
     ``snr_db`` (requested), ``measured_snr_db`` (outer, from the returned arrays),
     ``inear_snr_db`` (resulting in-ear SNR, -inf/inf where a power is zero).
+
+    Each input's power is computed once (it doubles as the finiteness check).
     """
-    so, si = _as_1d(clean_outer, "clean_outer"), _as_1d(clean_inear, "clean_inear")
-    vo, vi = _as_1d(noise_outer, "noise_outer"), _as_1d(noise_inear, "noise_inear")
+    so, si = _as_1d_array(clean_outer, "clean_outer"), _as_1d_array(clean_inear, "clean_inear")
+    vo, vi = _as_1d_array(noise_outer, "noise_outer"), _as_1d_array(noise_inear, "noise_inear")
     n = so.size
     if not (si.size == vo.size == vi.size == n):
         raise ValueError(f"all signals must have the same length, got {so.size}, {si.size}, {vo.size}, {vi.size}")
-    g = snr_gain(so, vo, snr_db)
+    if not np.isfinite(snr_db):
+        raise ValueError(f"snr_db must be finite, got {snr_db}")
+    ps, pn = _power_finite(so, "clean_outer"), _power_finite(vo, "noise_outer")
+    ps_i, pv_i = _power_finite(si, "clean_inear"), _power_finite(vi, "noise_inear")
+    if ps <= 0.0:
+        raise ValueError("speech_outer has zero power; the SNR is undefined")
+    if pn <= 0.0:
+        raise ValueError("noise_outer has zero power; the SNR is undefined")
+    g = float(np.sqrt(ps / (pn * 10.0 ** (snr_db / 10.0))))
     vo_g, vi_g = g * vo, g * vi
-    ps_i, pn_i = power(si), power(vi_g)
+    pn_i = power(vi_g) if pv_i > 0.0 else 0.0
     if pn_i > 0 and ps_i > 0:
         inear_snr = 10.0 * np.log10(ps_i / pn_i)
     else:
@@ -244,29 +291,43 @@ def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float
         "noisy_inear": si + vi_g,
         "noise_gain": g,
         "snr_db": float(snr_db),
-        "measured_snr_db": float(10.0 * np.log10(power(so) / power(vo_g))),
+        "measured_snr_db": float(10.0 * np.log10(ps / power(vo_g))),
         "inear_snr_db": float(inear_snr),
     }
 
 
-def joint_clipping_rescale(signals: Mapping[str, Any], limit: float = 0.99) -> tuple[dict[str, Any], float]:
+def joint_clipping_rescale(signals: Mapping[str, Any], limit: float = 0.99,
+                           inplace: bool = False) -> tuple[dict[str, Any], float]:
     """Scale every array of one sample by one common factor so that no peak exceeds ``limit``.
 
     ``factor = limit / max_peak`` if the largest absolute sample over *all* ndarray values of
     ``signals`` exceeds ``limit``, else 1.0. Non-array values (gains, SNRs, labels) are copied
     unchanged; because clean, noise and noisy signals of both microphones get the same factor,
     every SNR and the outer/in-ear level relation are preserved. Stored audio (e.g. PCM16 /
-    float in [-1, 1]) then cannot clip. Returns ``(new_dict, factor)``.
+    float in [-1, 1]) then cannot clip. Returns ``(new_dict, factor)``; with factor 1.0 the
+    arrays are the input arrays themselves (no copies). ``inplace``: float64 arrays are scaled
+    in place (the caller owns them; the same values).
     """
     if not 0.0 < limit:
         raise ValueError(f"limit must be positive, got {limit}")
-    peaks = [max(float(v.max()), -float(v.min())) for v in signals.values() if isinstance(v, np.ndarray) and v.size]
-    peak = max(peaks, default=0.0)
+    peak = 0.0
+    for v in signals.values():
+        if isinstance(v, np.ndarray) and v.size:
+            peak = max(peak, float(v.max()), -float(v.min()))
     factor = float(limit / peak) if peak > limit else 1.0
-    out = {
-        k: (np.asarray(v, dtype=np.float64) * factor if isinstance(v, np.ndarray) else v)
-        for k, v in signals.items()
-    }
+    if factor == 1.0:
+        return {k: (np.asarray(v, dtype=np.float64) if isinstance(v, np.ndarray) else v)
+                for k, v in signals.items()}, factor
+    out = {}
+    for k, v in signals.items():
+        if isinstance(v, np.ndarray):
+            if inplace and v.dtype == np.float64:
+                v *= factor
+                out[k] = v
+            else:
+                out[k] = np.asarray(v, dtype=np.float64) * factor
+        else:
+            out[k] = v
     return out, factor
 
 

@@ -9,7 +9,8 @@ same inputs and seed give the same sample whatever process renders it:
 4. the spatial mode (:func:`augment.spatial.draw_spatial_mode`; pseudo-diffuse copies from
    different parts of the whole noise file with ``diffuse_copies = "file_offsets"``, the default,
    beyond the paper: the point source's draws and sample are the same either way);
-5. the white-noise level and the white noise (:mod:`augment.spatial`);
+5. the white-noise level and the white noise's window offset in a fixed table of normals
+   (:func:`augment.spatial.add_white_noise`);
 6. the SNR, uniform in ``snr_range`` (skipped when a fixed SNR is given).
 
 Only the crop is simulated (:func:`augment.simulate.simulate_inear_segment`, the same samples as
@@ -193,8 +194,11 @@ def render_sample(
         "noise_outer": mixed["noise_outer"],
         "noise_inear": mixed["noise_inear"],
     }
-    signals, clip_factor = joint_clipping_rescale(signals, CLIP_LIMIT)
-    measured = 10.0 * np.log10(power(signals["clean"]) / power(signals["noise_outer"]))
+    signals, clip_factor = joint_clipping_rescale(signals, CLIP_LIMIT, inplace=True)  # mix_sample's own arrays
+    if clip_factor == 1.0:  # the arrays mix_sample measured
+        measured = mixed["measured_snr_db"]
+    else:
+        measured = 10.0 * np.log10(power(signals["clean"]) / power(signals["noise_outer"]))
     mean_o, std_o = normalization_stats(signals["outer"])
     mean_i, std_i = normalization_stats(signals["inear"])
     frame_labels = None

@@ -9,6 +9,8 @@ from ``N_DIRECTIONS = 8`` horizontal directions (45 degree steps, ~1.5 m):
   different direction, summed;
 * then white noise is added to the in-ear noise at a random level at most -60 dB relative to
   the in-ear environmental noise (body noise lowers the inter-microphone coherence).
+  The white noise's samples are a window of one fixed table of normals at an offset drawn
+  per sample (:func:`add_white_noise`), not N fresh normals.
 
 Conventions used throughout (all arrays float64, 16 kHz unless a ``fs`` says otherwise):
 
@@ -40,8 +42,9 @@ so for M >= D N the D crops are disjoint and no event occurs twice in a sample; 
 used with wrap-around, the copies as far apart as it allows). Copy d is the file's samples
 ``[offsets[d] - (L - 1), offsets[d] + N)`` (indices modulo M) filtered *linearly* with h_d, of which
 the N steady-state outputs are kept: no splice inside the crop (:func:`pseudo_diffuse_noise_from_file`).
-Cost: one rfft per copy and one irfft per microphone of length N (the IR spectra cached per
-device) plus a short correction of the first L - 1 outputs. ``"circular_shifts"`` is the earlier reading of the paper (above).
+Cost: one batched rfft of the D copies and one batched irfft for both microphones of length N
+(the IR spectra cached per device, shared with the point source) plus a short correction of the
+first L - 1 outputs (one small batched FFT). ``"circular_shifts"`` is the earlier reading of the paper (above).
 The point source is the same in both.
 
 Derived in-ear path of head-only HRIR sets (beyond the paper, issue #8): see
@@ -83,6 +86,7 @@ __all__ = [
     "draw_spatial_mode",
     "draw_white_noise_level_db",
     "add_white_noise",
+    "white_noise_table",
 ]
 
 #: Passive attenuation (insertion loss) of an occluding, closed-vent in-ear earpiece, as
@@ -469,8 +473,13 @@ def point_source_noise(noise, device: DeviceHRIRs, direction_index: int) -> tupl
     k = int(direction_index)
     if not 0 <= k < device.n_directions:
         raise ValueError(f"direction_index {k} out of range (D = {device.n_directions})")
-    g = _composite_filters(device.stacked[:, k : k + 1, :], np.zeros(1, dtype=np.int64), x.size, 1.0)
-    y = _circular_filter(x, g)
+    n = x.size
+    if n < device.n_taps:  # IRs longer than the noise: folded composite filters
+        g = _composite_filters(device.stacked[:, k : k + 1, :], np.zeros(1, dtype=np.int64), n, 1.0)
+        y = _circular_filter(x, g)
+        return y[0], y[1]
+    # the device's cached IR spectra: one rfft of the noise, one (batched) irfft for both mics
+    y = np.fft.irfft(device.spectra(n)[:, k] * np.fft.rfft(x), n=n, axis=-1)
     return y[0], y[1]
 
 
@@ -514,7 +523,9 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
     Parameters: noise_file (M,), device with D directions and L taps (L <= N), offsets_samples
     (D,) integers (taken modulo M), n_samples N. Returns ``(outer (N,), inear (N,))``.
     """
-    x = _check_noise(noise_file)
+    x = np.asarray(noise_file, dtype=np.float64)  # finiteness: checked on the output (cheaper)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"noise must be a non-empty 1-D array, got shape {x.shape}")
     m = x.size
     n = int(n_samples)
     if n <= 0:
@@ -536,19 +547,26 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
             return x[start : start + length]
         return x[(start + np.arange(length)) % m]
 
-    parts = np.stack([part(int(od), n) for od in o])  # (D, N)
-    X = np.fft.rfft(parts, axis=-1)  # (D, K)
-    H = device.spectra(n)  # (2, D, K)
-    w = 1.0 / np.sqrt(device.n_directions)
-    out = []
-    for mic in range(2):
-        y = np.fft.irfft((H[mic] * X).sum(axis=0), n=n)
-        if lead:
-            for d, od in enumerate(o):
-                e = part(int(od) - lead, lead) - parts[d, n - lead :]
-                y[:lead] += np.convolve(device.stacked[mic, d], e)[lead : 2 * lead]
-        out.append(y * w)
-    return out[0], out[1]
+    parts = np.empty((o.size, n))  # (D, N)
+    before = np.empty((o.size, lead))  # (D, L - 1): the file's samples before each part
+    for d, od in enumerate(o):
+        parts[d] = part(int(od), n)
+        before[d] = part(int(od) - lead, lead)
+    X = np.fft.rfft(parts, axis=-1)  # (D, K), one batched transform
+    H = device.spectra(n)  # (2, D, K), cached per device
+    Y = H[:, 0] * X[0]  # (2, K): sum over the directions, both microphones at once
+    for d in range(1, o.size):
+        Y += H[:, d] * X[d]
+    y = np.fft.irfft(Y, n=n, axis=-1)  # (2, N)
+    if lead:  # the first L - 1 outputs: the file's samples before each part instead of the wrap
+        E = before - parts[:, n - lead :]  # (D, L - 1)
+        nc = 1 << int(np.ceil(np.log2(device.n_taps + lead - 1)))
+        C = (device.spectra(nc) * np.fft.rfft(E, n=nc, axis=-1)[None]).sum(axis=1)  # (2, nc // 2 + 1)
+        y[:, :lead] += np.fft.irfft(C, n=nc, axis=-1)[:, lead : 2 * lead]
+    if not np.isfinite(y).all():  # a NaN/inf in the parts used spreads over every output
+        raise ValueError("noise contains NaN/inf")
+    y *= 1.0 / np.sqrt(device.n_directions)
+    return y[0], y[1]
 
 
 def spatialize(noise, device: DeviceHRIRs, mode: dict, noise_file=None) -> tuple[np.ndarray, np.ndarray]:
@@ -666,20 +684,47 @@ def draw_white_noise_level_db(rng: np.random.Generator, max_db: float = WHITE_NO
     return float(20.0 * np.log10(u)) if u > 0.0 else float("-inf")
 
 
+#: The white floor's samples: windows of one fixed table of N(0, 1) values, the same in every
+#: process (:func:`white_noise_table`); a sample draws only the window's offset from its generator.
+WHITE_TABLE_SEED = 0x0FA0_5EED  # a constant, not the run seed: the table is data, not a draw
+WHITE_TABLE_LENGTH = 1 << 18  # 262144 values (2 MiB), ~214000 distinct 3 s windows
+_white_tables: dict[int, np.ndarray] = {}
+
+
+def white_noise_table(n: int) -> np.ndarray:
+    """The read-only table of standard normal values the windows of length ``n`` come from.
+
+    ``np.random.default_rng(WHITE_TABLE_SEED).standard_normal(max(WHITE_TABLE_LENGTH, 4 n))``,
+    made once per process and length (a longer table starts with the shorter one's values).
+    """
+    length = max(WHITE_TABLE_LENGTH, 4 * int(n))
+    t = _white_tables.get(length)
+    if t is None:
+        t = np.random.default_rng(WHITE_TABLE_SEED).standard_normal(length)
+        t.setflags(write=False)
+        _white_tables[length] = t
+    return t
+
+
 def add_white_noise(inear_noise, level_db: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Add white Gaussian noise at ``level_db`` re the power of ``inear_noise`` (N,).
 
-    ``white`` is ``rng.standard_normal(N)`` (always drawn, so the stream does not depend on the
-    level) rescaled so that ``mean(white**2) / mean(inear_noise**2) == 10**(level_db/10)``
-    exactly (power over the whole segment). ``level_db = -inf`` or an all-zero ``inear_noise``
-    give ``white = 0``. Returns ``(inear_noise + white, white)``, both (N,).
+    ``white`` is the window ``table[o : o + N]`` of :func:`white_noise_table` at the offset
+    ``o = rng.integers(len(table) - N + 1)`` (always drawn, so the stream does not depend on the
+    level; one draw instead of N normals), rescaled so that
+    ``mean(white**2) / mean(inear_noise**2) == 10**(level_db/10)`` (power over the whole
+    segment). Windows of different samples may overlap; at <= -60 dB re the in-ear noise that
+    correlation is immaterial. ``level_db = -inf`` or an all-zero ``inear_noise`` give
+    ``white = 0``. Returns ``(inear_noise + white, white)``, both (N,).
     """
     v = np.asarray(inear_noise, dtype=np.float64)
     if v.ndim != 1 or v.size == 0:
         raise ValueError(f"inear_noise must be a non-empty 1-D array, got shape {v.shape}")
     if np.isnan(level_db) or level_db == float("inf"):
         raise ValueError(f"level_db must be finite or -inf, got {level_db}")
-    w = rng.standard_normal(v.size)
+    table = white_noise_table(v.size)
+    o = int(rng.integers(table.size - v.size + 1))
+    w = table[o : o + v.size]
     p_v = float(np.mean(v * v))
     if level_db == float("-inf") or p_v == 0.0:
         white = np.zeros_like(v)

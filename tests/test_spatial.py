@@ -465,3 +465,37 @@ def test_same_seed_same_outputs(toy_set):
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
     assert not np.array_equal(a[0], c[0]) and not np.array_equal(a[1], c[1])
     assert a[4] != c[4]
+
+
+def test_white_noise_is_a_window_of_the_fixed_table_at_one_drawn_offset():
+    from augment.spatial import WHITE_TABLE_LENGTH, white_noise_table
+
+    x = np.random.default_rng(3).standard_normal(N3S)
+    table = white_noise_table(N3S)
+    assert table.size == WHITE_TABLE_LENGTH and not table.flags.writeable
+    assert white_noise_table(N3S) is table  # made once per process
+    # the same table in any process: a constant seed, not global state
+    np.testing.assert_array_equal(table[:5], np.random.default_rng(0x0FA05EED).standard_normal(5))
+    rng, ref = np.random.default_rng(11), np.random.default_rng(11)
+    noisy, white = add_white_noise(x, -63.0, rng)
+    o = int(ref.integers(table.size - N3S + 1))  # the only draw
+    assert rng.random() == ref.random()
+    scale = white[0] / table[o]
+    np.testing.assert_allclose(white, table[o : o + N3S] * scale, rtol=1e-12)
+    assert abs(_power_db(white) - _power_db(x) + 63.0) < 1e-9
+    np.testing.assert_array_equal(noisy, x + white)
+    # longer segments get a longer table that starts with the same values
+    long = white_noise_table(WHITE_TABLE_LENGTH)
+    assert long.size == 4 * WHITE_TABLE_LENGTH and np.array_equal(long[: table.size], table)
+
+
+def test_point_source_from_cached_spectra_equals_the_composite_filter(toy_device):
+    from augment.spatial import _circular_filter, _composite_filters
+
+    x = np.random.default_rng(4).standard_normal(N3S)
+    for k in (0, 5):
+        g = _composite_filters(toy_device.stacked[:, k : k + 1, :], np.zeros(1, dtype=np.int64), N3S, 1.0)
+        ref = _circular_filter(x, g)
+        o, i = point_source_noise(x, toy_device, k)
+        np.testing.assert_allclose(o, ref[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(i, ref[1], rtol=0, atol=1e-12)

@@ -54,14 +54,18 @@ def typed_meta(meta: dict) -> dict:
     """A copy of a sample's metadata with every ``None`` replaced by its :data:`ABSENT` sentinel.
 
     Raises ValueError for a ``None`` at a field without a declared sentinel (inside lists too).
+    The copy is made while walking (dicts, lists and tuples anew; a list of plain numbers or
+    strings, e.g. ``frame_labels``, by one slice).
     """
-    out = copy.deepcopy(meta)
-    _fill(out, "")
-    return out
+    return _filled(meta, "")
 
 
-def _fill(obj: Any, prefix: str) -> None:
+_SCALARS = (int, float, str, bool)
+
+
+def _filled(obj: Any, prefix: str) -> Any:
     if isinstance(obj, dict):
+        out = {}
         for k, v in obj.items():
             path = f"{prefix}{k}"
             if v is None:
@@ -70,11 +74,17 @@ def _fill(obj: Any, prefix: str) -> None:
                         f"sample json field {path!r} is null; give it a sentinel of its type in "
                         f"augment/io/sample_meta.py ABSENT (loaders need one type per field)"
                     )
-                obj[k] = copy.deepcopy(ABSENT[path])
+                out[k] = copy.deepcopy(ABSENT[path])
             else:
-                _fill(v, path + ".")
-    elif isinstance(obj, (list, tuple)):
+                out[k] = _filled(v, path + ".")
+        return out
+    if isinstance(obj, (list, tuple)):
+        if all(type(v) in _SCALARS for v in obj):  # the common case: numbers (no None among them)
+            return list(obj) if isinstance(obj, list) else tuple(obj)
+        items = []
         for i, v in enumerate(obj):
             if v is None:
                 raise ValueError(f"sample json field {prefix.rstrip('.')!r} holds a null at position {i}")
-            _fill(v, prefix)
+            items.append(_filled(v, prefix))
+        return items if isinstance(obj, list) else tuple(items)
+    return copy.deepcopy(obj)

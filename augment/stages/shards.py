@@ -262,9 +262,15 @@ class Context:
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
 
 
-def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+@lru_cache(maxsize=8)
+def _inventory(labels: tuple[str, ...]):
+    """The label inventory of a model file (built once per process; keyed by the label tuple)."""
     from ..align.inventory import Inventory
 
+    return Inventory(labels)
+
+
+def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
     if spec.kind == "recorded":
         speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
         inear, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "inear", "16k"), AUDIO_FS)
@@ -291,7 +297,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
                              model.incoherent() if ctx.coherence_matched else None, pool)
         if technique in LABEL_TECHNIQUES:
             n5 = model_length(len(speech))
-            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, Inventory(ctx.labels))
+            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, _inventory(ctx.labels))
     noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))
     nid, npath = _noise_list(ctx.noise_list)[noise_idx]
     noise = _noise(npath, os.stat(npath).st_mtime_ns)
