@@ -92,6 +92,9 @@ DEFAULTS: dict = {
         # speech corpora without a "val" split (CommonVoice's validated.tsv): this fraction of
         # the talkers (by blake2b of seed:speaker, so no talker straddles) becomes validation
         "val_fraction": 0.05,
+        # audio fields each sample stores (outer and inear always; e.g. ["outer", "inear", "clean"]
+        # for a trainer that does no remixing: the samples' values are the same, fewer are encoded)
+        "fields": ["outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear"],
     },
 }
 
@@ -317,12 +320,41 @@ _OPTIONS = {("pipeline", "workers"): "--workers", ("pipeline", "seed"): "--seed"
             ("estimate", "utterances"): "--utterances", ("simulate", "alpha"): "--alpha"}
 
 
-def shard_bytes_per_sample(segment_seconds: float, fmt: str) -> int:
-    """Upper bound of one sample's size in a shard: 6 fields of raw PCM (24 bit, or float32
-    for npy) at 16 kHz plus 8 KiB of JSON and tar headers."""
+def shard_bytes_per_sample(segment_seconds: float, fmt: str, n_fields: int = 6) -> int:
+    """Upper bound of one sample's size in a shard: ``n_fields`` audio fields (``[shards]
+    fields``, six by default) of raw PCM (24 bit, or float32 for npy) at 16 kHz plus 8 KiB of
+    JSON and tar headers."""
     from .constants import AUDIO_FS
 
-    return 6 * int(round(segment_seconds * AUDIO_FS)) * (3 if fmt == "flac24" else 4) + 8192
+    return int(n_fields) * int(round(segment_seconds * AUDIO_FS)) * (3 if fmt == "flac24" else 4) + 8192
+
+
+#: audio fields a shard sample can store (``[shards] fields``), in their canonical order
+SHARD_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+REQUIRED_SHARD_FIELDS = ("outer", "inear")
+
+
+def shard_fields(cfg: dict) -> tuple[str, ...]:
+    """``[shards] fields`` of a validated configuration in the canonical order of :data:`SHARD_FIELDS`."""
+    want = set(cfg["shards"]["fields"])
+    return tuple(f for f in SHARD_FIELDS if f in want)
+
+
+def _check_fields(v, origin: str) -> None:
+    """``[shards] fields``: a list of known field names, no duplicates, outer and inear among them."""
+    what = f"{origin}: [shards] fields = {v!r}"
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise ConfigError(f"{what} is not allowed: a list of field names from {', '.join(SHARD_FIELDS)}")
+    unknown = [x for x in v if x not in SHARD_FIELDS]
+    if unknown:
+        raise ConfigError(f"{what} names unknown field(s) {', '.join(map(repr, unknown))}; known: "
+                          f"{', '.join(SHARD_FIELDS)}")
+    dup = sorted({x for x in v if v.count(x) > 1})
+    if dup:
+        raise ConfigError(f"{what} lists {', '.join(map(repr, dup))} more than once")
+    lack = [x for x in REQUIRED_SHARD_FIELDS if x not in v]
+    if lack:
+        raise ConfigError(f"{what} lacks {', '.join(map(repr, lack))}; every sample stores outer and inear")
 
 
 def validate_config(cfg: dict, origin: str) -> None:
@@ -338,7 +370,8 @@ def validate_config(cfg: dict, origin: str) -> None:
     if m["snr_min_db"] > m["snr_max_db"]:
         raise ConfigError(f"{origin}: [mix] snr_min_db = {m['snr_min_db']!r} is above snr_max_db = "
                           f"{m['snr_max_db']!r}; the minimum must be ≤ the maximum")
-    need = shard_bytes_per_sample(m["segment_seconds"], sh["format"])
+    _check_fields(sh["fields"], origin)
+    need = shard_bytes_per_sample(m["segment_seconds"], sh["format"], len(sh["fields"]))
     if sh["max_bytes"] < need:
         raise ConfigError(f"{origin}: [shards] max_bytes = {sh['max_bytes']!r} cannot hold one sample of "
                           f"{m['segment_seconds']:g} s ({need} bytes in {sh['format']}); allowed: ≥ {need}")

@@ -7,9 +7,10 @@ Needs numpy and soundfile only (torch is optional; nothing here imports it unles
     len(train)          # samples of this rank per epoch (the index's nsamples, summed)
     train[0]            # {"key", "outer", "inear", "clean", ..., "recipe"}: float32 arrays + the json
 
-A sample is a dict: ``key``, one float32 array per audio field (``outer``, ``inear``, ``clean``,
-``clean_inear``, ``noise_outer``, ``noise_inear``, or those in ``fields``) and ``recipe``, the
-sample's json (technique, talker a, SNR, spatial mode, normalization statistics, ...).
+A sample is a dict: ``key``, one float32 array per audio field the set stores (all six, ``outer``,
+``inear``, ``clean``, ``clean_inear``, ``noise_outer``, ``noise_inear``, or the subset of the
+build's ``[shards] fields``, named in the json's ``audio_fields``), or those in ``fields``, and
+``recipe``, the sample's json (technique, talker a, SNR, spatial mode, normalization statistics, ...).
 
 **Epochs.** Iterating gives one epoch of this rank's samples; :meth:`ShardSet.set_epoch` picks the
 epoch (as with ``DistributedSampler``). Its order (:meth:`ShardSet.epoch_indices`) depends only
@@ -149,7 +150,9 @@ class ShardSet:
     Args:
         directory: the set's folder (``shards/<name>/<technique>``).
         split: ``train``, ``val`` or ``test`` (``validation`` is taken for ``val``).
-        fields: audio fields to decode (default: all six); fewer is faster.
+        fields: audio fields to decode (default: every audio field the sample stores, all six
+            or the set's ``[shards] fields``); fewer is faster. A field the set does not store
+            raises ValueError when read.
         normalize: normalize as in the paper (:func:`normalize_sample`).
         recipe: include the sample's json as ``recipe``.
         shuffle, seed, drop_last: the epoch order (:func:`epoch_indices`).
@@ -170,8 +173,8 @@ class ShardSet:
         index = json.loads(self.index_path.read_text(encoding="utf-8"))
         self.shards = [self.index_path.parent / e["url"] for e in index["shardlist"]]
         self.counts = [int(e["nsamples"]) for e in index["shardlist"]]
-        self.fields = tuple(fields) if fields is not None else AUDIO_FIELDS
-        unknown = set(self.fields) - set(AUDIO_FIELDS)
+        self.fields = tuple(fields) if fields is not None else None  # None: what each sample stores
+        unknown = set(self.fields or ()) - set(AUDIO_FIELDS)
         if unknown:
             raise ValueError(f"unknown audio fields {sorted(unknown)}; choose from {AUDIO_FIELDS}")
         self.normalize, self.recipe = bool(normalize), bool(recipe)
@@ -223,7 +226,8 @@ class ShardSet:
             raise ValueError(f"{path}: {len(members)} samples but the index says {self.counts[shard]} "
                              f"(run `ovaug shards verify {self.directory}`)")
         key, fields = members[position]
-        want = {f"{n}.flac" for n in self.fields} | {f"{n}.npy" for n in self.fields}
+        names = self.fields if self.fields is not None else AUDIO_FIELDS
+        want = {f"{n}.flac" for n in names} | {f"{n}.npy" for n in names}
         out: dict[str, Any] = {"key": key}
         meta = None
         with open(path, "rb") as fh:
@@ -235,9 +239,13 @@ class ShardSet:
                         meta = json.loads(data)
                     else:
                         out[name.rsplit(".", 1)[0]] = _decode(name, data)
-        missing = [n for n in self.fields if n not in out]
+        missing = [n for n in (self.fields or ()) if n not in out]
         if missing:
-            raise ValueError(f"{path}: sample {key!r} has no {', '.join(missing)}")
+            stored = meta.get("audio_fields") if isinstance(meta, dict) else None
+            why = f" (the set stores {', '.join(stored)}: [shards] fields)" if stored else ""
+            raise ValueError(f"{path}: sample {key!r} has no {', '.join(missing)}{why}")
+        if self.fields is None and not {"outer", "inear"} <= set(out):
+            raise ValueError(f"{path}: sample {key!r} has no {' or '.join(f for f in ('outer', 'inear') if f not in out)}")
         if self.normalize:
             if meta is None:
                 raise ValueError(f"{path}: sample {key!r} has no json to normalize with")

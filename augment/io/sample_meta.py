@@ -21,7 +21,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-SAMPLE_META_VERSION = 2  # 1: nulls for absent values; 2: the sentinels below
+SAMPLE_META_VERSION = 3  # 1: nulls for absent values; 2: the sentinels below; 3: audio_fields ([shards] fields)
 
 #: dotted field -> value stored when the Python value is ``None`` (what "absent" means there)
 ABSENT: dict[str, Any] = {

@@ -15,7 +15,8 @@ A sample is a dict ``{"__key__": key, "<field>": bytes, ...}``; the tar holds on
 ``<key>.<field>`` per field (fields of a sample are written consecutively, sorted by name, which is how
 ``webdataset.WebDataset`` groups them back). Audio fields are ``outer``, ``inear``, ``clean``,
 ``clean_inear``, ``noise_outer``, ``noise_inear`` with extension ``.flac`` (24-bit PCM FLAC, mono) or
-``.npy`` (float32, mono); metadata is ``json`` (UTF-8, sorted keys).
+``.npy`` (float32, mono), all six or the subset of ``[shards] fields`` (``outer`` and ``inear``
+always), named in the json's ``audio_fields``; metadata is ``json`` (UTF-8, sorted keys).
 
 Reproducibility: members get ``mtime=0``, ``uid=gid=0``, ``uname=gname="ovaug"``, mode 0444, so the
 same samples in the same order give byte-identical shards (same md5). Atomicity: each shard is written
@@ -229,9 +230,10 @@ def make_sample(
 ) -> dict[str, Any]:
     """Sample dict for :func:`write_shard`: ``{"__key__", "<name>.flac"|"<name>.npy" ..., "json"}``.
 
-    ``audio`` maps names from :data:`AUDIO_FIELDS` to mono float signals at ``fs`` Hz; ``meta`` goes
-    into the ``json`` field (``fs`` and the format are added as ``sampling_rate`` / ``audio_format``
-    unless present). The key is sanitized.
+    ``audio`` maps names from :data:`AUDIO_FIELDS` to mono float signals at ``fs`` Hz (all six or
+    a subset, ``[shards] fields``); ``meta`` goes into the ``json`` field (``fs``, the format and
+    the stored audio fields are added as ``sampling_rate`` / ``audio_format`` / ``audio_fields``,
+    the latter in the order of :data:`AUDIO_FIELDS`, unless present). The key is sanitized.
     """
     sample: dict[str, Any] = {"__key__": sanitize_key(key)}
     for name, x in audio.items():
@@ -239,6 +241,7 @@ def make_sample(
     info = dict(meta or {})
     info.setdefault("sampling_rate", int(fs))
     info.setdefault("audio_format", fmt)
+    info.setdefault("audio_fields", [f for f in AUDIO_FIELDS if f in audio])
     sample["json"] = encode_json(info)
     return sample
 

@@ -173,6 +173,24 @@ def _fmt_db(x: float) -> str:
     return f"{x:g}".replace("-", "−")
 
 
+_ALL_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+_FIELD_TEXT = {"outer": "noisy outer", "inear": "noisy in-ear", "clean": "target: clean outer own voice",
+               "clean_inear": "clean in-ear", "noise_outer": "outer noise", "noise_inear": "in-ear noise"}
+_NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}
+
+
+def _fields_text(fields, ext: str) -> str:
+    """The sentence on the stored audio fields (``[shards] fields``)."""
+    fmt = "24-bit FLAC" if ext == "flac" else "float32 npy"
+    listed = ", ".join(f"`{f}.{ext}` ({_FIELD_TEXT[f]})" for f in fields)
+    exact = (" (`outer = clean + noise_outer` exactly)" if {"outer", "clean", "noise_outer"} <= set(fields) else "")
+    left = [f for f in _ALL_FIELDS if f not in fields]
+    not_stored = (f" The set stores only these (`[shards] fields`), not {', '.join(f'`{f}`' for f in left)}: "
+                  "the sample JSON's `audio_fields` lists them." if left else "")
+    return (f"with {_NUMBERS.get(len(fields), len(fields))} mono audio fields ({fmt}): {listed}{exact}, and "
+            f"`json`, the sample's recipe (every draw, gain, SNR and the normalization statistics).{not_stored}")
+
+
 def dataset_card(cfg: dict, plan, stats: dict) -> str:
     """The ``README.md`` of a shard set (see the module docstring)."""
     ctx = plan.ctx
@@ -201,11 +219,7 @@ def dataset_card(cfg: dict, plan, stats: dict) -> str:
         f"[ovaug](https://arxiv.org/abs/2405.11592) {__version__}: {what}; noise spatialized with "
         "the device HRTFs (point source or pseudo-diffuse) and added at both microphones. "
         f"Each sample is {m['segment_seconds']:g} s at {AUDIO_FS} Hz "
-        f"with six mono audio fields ({'24-bit FLAC' if ext == 'flac' else 'float32 npy'}): `outer.{ext}` "
-        f"(noisy outer), `inear.{ext}` (noisy in-ear), `clean.{ext}` (target: clean outer own voice), "
-        f"`clean_inear.{ext}`, `noise_outer.{ext}`, `noise_inear.{ext}` (`outer = clean + noise_outer` "
-        "exactly), and `json`, the sample's recipe (every draw, gain, SNR and the normalization "
-        "statistics).",
+        + _fields_text(getattr(ctx, "fields", None) or _ALL_FIELDS, ext),
         "",
         "## How it was made",
         "",

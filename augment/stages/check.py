@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import os
 from pathlib import Path
 
-from ..config import ConfigError, corpus_source, shard_bytes_per_sample, subset_suffix
+from ..config import ConfigError, corpus_source, shard_bytes_per_sample, shard_fields, subset_suffix
 from ..constants import AUDIO_FS
 from ..errors import OvaugError
 
@@ -229,8 +229,9 @@ def _plan(cfg: dict, speech, rep: CheckReport) -> None:
         rep.problems.append(str(e))
         specs = []
     splits = Counter(s.split for s in specs)
-    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"])
-    count = samples_per_shard(sh["max_count"], sh["max_bytes"], int(round(m["segment_seconds"] * AUDIO_FS)), sh["format"])
+    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"], len(sh["fields"]))
+    count = samples_per_shard(sh["max_count"], sh["max_bytes"], int(round(m["segment_seconds"] * AUDIO_FS)), sh["format"],
+                              len(sh["fields"]))
     shards = sum(-(-n // count) for n in splits.values())
     n = len(specs)
     if speech and not splits.get("train"):
@@ -337,7 +338,7 @@ def _timed_render(cfg: dict, records, kind: str, model_talker: str = "default",
                                             snr_range=(cfg["mix"]["snr_min_db"], cfg["mix"]["snr_max_db"]),
                                             resampler=str(cfg["simulate"]["resampler"]),
                                             diffuse_copies=str(sp["diffuse_copies"]))
-            make_sample("k", signals, AUDIO_FS, recipe, fmt=cfg["shards"]["format"])
+            make_sample("k", {f: signals[f] for f in shard_fields(cfg)}, AUDIO_FS, recipe, fmt=cfg["shards"]["format"])
             times.append(time.perf_counter() - t0)
     except (OvaugError, IndexError, OSError):
         return None
@@ -370,8 +371,8 @@ def plan_shard_set(cfg: dict, technique: str | None = None, test_set: bool = Fal
         return rep
     m, sh = cfg["mix"], cfg["shards"]
     seg_len = int(round(m["segment_seconds"] * AUDIO_FS))
-    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
-    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"])
+    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"], len(sh["fields"]))
+    per = shard_bytes_per_sample(m["segment_seconds"], sh["format"], len(sh["fields"]))
     lines = []
     for split, groups in shards.items():
         n = sum(len(g) for g in groups)

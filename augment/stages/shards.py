@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..config import config_hash, subset_suffix
+from ..config import SHARD_FIELDS, config_hash, shard_fields, subset_suffix
 from ..constants import AUDIO_FS, MIN_NOISE_SECONDS, MIN_SPEECH_SECONDS, SHARD_TECHNIQUES
 from ..errors import OutputError, OvaugError
 from ..recipe import ModelRTFs, render_sample
@@ -47,7 +47,7 @@ from .downsample import AudioItem, audio_paths, run_downsample
 from ..io.scan import ScanResult, scan_audio
 
 AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3", ".opus")
-FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+FIELDS = SHARD_FIELDS  # every audio field a sample can store; [shards] fields picks
 
 
 @dataclass(frozen=True)
@@ -208,21 +208,22 @@ def val_talkers(speech_records, val_fraction: float, seed: int) -> set[str]:
     return val
 
 
-def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str) -> int:
+def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str, n_fields: int = 6) -> int:
     """``min(max_count, max_bytes // bytes_per_sample)`` (at least 1), with the sample size
-    bounded by its raw PCM size (6 fields x 3 bytes (24 bit) or 4 bytes (float32) per sample),
-    so the byte limit holds before encoding."""
+    bounded by its raw PCM size (``n_fields`` stored fields, ``[shards] fields``, x 3 bytes
+    (24 bit) or 4 bytes (float32) per sample), so the byte limit holds before encoding."""
     from ..config import shard_bytes_per_sample
 
-    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt)))
+    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt, n_fields)))
 
 
-def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
+def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str,
+                     n_fields: int = 6) -> dict:
     """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
     :func:`samples_per_shard` each."""
     from ..io.shards import plan_shards
 
-    count = samples_per_shard(max_count, max_bytes, seg_len, fmt)
+    count = samples_per_shard(max_count, max_bytes, seg_len, fmt, n_fields)
     out = defaultdict(list)
     for s in specs:
         out[s.split].append(s)
@@ -260,6 +261,7 @@ class Context:
     diffuse_copies: str = "file_offsets"  # [spatial] diffuse_copies (augment/spatial.py)
     coherence_matched: bool = False  # [simulate] coherence_matched: add the incoherent part (augment/coherence.py)
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
+    fields: tuple[str, ...] = FIELDS  # [shards] fields: the audio fields stored (canonical order)
 
 
 @lru_cache(maxsize=8)
@@ -308,6 +310,8 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, inear=inear, snr_db=spec.snr_db,
         snr_range=ctx.snr_range, resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
     )
+    if ctx.fields != FIELDS:  # [shards] fields: the others are not stored (nor encoded)
+        signals = {f: signals[f] for f in ctx.fields}
     meta = {
         "key": spec.key,
         "source_id": spec.source_id,
@@ -324,6 +328,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         "seed": ctx.seed,
         "config_hash": ctx.config_hash,
         "package_version": __version__,
+        "audio_fields": list(ctx.fields),  # [shards] fields: the audio fields this sample stores
         **recipe,
     }
     return signals, typed_meta(meta)
@@ -505,12 +510,13 @@ def plan_set(cfg: dict, technique: str | None = None, test_set: bool = False, ec
         diffuse_copies=str(sp["diffuse_copies"]),
         coherence_matched=bool(cfg["simulate"]["coherence_matched"]),
         random_labels=str(cfg["simulate"]["random_labels"]),
+        fields=shard_fields(cfg),
     )
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     sh = cfg["shards"]
-    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"])
+    shards = shards_per_split(specs, sh["max_count"], sh["max_bytes"], seg_len, sh["format"], len(ctx.fields))
     # a recording-effort subset of the models gets its own folder; recorded sets use no models
     out_dir = Path(sh["out_dir"]) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))

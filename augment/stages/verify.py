@@ -19,9 +19,11 @@ Checks, per index (split):
 - a shard listed twice (in one or two indexes) and ``*.tar`` files no index lists are reported;
 - the tar is complete (see above) and holds regular files only;
 - members are grouped into samples like webdataset does (key = member name up to the first dot of
-  the base name, consecutive members with the same key form a sample); every sample has the six
-  audio fields of :data:`augment.io.shards.AUDIO_FIELDS` in one format (``.flac`` or ``.npy``) plus
-  ``json`` and nothing else, a member name occurs once, and the key is a sanitized key;
+  the base name, consecutive members with the same key form a sample); every sample has the audio
+  fields its json's ``audio_fields`` names (``[shards] fields``; all six of
+  :data:`augment.io.shards.AUDIO_FIELDS` where the json has no such list) in one format (``.flac``
+  or ``.npy``) plus ``json`` and nothing else, a member name occurs once, and the key is a
+  sanitized key; all samples of a shard store the same audio fields;
 - the json is UTF-8 JSON of an object; where it has ``key``, ``split`` or ``audio_format`` they
   agree with the sample's key, the index's split and the field extensions;
 - keys are unique across all shards of a split, and no key is in two splits;
@@ -252,9 +254,24 @@ def _check_audio(name: str, key: str, fields: dict[str, bytes | None], ext: str,
             problems.append(f"{name}: sample '{key}': json segment length {seg_len} but {detail}")
 
 
+def _stored_fields(meta: dict | None, name: str, key: str, problems: list[str]) -> tuple[str, ...]:
+    """The audio fields a sample must have: its json's ``audio_fields`` ([shards] fields), or all
+    six (shards written before the setting, or a json without the list)."""
+    declared = meta.get("audio_fields") if meta else None
+    if declared is None:
+        return AUDIO_FIELDS
+    if (not isinstance(declared, list) or not all(isinstance(f, str) for f in declared)
+            or len(set(declared)) != len(declared) or not set(declared) <= set(AUDIO_FIELDS)
+            or not {"outer", "inear"} <= set(declared)):
+        problems.append(f"{name}: sample '{key}': json audio_fields {declared!r} is not a list of distinct "
+                        f"names from {', '.join(AUDIO_FIELDS)} with outer and inear")
+        return AUDIO_FIELDS
+    return tuple(f for f in AUDIO_FIELDS if f in declared)
+
+
 def _check_sample(name: str, key: str, fields: dict[str, bytes | None], split: str | None, decode: bool,
-                  problems: list[str]) -> None:
-    """Fields, json and (decode) audio of one grouped sample."""
+                  problems: list[str]) -> tuple[str, ...]:
+    """Fields, json and (decode) audio of one grouped sample; returns the audio fields it stores."""
     meta = None
     if fields.get("json") is not None:
         meta = _parse_json(fields["json"], name, key, problems)
@@ -271,7 +288,8 @@ def _check_sample(name: str, key: str, fields: dict[str, bytes | None], split: s
         problems.append(f"{name}: sample '{key}': mixes audio formats ({', '.join('.' + e for e in present)})")
     elif present and present[0] != ext:
         problems.append(f"{name}: sample '{key}': json says audio_format {fmt!r} but the audio fields are .{present[0]}")
-    required = [f"{a}.{ext}" for a in AUDIO_FIELDS] + ["json"]
+    stored = _stored_fields(meta, name, key, problems)
+    required = [f"{a}.{ext}" for a in stored] + ["json"]
     missing = [f for f in required if f not in fields]
     if missing:
         problems.append(f"{name}: sample '{key}' lacks {', '.join(missing)}")
@@ -286,6 +304,7 @@ def _check_sample(name: str, key: str, fields: dict[str, bytes | None], split: s
             problems.append(f"{name}: sample '{key}': json split is {meta['split']!r} but the shard is in split {split!r}")
     if decode:
         _check_audio(name, key, fields, ext, meta, problems)
+    return stored
 
 
 def check_shard(path: str | os.PathLike, decode: bool = False, split: str | None = None,
@@ -327,7 +346,10 @@ def _check_shard(path: Path, decode: bool, split: str | None, res: ShardCheck) -
         if key is None:
             return
         res.samples += 1
-        _check_sample(name, key, group["fields"], split, decode, problems)
+        stored = _check_sample(name, key, group["fields"], split, decode, problems)
+        if group.setdefault("stored", stored) != stored:
+            problems.append(f"{name}: sample '{key}' stores audio fields {', '.join(stored)} but the shard's "
+                            f"first sample {', '.join(group['stored'])}")
         group["key"], group["fields"] = None, {}
 
     with open(path, "rb") as fh:
