@@ -54,3 +54,7 @@ SHARD_TECHNIQUES = TECHNIQUES + ("recorded",)  # `recorded`: the recorded pairs 
 
 # --- Paired recordings -------------------------------------------------------------------------
 MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer and in-ear lengths of a pair may differ by at most this much
+
+# --- Shards ----------------------------------------------------------------------------------
+#: the audio fields a shard sample can store, in their canonical order ([shards] fields picks)
+AUDIO_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")

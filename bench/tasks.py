@@ -36,7 +36,7 @@ def task_models(args: dict) -> dict:
     records, _, _ = load_recordings(cfg)
     return {"wall_s": m.wall, "cpu_s": m.cpu, "utterances": len(records), "audio_s": sum(r.duration for r in records),
             "talkers": len({r.speaker for r in records}), "rebuilt": rep.rebuilt,
-            "workers": cfg["pipeline"]["workers"], "foreign_share": m.foreign_share}
+            "workers": cfg.pipeline.workers, "foreign_share": m.foreign_share}
 
 
 def task_align(args: dict) -> dict:
@@ -52,8 +52,8 @@ def task_align(args: dict) -> dict:
     from augment.stages.common import load_recordings
 
     cfg = load_cfg(args)
-    workers = int(cfg["pipeline"]["workers"])
-    src_work = Path(cfg["pipeline"]["work_dir"])
+    workers = int(cfg.pipeline.workers)
+    src_work = Path(cfg.pipeline.work_dir)
     work = Path(args["work"]) / "align"
     shutil.rmtree(work, ignore_errors=True)
     records, _, _ = load_recordings(cfg)
@@ -95,8 +95,8 @@ def task_estimate_replicated(args: dict) -> dict:
     from augment.stages.common import load_recordings
 
     cfg = load_cfg(args)
-    workers = int(cfg["pipeline"]["workers"])
-    src = Path(cfg["pipeline"]["work_dir"])
+    workers = int(cfg.pipeline.workers)
+    src = Path(cfg.pipeline.work_dir)
     work = Path(args["work"]) / "estimate_replicated"
     shutil.rmtree(work, ignore_errors=True)
     records, _, _ = load_recordings(cfg)
@@ -137,7 +137,7 @@ def task_prep_speech(args: dict) -> dict:
     from augment.stages.pipeline import prepare_noise, prepare_speech
 
     cfg = load_cfg(args)
-    workers = int(cfg["pipeline"]["workers"])
+    workers = int(cfg.pipeline.workers)
     with Measure() as m:
         ok = prepare_speech(cfg, workers, need_labels=True)
     with Measure() as mn:
@@ -183,7 +183,7 @@ def task_shards(args: dict) -> dict:
         import baselines
 
         fn = baselines.floor_shard_job if impl == "floor" else baselines.chain_shard_job
-        fields = cfg["shards"].get("fields")
+        fields = cfg.shards.get("fields")
         jobs = [(split, i, group, plan.ctx, str(folder), fields) for split, sh in plan.shards.items()
                 for i, group in enumerate(sh)]
         with Measure() as m:

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from augment.io.shards.write import AUDIO_FIELDS, encode_audio, encode_json, write_shard
+from augment.constants import AUDIO_FIELDS
+from augment.io.shards.write import encode_audio, encode_json, write_shard
 from augment.io.shards.index import write_shard_index
 from augment.io.shards.verify import VerifyReport, check_shard, format_report, verify_shards
 

@@ -46,7 +46,7 @@ from augment.stages.shards import (
     shard_config_hash,
 )
 
-from ..config import Config, config_hash, subset_suffix
+from ..config import Config, config_hash, shard_fields, subset_suffix
 from ..constants import (
     AUDIO_FS,
     MIN_NOISE_SECONDS,
@@ -281,12 +281,13 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         diffuse_copies=str(sp.diffuse_copies),
         coherence_matched=bool(cfg.simulate.coherence_matched),
         random_labels=str(cfg.simulate.random_labels),
+        fields=shard_fields(cfg),
     )
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     sh = cfg.shards
-    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format)
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
     # a recording-effort subset of the models gets its own folder; recorded sets use no models
     out_dir = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))

@@ -154,20 +154,21 @@ def val_talkers(speech_records, val_fraction: float, seed: int) -> set[str]:
         val.discard(max(talkers, key=lambda t: (u[t], t)))
     return val
 
-def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str) -> int:
+def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str, n_fields: int = 6) -> int:
     """``min(max_count, max_bytes // bytes_per_sample)`` (at least 1), with the sample size
-    bounded by its raw PCM size (6 fields x 3 bytes (24 bit) or 4 bytes (float32) per sample),
-    so the byte limit holds before encoding."""
+    bounded by its raw PCM size (``n_fields`` stored fields, ``[shards] fields``, x 3 bytes
+    (24 bit) or 4 bytes (float32) per sample), so the byte limit holds before encoding."""
     from ..config import shard_bytes_per_sample
 
-    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt)))
+    return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt, n_fields)))
 
-def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str) -> dict:
+def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str,
+                     n_fields: int = 6) -> dict:
     """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
     :func:`samples_per_shard` each."""
     from augment.io.shards.write import plan_shards
 
-    count = samples_per_shard(max_count, max_bytes, seg_len, fmt)
+    count = samples_per_shard(max_count, max_bytes, seg_len, fmt, n_fields)
     out = defaultdict(list)
     for s in specs:
         out[s.split].append(s)

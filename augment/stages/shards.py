@@ -52,10 +52,10 @@ from augment.stages.shard_plan import SampleSpec, hrtf_file_for, load_device
 from .. import __version__
 from ..constants import AUDIO_FS
 from ..errors import OutputError, OvaugError
+from ..constants import AUDIO_FIELDS
 from ..io.hashing import digest_hex
 from ..io.sample_meta import SAMPLE_META_VERSION, typed_meta
 
-FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
 
 @lru_cache(maxsize=8)
 def _models(path: str, mtime_ns: int):
@@ -103,10 +103,17 @@ class Context:
     diffuse_copies: str = "file_offsets"  # [spatial] diffuse_copies (augment/spatial.py)
     coherence_matched: bool = False  # [simulate] coherence_matched: add the incoherent part (augment/coherence.py)
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
+    fields: tuple[str, ...] = AUDIO_FIELDS  # [shards] fields: the audio fields stored (canonical order)
 
-def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+
+@lru_cache(maxsize=8)
+def _inventory(labels: tuple[str, ...]):
+    """The label inventory of a model file (built once per process; keyed by the label tuple)."""
     from ..align.inventory import Inventory
 
+    return Inventory(labels)
+
+def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
     if spec.kind == "recorded":
         speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
         inear, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "inear", "16k"), AUDIO_FS)
@@ -133,7 +140,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
                              model.incoherent() if ctx.coherence_matched else None, pool)
         if technique in LABEL_TECHNIQUES:
             n5 = model_length(len(speech))
-            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, Inventory(ctx.labels))
+            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, _inventory(ctx.labels))
     noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))
     nid, npath = _noise_list(ctx.noise_list)[noise_idx]
     noise = _noise(npath, os.stat(npath).st_mtime_ns)
@@ -144,6 +151,8 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, inear=inear, snr_db=spec.snr_db,
         snr_range=ctx.snr_range, resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
     )
+    if ctx.fields != AUDIO_FIELDS:  # [shards] fields: the others are not stored (nor encoded)
+        signals = {f: signals[f] for f in ctx.fields}
     meta = {
         "key": spec.key,
         "source_id": spec.source_id,
@@ -160,6 +169,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         "seed": ctx.seed,
         "config_hash": ctx.config_hash,
         "package_version": __version__,
+        "audio_fields": list(ctx.fields),  # [shards] fields: the audio fields this sample stores
         **recipe,
     }
     return signals, typed_meta(meta)
