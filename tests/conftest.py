@@ -79,3 +79,16 @@ def md5s(folder: Path) -> dict:
     import hashlib
 
     return {p.name: hashlib.md5(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.tar"))}
+
+
+def read_back_with(script: str, paths) -> list:
+    """Run a reader ``script`` (imports webdataset, numpy, soundfile only: what a trainer has) in a
+    fresh interpreter on ``paths``; its stdout is JSON. Asserts it imported nothing of ovaug."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", script, *map(str, paths)], capture_output=True, text=True,
+                       cwd="/", check=True)
+    assert "imported ovaug: False" in r.stderr
+    return json.loads(r.stdout)

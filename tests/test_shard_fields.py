@@ -3,8 +3,6 @@ no remixing): it builds, verifies, reads back with plain webdataset and with aug
 card and the sample json say which fields are stored, and a bad value is a one-line error."""
 
 import json
-import subprocess
-import sys
 import tarfile
 
 import numpy as np
@@ -14,7 +12,7 @@ from click.testing import CliRunner
 from augment.cli import main
 from augment.config import ConfigError, load_config
 
-from conftest import write_config
+from conftest import read_back_with, write_config
 REDUCED = ["clean", "outer", "inear"]  # any order; stored in the canonical order
 
 # A fresh interpreter with webdataset, numpy and soundfile only: what a trainer has.
@@ -36,10 +34,7 @@ print("imported ovaug:", any(m.startswith("augment") for m in sys.modules), file
 
 
 def read_back(paths):
-    r = subprocess.run([sys.executable, "-c", READER, *map(str, paths)], capture_output=True, text=True,
-                       cwd="/", check=True)
-    assert "imported ovaug: False" in r.stderr
-    return json.loads(r.stdout)
+    return read_back_with(READER, paths)
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +89,7 @@ def test_reduced_field_set_verifies_and_reads_with_the_reader(reduced_shards):
 def test_verify_reports_a_missing_declared_field_and_an_undeclared_one(reduced_shards, tmp_path):
     import io
 
-    from augment.io.shards.verify import check_shard
+    from augment.io.shards.check import check_shard
 
     _, out = reduced_shards
     src = sorted(out.glob("train-*.tar"))[0]

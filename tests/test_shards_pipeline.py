@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from augment.cli import main
 from augment.constants import TEST_SNRS_DB
 
-from conftest import REPO, md5s, write_config
+from conftest import REPO, md5s, read_back_with, write_config
 
 FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
 
@@ -45,10 +45,7 @@ print("imported ovaug:", any(m.startswith("augment") for m in sys.modules), file
 
 
 def read_back(paths):
-    r = subprocess.run([sys.executable, "-c", READER, *map(str, paths)], capture_output=True, text=True,
-                       cwd="/", check=True)
-    assert "imported ovaug: False" in r.stderr
-    return json.loads(r.stdout)
+    return read_back_with(READER, paths)
 
 
 def test_shards_read_back_with_plain_webdataset(rp_shards):

@@ -18,7 +18,8 @@ import pytest
 from augment.constants import AUDIO_FIELDS
 from augment.io.shards.write import encode_audio, encode_json, write_shard
 from augment.io.shards.index import write_shard_index
-from augment.io.shards.verify import VerifyReport, check_shard, format_report, verify_shards
+from augment.io.shards.verify import VerifyReport, format_report, verify_shards
+from augment.io.shards.check import check_shard
 
 from conftest import write_config
 
