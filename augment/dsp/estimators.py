@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rtf import least_squares_rtf, speech_dependent_rtf
+from .rtf import fallback_rtf, least_squares_rtf, speech_dependent_rtf
 
 ESTIMATORS = ("least-squares", "shrinkage", "power-matched", "guarded")
 PRIORS = ("speech_independent", "talker_average")
@@ -79,10 +79,7 @@ def power_matched_rtf(cross: np.ndarray, auto: np.ndarray, inear_auto: np.ndarra
     H[bad] = np.nan
     avail = ~np.any(bad, axis=1)
     if avail.any() and (~avail).any():
-        use = avail.copy()
-        if use.sum() > 1:
-            use[0] = False
-        H[~avail] = H[use].mean(axis=0)
+        H[~avail] = fallback_rtf(H, avail)  # the paper's rule, as for least squares
     elif not avail.any():
         H = H_ls
     return H

@@ -50,15 +50,14 @@ from pathlib import Path
 import numpy as np
 
 from augment.dsp.fidelity import BAND_HZ, FULL_BAND_HZ, OCTAVE_CENTRES_HZ, fidelity
-from augment.dsp.resample import resample
-from augment.dsp.simulate import TECHNIQUES, simulate_inear
+from augment.dsp.simulate import TECHNIQUES, model_length, simulate_inear
 from augment.errors import StageError
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for
 from augment.io.workdir import audio_paths, frame_labels
 from augment.stages.common import progress_map, workers_for
 
-from ..constants import AUDIO_FS, MODEL_FS
+from ..constants import AUDIO_FS
 
 ROWS = TECHNIQUES + ("unprocessed",)
 
@@ -130,7 +129,7 @@ def evaluate_utterance(work: Path, rec, models, inventory, mode: str, alpha: flo
     xi, _ = read_mono(audio_paths(work, rec.id, "inear", "16k"), AUDIO_FS)
     n = min(len(xo), len(xi))
     xo, xi = xo[:n], xi[:n]
-    labels = frame_labels(work, rec.id, len(resample(xo, AUDIO_FS, MODEL_FS)), inventory)
+    labels = frame_labels(work, rec.id, model_length(len(xo)), inventory)
     if mode == "utterance":
         individual = [rec.speaker]
     else:
