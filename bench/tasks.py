@@ -183,7 +183,7 @@ def task_shards(args: dict) -> dict:
         import baselines
 
         fn = baselines.floor_shard_job if impl == "floor" else baselines.chain_shard_job
-        fields = cfg.shards.get("fields")
+        fields = list(cfg.shards.fields)
         jobs = [(split, i, group, plan.ctx, str(folder), fields) for split, sh in plan.shards.items()
                 for i, group in enumerate(sh)]
         with Measure() as m:
