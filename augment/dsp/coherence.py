@@ -37,10 +37,14 @@ Labels with fewer than :data:`augment.dsp.guard.MIN_FRAMES` frames (a residual o
 noise, and biased low by a factor (n−1)/n) take the talker's ratio pooled over its labels. With the
 high band (:mod:`augment.dsp.high_band`) the same is done on the 16 kHz grid above the crossover with
 the high band's residual ``R_hb(k)`` and outer energy (``Si = L·STFT16[y5k] + W·(Hhb So + N_hb)``).
-Deterministic: ``Z`` (then ``Z_hb``) come from a child of the sample's generator
-(``rng.spawn(1)``, a function of its seed alone), so a sample is regenerated from its recipe, and
-switching the model on or off (or the high band) changes no other draw of the sample (crop, noise,
-SNR); the crop-only path slices them like the frame RTFs.
+Deterministic: ``Z`` (then ``Z_hb``) come from the seed sequence of a child of the sample's
+generator (``rng.spawn(1)``, a function of its seed alone), so a sample is regenerated from its
+recipe, and switching the model on or off (or the high band) changes no other draw of the sample
+(crop, noise, SNR). Cost: the coefficients are drawn per block of :data:`COEF_BLOCK` frames, each
+block from a generator seeded by (child seed, grid, block index), so the crop-only path draws only
+the frames of its window (not the whole utterance's) and gets the same values there; float32
+normals (complex64 coefficients); on the 16 kHz grid only the bins where the crossover passes the
+high band (``W > 0``, from 2.1 kHz) are drawn.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from scipy.optimize import nnls
 
 from augment.constants import FRAME_LENGTH, HOP
 from .guard import MIN_FRAMES
-from .high_band import HB_FRAME, HB_HOP
+from .high_band import HB_FRAME, HB_FS, HB_HOP
 from .stft import sqrt_hann
 
 FLOOR_REL = 1e-9  # target floor re the row's largest value in the pre-compensation (≈ −90 dB)
@@ -75,20 +79,80 @@ class IncoherentModel:
     v_hb: np.ndarray | None = None
 
 
+COEF_BLOCK = 32  # frames per block of incoherent coefficients; each block has its own generator
+
+
 @dataclass(frozen=True)
 class IncoherentDraw:
-    """The incoherent component of one utterance: per-frame variances and random coefficients.
+    """The incoherent component of one utterance: per-frame variances, and its random coefficients
+    drawn on demand for the frames a caller needs (:meth:`z` and :meth:`z_hb`).
+
+    The coefficients of frames ``[j B, (j + 1) B)`` (``B`` = :data:`COEF_BLOCK`) come from a
+    generator seeded by ``(seed, grid, j)`` alone, so any range of frames has the same values
+    whichever range is asked for: the crop-only path draws only the frames of its window and
+    gets the whole utterance's values there.
 
     Attributes:
         v: per frame, shape (L, K), or one variance for all frames, shape (K,).
-        z: complex Gaussian coefficients, shape (L, K) (L = frames of the whole utterance at 5 kHz).
-        v_hb, z_hb: the high band's variance (HB_BINS,) and coefficients (L16, HB_BINS), or None.
+        seed: the sample's child seed sequence (``rng.spawn(1)``) the blocks are seeded from.
+        n_frames, n_bins: L (frames of the whole utterance at 5 kHz) and K.
+        v_hb: the high band's variance (HB_BINS,), or None (no high band).
+        n_frames_hb: frames L16 of the utterance on the 16 kHz grid, or None.
     """
 
     v: np.ndarray
-    z: np.ndarray
+    seed: np.random.SeedSequence
+    n_frames: int
+    n_bins: int
     v_hb: np.ndarray | None = None
-    z_hb: np.ndarray | None = None
+    n_frames_hb: int | None = None
+
+    def z(self, l0: int = 0, l1: int | None = None) -> np.ndarray:
+        """CN(0, 1) coefficients of the 5 kHz frames ``[l0, l1)`` (clipped to ``[0, L)`` like a
+        slice), shape (l1 - l0, K), complex64; DC and Nyquist real N(0, 1)."""
+        l0, l1 = _clip_range(l0, l1, self.n_frames)
+        return _block_normals(self.seed, 0, l0, l1, self.n_bins, 0, True)
+
+    def z_hb(self, j0: int = 0, j1: int | None = None) -> np.ndarray | None:
+        """The high band's coefficients of the 16 kHz frames ``[j0, j1)``, shape (j1 - j0,
+        HB_BINS), complex64; zero in the bins where the crossover's high-band weight is 0
+        (below :data:`~augment.dsp.high_band.CROSSOVER_LOW_HZ`: nothing is drawn there), the
+        Nyquist bin real. None without the high band."""
+        if self.n_frames_hb is None:
+            return None
+        j0, j1 = _clip_range(j0, j1, self.n_frames_hb)
+        return _block_normals(self.seed, 1, j0, j1, len(self.v_hb), _first_high_bin(len(self.v_hb)), False)
+
+
+def _clip_range(a: int, b: int | None, n: int) -> tuple[int, int]:
+    a, b = slice(a, b).indices(n)[:2]
+    return a, max(a, b)
+
+
+@lru_cache(maxsize=4)
+def _first_high_bin(n_bins: int) -> int:
+    """First bin of the 16 kHz grid where the crossover's high-band weight ``W`` is > 0."""
+    from .high_band import crossover_weights
+
+    f = np.fft.rfftfreq(2 * (n_bins - 1), 1.0 / HB_FS)
+    return int(np.flatnonzero(crossover_weights(f)[1] > 0)[0])
+
+
+def _block_normals(seed: np.random.SeedSequence, grid: int, a: int, b: int, n_bins: int, k0: int,
+                   real_dc: bool) -> np.ndarray:
+    """Coefficients of frames ``[a, b)`` of one grid, bins ``k0 …`` drawn (below: 0), from the
+    blocks of :data:`COEF_BLOCK` frames that cover them (:class:`IncoherentDraw`)."""
+    out = np.zeros((b - a, n_bins), np.complex64)
+    if b <= a:
+        return out
+    B = COEF_BLOCK
+    j_first, j_last = a // B, (b - 1) // B
+    for j in range(j_first, j_last + 1):
+        ss = np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key) + (grid, j))
+        blk = complex_normals(np.random.Generator(np.random.PCG64(ss)), B, n_bins - k0, real_dc=real_dc)
+        lo, hi = max(a, j * B), min(b, (j + 1) * B)
+        out[lo - a : hi - a, k0:] = blk[lo - j * B : hi - j * B]
+    return out
 
 
 @lru_cache(maxsize=4)
@@ -184,8 +248,9 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
             techniques (one variance for every frame).
         n_frames: frames L of the utterance on the 5 kHz grid.
         alpha: the RTF smoothing constant, eq. (11), applied to the per-frame variances too.
-        rng: the sample's generator; ``L × K`` (then ``L16 × HB_BINS``) complex normals come from
-            its first child (``rng.spawn(1)``), so ``rng``'s own stream is not advanced.
+        rng: the sample's generator; the coefficients come from blocks seeded by its first
+            child's seed sequence (``rng.spawn(1)``), so ``rng``'s own stream is not advanced, and
+            are drawn only for the frames a caller asks for (:class:`IncoherentDraw`).
         n_frames_hb: frames of the utterance on the 16 kHz grid when the high band is applied.
     Returns:
         :class:`IncoherentDraw`.
@@ -196,24 +261,24 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
         v = model.v_si
     else:
         v = smooth_rtfs(model.v_sd[np.asarray(labels_used)], alpha)
-    child = rng.spawn(1)[0]
-    z = complex_normals(child, n_frames, model.v_sd.shape[1])
-    v_hb = z_hb = None
-    if n_frames_hb is not None:
-        if model.v_hb is None:
-            raise ValueError("the coherence-matched high band needs the model's high-band residual")
-        v_hb = model.v_hb
-        z_hb = complex_normals(child, n_frames_hb, len(v_hb))
-    return IncoherentDraw(v, z, v_hb, z_hb)
+    child = rng.spawn(1)[0].bit_generator.seed_seq
+    if n_frames_hb is not None and model.v_hb is None:
+        raise ValueError("the coherence-matched high band needs the model's high-band residual")
+    return IncoherentDraw(v, child, int(n_frames), int(model.v_sd.shape[1]),
+                          model.v_hb if n_frames_hb is not None else None,
+                          int(n_frames_hb) if n_frames_hb is not None else None)
 
 
-def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int) -> np.ndarray:
-    """i.i.d. CN(0, 1) coefficients, shape (n_frames, n_bins); the DC and Nyquist bins real N(0, 1)
-    (the inverse real FFT keeps only their real part)."""
-    g = rng.standard_normal((n_frames, n_bins, 2))
-    z = (g[..., 0] + 1j * g[..., 1]) / np.sqrt(2.0)
-    z[:, 0] = g[:, 0, 0]
-    z[:, -1] = g[:, -1, 0]
+def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_dc: bool = True) -> np.ndarray:
+    """i.i.d. CN(0, 1) coefficients, shape (n_frames, n_bins), complex64 (from float32 normals);
+    the last bin (Nyquist) and, with ``real_dc``, the first (DC) real N(0, 1) (the inverse real
+    FFT keeps only their real part)."""
+    g = rng.standard_normal((n_frames, n_bins, 2), dtype=np.float32)
+    z = g.view(np.complex64)[..., 0]
+    edges = [0, -1] if real_dc else [-1]
+    real = g[:, edges, 0].copy()
+    z *= np.float32(1.0 / np.sqrt(2.0))
+    z[:, edges] = real
     return z
 
 

@@ -47,6 +47,7 @@ compact where the pairs are incoherent: 59 % of the energy within ±1 ms on TAPS
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -173,6 +174,15 @@ def crossover_weights(freqs_hz: np.ndarray | None = None, low_hz: float = CROSSO
     return low, 1.0 - low
 
 
+@lru_cache(maxsize=1)
+def _default_crossover() -> tuple[np.ndarray, np.ndarray]:
+    """:func:`crossover_weights` on the high-band grid, computed once (read-only)."""
+    low, high = crossover_weights()
+    low.setflags(write=False)
+    high.setflags(write=False)
+    return low, high
+
+
 def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: np.ndarray | None = None,
                    inc_z: np.ndarray | None = None) -> np.ndarray:
     """The in-ear own voice: the 5 kHz-model low band joined with the high band (see module
@@ -194,7 +204,7 @@ def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: 
         raise ValueError(f"low band and outer signal differ in shape: {y_low.shape} vs {x.shape}")
     if hb_rtf.shape != (HB_BINS,):
         raise ValueError(f"high-band transfer must have shape ({HB_BINS},), got {hb_rtf.shape}")
-    low, high = crossover_weights()
+    low, high = _default_crossover()
     Ylow, X = wola_analysis(np.stack([y_low, x]), HB_FRAME, HB_HOP)  # one call for both
     Y = low[:, None] * Ylow + (high * hb_rtf)[:, None] * X
     if inc_z is not None:

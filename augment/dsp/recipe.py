@@ -19,9 +19,9 @@ paper: :mod:`augment.dsp.high_band`) the recipe gets ``high_band`` = ``{"applied
 "crossover_hz": [low, high]}``; without it the key is absent and the sample is the paper's, byte
 for byte as before the high band existed. The high band draws nothing from ``rng``. With the
 coherence-matched model (``rtfs.incoherent``, beyond the paper: :mod:`augment.dsp.coherence`) the
-incoherent component's coefficients of the whole utterance (5 kHz grid, then the 16 kHz grid with
-the high band) come from a child generator (``rng.spawn(1)``), so they change none of the draws
-above, and the recipe gets ``coherence_matched`` = ``{"applied": true}``;
+incoherent component's coefficients (5 kHz grid, then the 16 kHz grid with the high band; drawn
+for the crop's window only, in blocks seeded from a child generator's seed, ``rng.spawn(1)``)
+change none of the draws above, and the recipe gets ``coherence_matched`` = ``{"applied": true}``;
 ``random_phoneme`` with ``rtfs.label_pool`` draws its labels from that pool (issue #8). The first call in a process also applies
 :func:`tune_allocator` (glibc), which changes no result.
 """

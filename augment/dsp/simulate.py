@@ -270,10 +270,10 @@ def simulate_inear(
 
         inc = draw_incoherent(incoherent, used, n_frames(len(x5)), alpha, rng,
                               n_frames(len(x), HB_HOP) if hb_rtf is not None else None)
-    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z) if inc is not None else ()))
+    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
     y = resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
     if hb_rtf is not None:
-        y = join_high_band(y, x, hb_rtf, *((inc.v_hb, inc.z_hb) if inc is not None else ()))
+        y = join_high_band(y, x, hb_rtf, *((inc.v_hb, inc.z_hb()) if inc is not None else ()))
     return y, used
 
 
@@ -333,7 +333,7 @@ def simulate_inear_segment(
         hb_rtf: high-band transfer, shape (HB_BINS,), or None (the paper's chain).
         resampler: the fs <-> 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`).
         inc: the whole utterance's :class:`~augment.dsp.coherence.IncoherentDraw` (coherence-matched
-            model), sliced here like ``H``; None: none.
+            model), whose coefficients are drawn here for the window's frames only; None: none.
     Returns:
         shape (seg_len,).
     """
@@ -349,9 +349,9 @@ def simulate_inear_segment(
         a = max(0, (start - HB_FRAME) // HB_HOP * HB_HOP)  # on the 16 kHz frame grid
         c = min(n, stop + HB_FRAME)
         low = simulate_inear_segment(x, H, a, c - a, fs, resampler=resampler, inc=inc)
-        if inc is not None and inc.z_hb is not None:
+        if inc is not None and inc.v_hb is not None:
             j0 = a // HB_HOP
-            y = join_high_band(low, x[a:c], hb_rtf, inc.v_hb, inc.z_hb[j0 : j0 + n_frames(c - a, HB_HOP)])
+            y = join_high_band(low, x[a:c], hb_rtf, inc.v_hb, inc.z_hb(j0, j0 + n_frames(c - a, HB_HOP)))
         else:
             y = join_high_band(low, x[a:c], hb_rtf)
         out[: stop - start] = y[start - a : stop - a]
@@ -368,7 +368,7 @@ def simulate_inear_segment(
     inc_args = ()
     if inc is not None:
         v = inc.v if inc.v.ndim == 1 else inc.v[l0 : l0 + n_frames(len(x5))]
-        inc_args = (v, inc.z[l0 : l0 + n_frames(len(x5))])
+        inc_args = (v, inc.z(l0, l0 + n_frames(len(x5))))
     y = resample(simulate_inear_5k(x5, H, *inc_args), MODEL_FS, fs, n_out=b - o, method=resampler)
     out[: stop - start] = y[start - o : stop - o]
     return out

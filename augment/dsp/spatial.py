@@ -42,9 +42,10 @@ so for M >= D N the D crops are disjoint and no event occurs twice in a sample; 
 used with wrap-around, the copies as far apart as it allows). Copy d is the file's samples
 ``[offsets[d] - (L - 1), offsets[d] + N)`` (indices modulo M) filtered *linearly* with h_d, of which
 the N steady-state outputs are kept: no splice inside the crop (:func:`pseudo_diffuse_noise_from_file`).
-Cost: one batched rfft of the D copies and one batched irfft for both microphones of length N
-(the IR spectra cached per device, shared with the point source) plus a short correction of the
-first L - 1 outputs (one small batched FFT). ``"circular_shifts"`` is the earlier reading of the paper (above).
+Cost: overlap-save with short blocks (:func:`block_fft_length`, 2048 for 256 taps): batched
+rffts of the blocks of the D copies, the sum over directions per block, one batched irfft for both
+microphones; the IRs' block spectra are cached per device (0.5 MiB for 8 directions of 256 taps,
+instead of 5.9 MiB at the segment's length), shared with the point source. ``"circular_shifts"`` is the earlier reading of the paper (above).
 The point source is the same in both.
 
 Derived in-ear path of head-only HRIR sets (beyond the paper, issue #8): see
@@ -53,6 +54,7 @@ dependent) or ``"insertion_loss"`` (the outer path times one filter, as before).
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -121,9 +123,52 @@ def point_source_noise(noise, device: DeviceHRIRs, direction_index: int) -> tupl
         g = _composite_filters(device.stacked[:, k : k + 1, :], np.zeros(1, dtype=np.int64), n, 1.0)
         y = _circular_filter(x, g)
         return y[0], y[1]
-    # the device's cached IR spectra: one rfft of the noise, one (batched) irfft for both mics
-    y = np.fft.irfft(device.spectra(n)[:, k] * np.fft.rfft(x), n=n, axis=-1)
+    # circular convolution = linear filtering of the crop preceded by its own last L - 1 samples,
+    # by overlap-save blocks with the device's cached block spectra (one direction)
+    lead = device.n_taps - 1
+    u = np.concatenate([x[n - lead :], x]) if lead else x
+    y = _overlap_save(u[None], device, n, slice(k, k + 1))
     return y[0], y[1]
+
+
+@lru_cache(maxsize=16)
+def block_fft_length(n_taps: int) -> int:
+    """FFT length of the overlap-save blocks the spatialization filters with: a fast length of at
+    least 8 times the IRs (2048 for 256 taps), so a block keeps >= 7/8 of its outputs."""
+    from scipy.fft import next_fast_len
+
+    return int(next_fast_len(max(2048, 8 * int(n_taps)), real=True))
+
+
+def _overlap_save_length(n: int, n_taps: int) -> int:
+    """Length of the zero-padded input buffer :func:`_overlap_save` works on for n outputs."""
+    S = block_fft_length(n_taps) - n_taps + 1
+    return -(-int(n) // S) * S + int(n_taps) - 1
+
+
+def _overlap_save(u: np.ndarray, device: DeviceHRIRs, n: int, dirs: slice) -> np.ndarray:
+    """``y_m[i] = sum_d sum_t h_{m,d}[t] u_d[i + L - 1 - t]`` for i in [0, n), both microphones m,
+    the directions ``dirs`` of ``device``: linear filtering of ``u`` (D, n + L - 1), summed over d,
+    by overlap-save with blocks of :func:`block_fft_length` (the device's cached block spectra:
+    one small table per device instead of spectra of the segment's length). Returns (2, n)."""
+    L = device.n_taps
+    F = block_fft_length(L)
+    S = F - L + 1  # valid outputs per block
+    nb = -(-n // S)
+    d = u.shape[0]
+    if u.shape[1] == nb * S + L - 1:  # already the zero-padded buffer (_overlap_save_length)
+        padded = u
+    else:
+        padded = np.zeros((d, nb * S + L - 1))
+        padded[:, : u.shape[1]] = u
+    frames = np.lib.stride_tricks.sliding_window_view(padded, F, axis=-1)[:, ::S][:, :nb]  # (D, nb, F)
+    X = np.fft.rfft(frames, axis=-1)  # (D, nb, K)
+    H = device.spectra(F)[:, dirs]  # (2, D, K)
+    Y = H[:, 0, None] * X[0]  # (2, nb, K): sum over the directions
+    for j in range(1, d):
+        Y += H[:, j, None] * X[j]
+    y = np.fft.irfft(Y, n=F, axis=-1)[:, :, L - 1 :]  # (2, nb, S)
+    return y.reshape(2, nb * S)[:, :n]
 
 def pseudo_diffuse_noise(noise, device: DeviceHRIRs, shifts_samples) -> tuple[np.ndarray, np.ndarray]:
     """Pseudo-diffuse noise at both microphones (paper Sec. V-A-4).
@@ -156,10 +201,10 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
     continues at the start), filtered *linearly*: the filter's input includes the ``L - 1`` file
     samples before the offset, so no copy has a splice inside the segment (module docstring).
 
-    Computation: one rfft per copy and one irfft per microphone of length N (the point source's
-    transforms; the IR spectra cached on the device), i.e. circular convolution, plus the exact
-    correction of its first ``L - 1`` outputs, where the circular wrap used the part's last
-    samples instead of the file's samples before it: ``c = (h * (before - last))[L-1 : 2L-2]``.
+    Computation: overlap-save (:func:`_overlap_save`) of the D parts, each with the file's
+    ``L - 1`` samples before it, with the device's cached block spectra: batched rffts of the
+    blocks of all copies, the sum over directions in the frequency domain, one batched irfft per
+    microphone.
 
     Parameters: noise_file (M,), device with D directions and L taps (L <= N), offsets_samples
     (D,) integers (taken modulo M), n_samples N. Returns ``(outer (N,), inear (N,))``.
@@ -182,28 +227,16 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
     if lead >= n:
         raise ValueError(f"the segment ({n} samples) must be longer than the IRs ({device.n_taps} taps)")
 
-    def part(start: int, length: int) -> np.ndarray:  # x[start : start + length], modulo m
-        start %= m
-        if start + length <= m:
-            return x[start : start + length]
-        return x[(start + np.arange(length)) % m]
-
-    parts = np.empty((o.size, n))  # (D, N)
-    before = np.empty((o.size, lead))  # (D, L - 1): the file's samples before each part
+    # (D, >= L - 1 + N): each part with the file's samples before it, written straight into the
+    # overlap-save buffer; x[start : start + length] modulo m as slices (the file repeated)
+    parts = np.zeros((o.size, _overlap_save_length(n, device.n_taps)))
     for d, od in enumerate(o):
-        parts[d] = part(int(od), n)
-        before[d] = part(int(od) - lead, lead)
-    X = np.fft.rfft(parts, axis=-1)  # (D, K), one batched transform
-    H = device.spectra(n)  # (2, D, K), cached per device
-    Y = H[:, 0] * X[0]  # (2, K): sum over the directions, both microphones at once
-    for d in range(1, o.size):
-        Y += H[:, d] * X[d]
-    y = np.fft.irfft(Y, n=n, axis=-1)  # (2, N)
-    if lead:  # the first L - 1 outputs: the file's samples before each part instead of the wrap
-        E = before - parts[:, n - lead :]  # (D, L - 1)
-        nc = 1 << int(np.ceil(np.log2(device.n_taps + lead - 1)))
-        C = (device.spectra(nc) * np.fft.rfft(E, n=nc, axis=-1)[None]).sum(axis=1)  # (2, nc // 2 + 1)
-        y[:, :lead] += np.fft.irfft(C, n=nc, axis=-1)[:, lead : 2 * lead]
+        start, done = (int(od) - lead) % m, 0
+        while done < n + lead:
+            take = min(m - start, n + lead - done)
+            parts[d, done : done + take] = x[start : start + take]
+            done, start = done + take, 0
+    y = _overlap_save(parts, device, n, slice(None))  # (2, N), linear: no wrap inside the segment
     if not np.isfinite(y).all():  # a NaN/inf in the parts used spreads over every output
         raise ValueError("noise contains NaN/inf")
     y *= 1.0 / np.sqrt(device.n_directions)

@@ -20,15 +20,20 @@ True
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from augment.constants import FRAME_LENGTH, HOP
 
 
+@lru_cache(maxsize=8)
 def sqrt_hann(frame_length: int = FRAME_LENGTH) -> np.ndarray:
-    """Periodic square-root Hann window, shape (frame_length,)."""
+    """Periodic square-root Hann window, shape (frame_length,) (computed once per length; read-only)."""
     n = np.arange(frame_length)
-    return np.sqrt(0.5 - 0.5 * np.cos(2.0 * np.pi * n / frame_length))
+    w = np.sqrt(0.5 - 0.5 * np.cos(2.0 * np.pi * n / frame_length))
+    w.setflags(write=False)
+    return w
 
 
 def n_frames(n_samples: int, hop: int = HOP) -> int:
