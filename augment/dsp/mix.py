@@ -186,7 +186,10 @@ def cut_segment(x, start: int, seg_len: int, pad: str = "zeros") -> np.ndarray:
     Short crops are completed with zeros at the end (``pad="zeros"``, speech) or by repeating
     ``x`` from its start circularly (``pad="wrap"``, noise).
     """
-    a = np.asarray(x, dtype=np.float64)
+    a = np.asarray(x)
+    if not np.issubdtype(a.dtype, np.floating):
+        a = a.astype(np.float64)
+    # float32 input (a cached noise file) is converted after cutting: only the crop is copied
     seg_len = int(seg_len)
     start = int(start)
     n = a.shape[-1]
@@ -194,9 +197,9 @@ def cut_segment(x, start: int, seg_len: int, pad: str = "zeros") -> np.ndarray:
         raise ValueError("cannot cut a segment from an empty signal")
     if pad == "wrap":
         if 0 <= start and start + seg_len <= n:  # no wrap-around: a plain slice (same values)
-            return a[..., start : start + seg_len].copy()
+            return a[..., start : start + seg_len].astype(np.float64)
         idx = (start + np.arange(seg_len)) % n
-        return a[..., idx]
+        return a[..., idx].astype(np.float64, copy=False)
     if pad != "zeros":
         raise ValueError(f"pad must be 'zeros' or 'wrap', got {pad!r}")
     out = np.zeros(a.shape[:-1] + (seg_len,))

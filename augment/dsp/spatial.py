@@ -209,7 +209,9 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
     Parameters: noise_file (M,), device with D directions and L taps (L <= N), offsets_samples
     (D,) integers (taken modulo M), n_samples N. Returns ``(outer (N,), inear (N,))``.
     """
-    x = np.asarray(noise_file, dtype=np.float64)  # finiteness: checked on the output (cheaper)
+    x = np.asarray(noise_file)  # finiteness: checked on the output (cheaper); float32 kept (parts are float64)
+    if not np.issubdtype(x.dtype, np.floating):
+        x = x.astype(np.float64)
     if x.ndim != 1 or x.size == 0:
         raise ValueError(f"noise must be a non-empty 1-D array, got shape {x.shape}")
     m = x.size

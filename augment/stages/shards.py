@@ -69,7 +69,14 @@ def _noise_list(path: str) -> list:
 
 @lru_cache(maxsize=16)
 def _noise(path: str, mtime_ns: int) -> np.ndarray:
+    """A noise file at 16 kHz, cached per process; held as float32 when that is exact (PCM files
+    of up to 24 bits: half the memory, the same values wherever it is used, which converts its
+    crops to float64)."""
     x, _ = read_mono(path, AUDIO_FS)
+    x32 = x.astype(np.float32)
+    if np.array_equal(x32, x):
+        x32.setflags(write=False)
+        return x32
     return x
 
 # --- rendering ------------------------------------------------------------------------------
