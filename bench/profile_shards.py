@@ -34,17 +34,18 @@ def main(argv=None) -> int:
 
     import baselines
     from augment.config import load_config
+    from augment.stages import pipeline as P
     from augment.stages import shards as S
 
     work = Path(a.work)
     out = work / "out" / f"profile_{a.impl}"
     shutil.rmtree(out, ignore_errors=True)
     cfg = load_config(work / os.environ.get("BENCH_TOML", "bench.toml"), {"pipeline": {"workers": 1}, "shards": {"out_dir": str(out)}})
-    plan = S.plan_set(cfg, echo=lambda *x: None)
+    plan = P.plan_set(cfg, echo=lambda *x: None)
     groups = [(split, i, g) for split, sh in plan.shards.items() for i, g in enumerate(sh)][: a.shards]
     if a.impl == "pipeline":
         jobs = [(split, i, g, plan.ctx, str(out), "x", False) for split, i, g in groups]
-        fn = S._shard_job
+        fn = S.shard_job
     else:
         jobs = [(split, i, g, plan.ctx, str(out)) for split, i, g in groups]
         fn = baselines.floor_shard_job if a.impl == "floor" else baselines.chain_shard_job

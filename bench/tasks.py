@@ -15,7 +15,6 @@ import json
 import os
 import shutil
 import time
-from functools import lru_cache
 from pathlib import Path
 
 from harness import (Measure, load_cfg, peak_rss_children_mb, peak_rss_self_mb, probe_workers, shutdown_workers,
@@ -213,57 +212,13 @@ def task_shards(args: dict) -> dict:
 # --- DSP only ---------------------------------------------------------------------------------
 
 
-@lru_cache(maxsize=4)
-def _models(path: str):
-    from augment.io.model_store import load_models
-
-    return load_models(path)
-
-
-@lru_cache(maxsize=4)
-def _noise_list(path: str) -> list:
-    return json.loads(Path(path).read_text())  # [[noise id, 16 kHz path], ...] (stages.shards.Context)
-
-
-@lru_cache(maxsize=64)
-def _noise(path: str):
-    from augment.io.audio import read_mono
-
-    return read_mono(path, 16000)[0]
-
-
 def pipeline_dsp(speech, spec, ctx):
-    """What ``stages.shards`` does for one synthetic sample between decoding its speech and
-    encoding it, through public functions: talker and noise draws, model RTFs, frame labels,
-    device HRIRs (cached per process, as in the pipeline), ``render_sample``."""
-    from augment.align.inventory import Inventory
-    from augment.dsp.recipe import ModelRTFs, render_sample
-    from augment.dsp.simulate import INDIVIDUAL_TECHNIQUES, LABEL_TECHNIQUES, model_length, random_label_pool
-    from augment.io.workdir import frame_labels
-    from augment.io.hashing import rng_for
-    from augment.stages.shard_plan import hrtf_file_for, load_device
+    """What ``stages.shards`` does for one sample between decoding its speech and encoding it:
+    ``stages.shards.render_spec`` (talker and noise draws, model RTFs, frame labels, device HRIRs
+    and the noise file cached per process as in the pipeline, ``render_sample``)."""
+    from augment.stages.shards import render_spec
 
-    technique = ctx.technique
-    talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
-    rtfs = labels = None
-    if technique != "lowpass":
-        model = _models(ctx.models_path).model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
-        pool = None
-        if technique == "random_phoneme" and ctx.random_labels == "seen":
-            pool = random_label_pool(model.frames, model.fallback)
-        rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
-                         model.incoherent() if ctx.coherence_matched else None, pool)
-    if technique in LABEL_TECHNIQUES:
-        labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, model_length(len(speech)),
-                              Inventory(ctx.labels))
-    _, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))]
-    device = load_device(str(hrtf_file_for(ctx.hrtf, talker)), ctx.outer_receiver, ctx.inear_receiver,
-                         ctx.derived_inear)
-    return render_sample(
-        speech, _noise(npath), device, rng_for(ctx.seed, spec.key), technique=technique, rtfs=rtfs,
-        labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, snr_db=spec.snr_db, snr_range=ctx.snr_range,
-        resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
-    )
+    return render_spec(spec, ctx, speech)[:2]
 
 
 def task_dsp(args: dict) -> dict:

@@ -19,10 +19,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from augment.constants import AUDIO_FS, SEGMENT_SECONDS
+from augment.constants import AUDIO_FS
 
 __all__ = [
-    "segment_length",
     "active_fraction_per_start",
     "choose_segment",
     "choose_noise_segment",
@@ -35,11 +34,6 @@ __all__ = [
     "target_scale",
     "normalize",
 ]
-
-
-def segment_length(fs: int = AUDIO_FS, seconds: float = SEGMENT_SECONDS) -> int:
-    """Segment length in samples (3 s at 16 kHz = 48000)."""
-    return int(round(seconds * fs))
 
 
 def _as_1d(x, name: str) -> np.ndarray:

@@ -45,6 +45,7 @@ from augment.errors import StageError
 from augment.io.atomic import write_json_atomic
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for, stable_hash
+from augment.io.shards.write import shard_name
 from augment.io.workdir import audio_paths, frame_labels
 from augment.stages.common import progress_map, workers_for
 from augment.stages.shard_plan import SampleSpec, hrtf_file_for, load_device
@@ -120,36 +121,40 @@ def _inventory(labels: tuple[str, ...]):
 
     return Inventory(labels)
 
-def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int) -> tuple[str, ModelRTFs | None, object]:
+    """``(talker a, rtfs, frame labels)`` of a speech sample: talker a drawn from the sample's
+    ``talker/<key>`` generator, the chosen model's RTFs (:class:`augment.dsp.recipe.ModelRTFs`; None
+    for the low-pass baseline) and, for the label techniques, the utterance's frame labels."""
+    talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
+    rtfs = labels = None
+    technique = ctx.technique
+    if technique != "lowpass":
+        mp = Path(ctx.models_path)
+        model = _models(str(mp), mp.stat().st_mtime_ns).model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
+        if ctx.high_band and model.hb is None:
+            raise StageError(f"{mp}: the model file has no high-band transfer; rebuild it with "
+                             "`ovaug models build --force` or set [simulate] high_band = false")
+        pool = None
+        if technique == "random_phoneme" and ctx.random_labels == "seen":
+            pool = random_label_pool(model.frames, model.fallback)
+        rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
+                         model.incoherent() if ctx.coherence_matched else None, pool)
+    if technique in LABEL_TECHNIQUES:
+        labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, model_length(n_speech),
+                              _inventory(ctx.labels))
+    return talker, rtfs, labels
+
+
+def render_spec(spec: SampleSpec, ctx: Context, speech, inear=None):
+    """One sample from its decoded speech (and, for recorded pairs, in-ear) signal: everything the
+    shard worker does between decoding and encoding. Returns ``(signals, recipe, talker, noise id,
+    HRTF file, device)``."""
     if spec.kind == "recorded":
-        speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
-        inear, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "inear", "16k"), AUDIO_FS)
-        n = min(len(speech), len(inear))
-        speech, inear = speech[:n], inear[:n]
         technique, talker, rtfs, labels = "recorded", spec.hrtf_talker, None, None
     else:
-        speech, _ = read_mono(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
-        inear = None
         technique = ctx.technique
-        talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
-        rtfs, labels = None, None
-        if technique != "lowpass":
-            mp = Path(ctx.models_path)
-            models = _models(str(mp), mp.stat().st_mtime_ns)
-            model = models.model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
-            if ctx.high_band and model.hb is None:
-                raise StageError(f"{mp}: the model file has no high-band transfer; rebuild it with "
-                                 "`ovaug models build --force` or set [simulate] high_band = false")
-            pool = None
-            if technique == "random_phoneme" and ctx.random_labels == "seen":
-                pool = random_label_pool(model.frames, model.fallback)
-            rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
-                             model.incoherent() if ctx.coherence_matched else None, pool)
-        if technique in LABEL_TECHNIQUES:
-            n5 = model_length(len(speech))
-            labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, n5, _inventory(ctx.labels))
-    noise_idx = int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))
-    nid, npath = _noise_list(ctx.noise_list)[noise_idx]
+        talker, rtfs, labels = model_inputs(spec, ctx, len(speech))
+    nid, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))]
     noise = _noise(npath, os.stat(npath).st_mtime_ns)
     hrtf_path = hrtf_file_for(ctx.hrtf, talker)
     device = load_device(str(hrtf_path), ctx.outer_receiver, ctx.inear_receiver, ctx.derived_inear)
@@ -158,6 +163,20 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, inear=inear, snr_db=spec.snr_db,
         snr_range=ctx.snr_range, resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
     )
+    return signals, recipe, talker, nid, hrtf_path, device
+
+
+def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+    inear = None
+    if spec.kind == "recorded":
+        speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
+        inear, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "inear", "16k"), AUDIO_FS)
+        n = min(len(speech), len(inear))
+        speech, inear = speech[:n], inear[:n]
+    else:
+        speech, _ = read_mono(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
+    signals, recipe, talker, nid, hrtf_path, device = render_spec(spec, ctx, speech, inear)
+    technique = "recorded" if spec.kind == "recorded" else ctx.technique
     if ctx.fields != AUDIO_FIELDS:  # [shards] fields: the others are not stored (nor encoded)
         signals = {f: signals[f] for f in ctx.fields}
     meta = {
@@ -181,12 +200,12 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
     }
     return signals, typed_meta(meta)
 
-def _shard_job(args):
+def shard_job(args):
     """Render and write one shard; returns its info and the failed samples."""
     from augment.io.shards.write import make_sample, write_shard
 
     split, index, specs, ctx, out_dir, ihash, fault_tolerant = args
-    name = f"{split}-{index:06d}.tar"
+    name = shard_name(split, index)
     samples, failures, stats = [], [], []
     for spec in specs:
         try:
@@ -282,7 +301,7 @@ def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
     jobs, cached = [], {}
     for split, shards in plan.shards.items():
         for i, group in enumerate(shards):
-            name = f"{split}-{i:06d}.tar"
+            name = shard_name(split, i)
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
             ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs,
                                 SAMPLE_META_VERSION)
@@ -294,7 +313,7 @@ def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
     _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.shards.items() for i in range(len(sh_))})
     infos = dict(cached)
     n_fail = 0
-    for name, info, fails, _ in progress_map(_shard_job, jobs, workers, f"shards {plan.technique}", unit="samples",
+    for name, info, fails, _ in progress_map(shard_job, jobs, workers, f"shards {plan.technique}", unit="samples",
                                                weights=[len(j[2]) for j in jobs]):
         fatal = [f for f in fails if f.get("fatal")]
         if fatal:
