@@ -29,12 +29,20 @@ if str(HERE) not in sys.path:
 #   ("pipeline_3f", "(c) pipeline, fields outer/inear/clean", "pipeline",
 #    {"shards": {"fields": ["outer", "inear", "clean"]}}, (), True),
 # (and the same with impl "floor" for its own floor: the floor encodes [shards] fields).
+FIELDS_3 = ["outer", "inear", "clean"]  # a trainer that does no remixing
+#: the paper's chain (pipelines/paper.toml's [simulate] keys): what the peer-style chain implements
+PAPER_CHAIN = {"simulate": {"high_band": False, "resampler": "scipy-default", "coherence_matched": False,
+                            "random_labels": "all"}}
 SHARD_VARIANTS = [
     ("floor", "(a) codec floor", "floor", {}, (), True),
     ("pipeline", "(c) pipeline", "pipeline", {}, (), True),
     ("chain", "(b) peer-style chain", "chain", {}, (), True),
     ("pipeline_wds", "(c) pipeline, workers import webdataset first (the old writer's import)", "pipeline",
      {}, ("webdataset",), False),
+    ("floor_3f", "(a) codec floor, [shards] fields = outer, inear, clean", "floor", {"shards": {"fields": FIELDS_3}},
+     (), False),
+    ("pipeline_3f", "(c) pipeline, [shards] fields = outer, inear, clean", "pipeline", {"shards": {"fields": FIELDS_3}},
+     (), False),
 ]
 BEFORE_VARIANTS = [
     ("floor_before", "(a) codec floor, before", "floor", {}, (), True),
@@ -122,6 +130,9 @@ def main(argv=None) -> int:
             key = "dsp_before" if root else "dsp"
             if key not in res or r["pipeline_ms"] < res[key]["pipeline_ms"]:
                 res[key] = r
+        # last (its 5 kHz copies use the scipy-default resampler, so the models are rebuilt for it)
+        log("DSP only, the paper's chain")
+        res["dsp_paper"] = run_child("dsp", {**base, "n": n_dsp, "reps": 1 if a.quick else 2, "extra": PAPER_CHAIN})
     finally:
         if not a.keep and not a.work:
             shutil.rmtree(work, ignore_errors=True)

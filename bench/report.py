@@ -77,13 +77,19 @@ def report(res: dict) -> str:
         elif r["workers"] == 1 and f"{r['tag']}_w{W}" in sh and W > 1:
             side = f"speed-up with {W} workers: {ratio(sh[r['tag'] + f'_w{W}']['rt'], r['rt']):.2f}x"
         elif r["workers"] == W and r["impl"] == "pipeline":
-            side = f"{ratio(F['rt'], r['rt']):.2f}x the floor's time"
+            own = sh.get(f"floor{r['tag'][len('pipeline'):]}_w{W}", F)  # pipeline_X against floor_X
+            side = f"{ratio(own['rt'], r['rt']):.2f}x {'its' if own is not F else 'the'} floor's time"
         L.append(f"| shards end-to-end, {names[r['tag']]}, {r['workers']} worker{'s' if r['workers'] > 1 else ''} | "
                  f"{r['wall_s']:.2f} | {r['rt']:.0f}x | {r['cpu_ms_per_sample']:.1f} | {side} | {target} |")
     L.append(f"| DSP only, (c) pipeline, 1 process ({dsp['samples']} samples) | | {dsp['pipeline_rt_core']:.0f}x | "
              f"{dsp['pipeline_ms']:.2f} | | |")
     L.append(f"| DSP only, (b) peer-style chain, 1 process | | {dsp['chain_rt_core']:.0f}x | {dsp['chain_ms']:.2f} | "
              f"{dsp['chain_over_pipeline']:.2f}x the pipeline's time | >= 3x: {_met(t, 'dsp_chain_over_pipeline')} |")
+    dp = res.get("dsp_paper")
+    if dp:
+        L.append(f"| DSP only, (c) pipeline with the paper's chain (no high band, scipy-default resampler, no "
+                 f"coherence-matched part), 1 process | | {dp['pipeline_rt_core']:.0f}x | {dp['pipeline_ms']:.2f} | "
+                 f"peer-style chain {dp['chain_over_pipeline']:.2f}x its time ({dp['chain_ms']:.2f} ms) | |")
     L.append(f"| codec only, 1 process | | | {dsp['decode_speech_ms'] + dsp['encode_fields_ms']:.2f} | "
              f"decode speech {dsp['decode_speech_ms']:.2f} + encode {dsp['encoded_fields']} FLAC + json "
              f"{dsp['encode_fields_ms']:.2f} | |")
