@@ -109,6 +109,21 @@ def test_cli_models_inspect_and_plot(toy_models, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_models_plot_without_matplotlib_is_one_line(toy_models, tmp_path):
+    """Without the plot extra, `ovaug models plot` says what is missing in one line (exit 1)."""
+    import subprocess
+    import sys
+
+    out = toy_models["auto"][2].output
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from augment.cli import main\n"
+            f"main(['models', 'plot', {str(out)!r}, '--out', {str(tmp_path / 'x.png')!r}])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip() == "Error: plotting needs matplotlib: pip install 'ovaug[plot]'"
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_forced_alignment_accuracy_on_toy_corpus(toy_models, tmp_path):
     cfg_path = toy_models["auto"][0]
     js = tmp_path / "acc.json"

@@ -5,23 +5,30 @@ from __future__ import annotations
 import numpy as np
 
 from augment.dsp.models import RTFModelSet
+from augment.errors import OvaugError
 
 
-def _pyplot():
+class PlotError(OvaugError, RuntimeError):
+    """A plot that cannot be made (matplotlib, the ``plot`` extra, is not installed)."""
+
+
+def pyplot(what: str = "plotting"):
+    """``matplotlib.pyplot`` with the non-interactive Agg backend; without matplotlib a one-line
+    :class:`PlotError` saying that ``what`` needs it and how to install it."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise RuntimeError("plotting needs matplotlib: pip install 'ovaug[plot]'") from None
+        raise PlotError(f"{what} needs matplotlib: pip install 'ovaug[plot]'") from None
     return plt
 
 
 def plot_models(models: RTFModelSet, talker: str, out: str) -> None:
     """|H| in dB per label (one thin line each, fallback labels dashed) plus the SI RTF (thick),
     for ``talker`` (left) and the talker average (right)."""
-    plt = _pyplot()
+    plt = pyplot()
     fs, n = models.meta.get("fs", 5000), models.meta.get("frame_length", 128)
     f = np.fft.rfftfreq(n, 1 / fs)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
@@ -52,11 +59,10 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
 
     from augment.constants import AUDIO_FS
     from augment.dsp.simulate import model_length, simulate_inear
-    from augment.io.workdir import frame_labels
     from augment.io.audio import read_mono
-    from augment.io.workdir import audio_paths
+    from augment.io.workdir import audio_paths, frame_labels
 
-    plt = _pyplot()
+    plt = pyplot()
     xo, _ = read_mono(audio_paths(Path(work), rec.id, "outer", "16k"), AUDIO_FS)
     xi, _ = read_mono(audio_paths(Path(work), rec.id, "inear", "16k"), AUDIO_FS)
     n = min(len(xo), len(xi))
@@ -95,7 +101,7 @@ def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:
 
 def plot_effort(report: dict, out) -> None:
     """LSD of the held-out in-ear signals against the number of talkers and of utterances."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for ax, axis in zip(axes, ("talkers", "utterances")):
         pts = [p for p in report["points"] if p["axis"] == axis]

@@ -64,14 +64,9 @@ class _Sample:
 
 
 def _pyplot():
-    try:
-        import matplotlib
+    from augment.stages.plots import pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise PreviewError("the preview's plots need matplotlib: pip install 'ovaug[plot]'") from None
-    return plt
+    return pyplot("the preview's plots")
 
 
 # --- reading ------------------------------------------------------------------------------------
