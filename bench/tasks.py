@@ -38,6 +38,17 @@ def task_models(args: dict) -> dict:
             "workers": cfg.pipeline.workers, "foreign_share": m.foreign_share}
 
 
+def _fresh_work(args: dict, name: str):
+    """``(cfg, workers, the pipeline's work folder, an emptied <work>/<name> folder, recordings)``."""
+    from augment.stages.common import load_recordings
+
+    cfg = load_cfg(args)
+    work = Path(args["work"]) / name
+    shutil.rmtree(work, ignore_errors=True)
+    records, _, _ = load_recordings(cfg)
+    return cfg, int(cfg.pipeline.workers), Path(cfg.pipeline.work_dir), work, records
+
+
 def task_align(args: dict) -> dict:
     """Forced alignment (espeak G2P + PocketSphinx) of the recordings' outer channels.
 
@@ -48,14 +59,8 @@ def task_align(args: dict) -> dict:
     from augment.stages.common import Failures
     from augment.io.workdir import audio_paths
     from augment.stages.align import align_items
-    from augment.stages.common import load_recordings
 
-    cfg = load_cfg(args)
-    workers = int(cfg.pipeline.workers)
-    src_work = Path(cfg.pipeline.work_dir)
-    work = Path(args["work"]) / "align"
-    shutil.rmtree(work, ignore_errors=True)
-    records, _, _ = load_recordings(cfg)
+    cfg, workers, src_work, work, records = _fresh_work(args, "align")
     items = align_items(records)
     dur = {r.id: r.duration for r in records}
     for it in items:
@@ -91,14 +96,8 @@ def task_estimate_replicated(args: dict) -> dict:
     from augment.stages.common import Failures
     from augment.io.workdir import audio_paths
     from augment.stages.estimate import run_estimate
-    from augment.stages.common import load_recordings
 
-    cfg = load_cfg(args)
-    workers = int(cfg.pipeline.workers)
-    src = Path(cfg.pipeline.work_dir)
-    work = Path(args["work"]) / "estimate_replicated"
-    shutil.rmtree(work, ignore_errors=True)
-    records, _, _ = load_recordings(cfg)
+    cfg, workers, src, work, records = _fresh_work(args, "estimate_replicated")
     by_talker: dict = {}
     for r in records:
         by_talker.setdefault(r.speaker, []).append(r)

@@ -170,6 +170,18 @@ def _overlap_save(u: np.ndarray, device: DeviceHRIRs, n: int, dirs: slice) -> np
     y = np.fft.irfft(Y, n=F, axis=-1)[:, :, L - 1 :]  # (2, nb, S)
     return y.reshape(2, nb * S)[:, :n]
 
+def _positions(values, d: int, modulus: int, name: str) -> np.ndarray:
+    """``values`` as D integer sample positions modulo ``modulus``, shape (D,) int64; a wrong
+    shape or a non-integer value is a ValueError naming ``name``."""
+    v = np.asarray(values)
+    if v.shape != (d,):
+        raise ValueError(f"{name} must have shape ({d},), got {v.shape}")
+    if not np.issubdtype(v.dtype, np.integer):
+        if not np.all(np.isfinite(v)) or np.any(v != np.round(v)):
+            raise ValueError(f"{name} must be integers")
+    return np.mod(v.astype(np.int64), modulus)
+
+
 def pseudo_diffuse_noise(noise, device: DeviceHRIRs, shifts_samples) -> tuple[np.ndarray, np.ndarray]:
     """Pseudo-diffuse noise at both microphones (paper Sec. V-A-4).
 
@@ -181,13 +193,7 @@ def pseudo_diffuse_noise(noise, device: DeviceHRIRs, shifts_samples) -> tuple[np
     Returns ``(outer (N,), inear (N,))``.
     """
     x = _check_noise(noise)
-    s = np.asarray(shifts_samples)
-    if s.shape != (device.n_directions,):
-        raise ValueError(f"shifts_samples must have shape ({device.n_directions},), got {s.shape}")
-    if not np.issubdtype(s.dtype, np.integer):
-        if not np.all(np.isfinite(s)) or np.any(s != np.round(s)):
-            raise ValueError("shifts_samples must be integers")
-    s = np.mod(s.astype(np.int64), x.size)
+    s = _positions(shifts_samples, device.n_directions, x.size, "shifts_samples")
     g = _composite_filters(device.stacked, s, x.size, 1.0 / np.sqrt(device.n_directions))
     y = _circular_filter(x, g)
     return y[0], y[1]
@@ -218,13 +224,7 @@ def pseudo_diffuse_noise_from_file(noise_file, device: DeviceHRIRs, offsets_samp
     n = int(n_samples)
     if n <= 0:
         raise ValueError(f"n_samples must be positive, got {n}")
-    o = np.asarray(offsets_samples)
-    if o.shape != (device.n_directions,):
-        raise ValueError(f"offsets_samples must have shape ({device.n_directions},), got {o.shape}")
-    if not np.issubdtype(o.dtype, np.integer):
-        if not np.all(np.isfinite(o)) or np.any(o != np.round(o)):
-            raise ValueError("offsets_samples must be integers")
-    o = np.mod(o.astype(np.int64), m)
+    o = _positions(offsets_samples, device.n_directions, m, "offsets_samples")
     lead = device.n_taps - 1
     if lead >= n:
         raise ValueError(f"the segment ({n} samples) must be longer than the IRs ({device.n_taps} taps)")
