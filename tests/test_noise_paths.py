@@ -176,8 +176,9 @@ def test_copies_are_filtered_without_a_splice_and_match_a_plain_convolution():
         seg = x[(off - 39 + np.arange(n + 39)) % m]
         for mic in range(2):
             ref[mic] += np.convolve(seg, ir[mic, d])[39 : 39 + n]
-    np.testing.assert_allclose(o, ref[0] / np.sqrt(8), atol=1e-10)
-    np.testing.assert_allclose(i, ref[1] / np.sqrt(8), atol=1e-10)
+    for got, want in ((o, ref[0] / np.sqrt(8)), (i, ref[1] / np.sqrt(8))):  # single precision (spatial.py)
+        assert got.dtype == np.float64
+        assert np.max(np.abs(got - want)) < 1e-6 * np.max(np.abs(want))
 
 
 @pytest.mark.parametrize("seconds", [1.0, 5.0, 23.9, 24.0])

@@ -402,3 +402,28 @@ def test_shuffled_label_control_keeps_segments_and_talker_stats_give_the_spread(
     d = st["msc_outer_dev"]["x"]  # talker a: +0.1; talker b: mean of +0.2 and 0.0 = +0.1
     assert d["mean"][250.0] == pytest.approx(0.1) and d["se"][250.0] == pytest.approx(0.0, abs=1e-12)
     assert 4000.0 not in d["mean"]
+
+
+def test_incoherent_coefficients_are_complex_gaussian_and_any_frame_range_is_the_whole_draw():
+    """Box–Muller coefficients: E|z|² = 1, uniform phase, real N(0, 1) at DC and Nyquist; a range
+    of frames (the crop path) is the whole utterance's draw there, on both grids."""
+    from augment.dsp.coherence import IncoherentModel
+    from augment.dsp.high_band import HB_BINS
+
+    rng = np.random.default_rng(21)
+    z = complex_normals(rng, 4000, K)
+    inner = z[:, 1:-1]
+    assert z.dtype == np.complex64
+    assert abs(np.mean(np.abs(inner) ** 2) - 1) < 0.01
+    assert abs(np.mean(inner.real ** 2) - 0.5) < 0.01 and abs(np.mean(inner.real * inner.imag)) < 0.01
+    assert abs(np.mean(np.abs(inner) ** 4) - 2) < 0.05  # exponential |z|^2: E|z|^4 = 2
+    assert np.all(z[:, [0, -1]].imag == 0) and abs(np.mean(z[:, [0, -1]].real ** 2) - 1) < 0.05
+    hist, _ = np.histogram(np.angle(inner), bins=8, range=(-np.pi, np.pi))
+    assert hist.min() > 0.97 * hist.mean() and hist.max() < 1.03 * hist.mean()
+    model = IncoherentModel(np.full(K, 0.1), np.full((3, K), 0.1), np.full(HB_BINS, 0.1))
+    draw = draw_incoherent(model, np.array([0, 1, 2] * 100), 300, 0.5, np.random.default_rng(3), 220)
+    whole, whole_hb = draw.z(), draw.z_hb()
+    for a, b in ((0, 1), (7, 41), (150, 300), (299, 400), (33, 34)):
+        assert np.array_equal(draw.z(a, b), whole[a:b])
+        assert np.array_equal(draw.z_hb(a, b), whole_hb[a:b])
+    assert np.all(whole_hb[:, :60] == 0) and np.all(whole_hb[:, -1].imag == 0)

@@ -102,11 +102,21 @@ def test_time_aligned_and_exact_lengths(method, fs):
         assert np.max(np.abs(y - x)) < (1e-3 if method == "sharp" else 1e-2)
 
 
-def test_scipy_default_is_resample_poly_bit_for_bit_and_filters_are_cached_linear_phase():
+def test_scipy_default_is_resample_poly_and_filters_are_cached_linear_phase():
+    """``scipy-default`` is resample_poly's own filter: bit for bit where resample_poly runs (44.1
+    kHz has too many phases for the block evaluation), and to FFT rounding (<= 1e-14 of the peak)
+    where the block evaluation of :mod:`augment.dsp.polyphase` computes the same sums."""
     x = np.random.default_rng(0).standard_normal(12345)
-    for fs_in, fs_out in ((16000, 5000), (5000, 16000), (22050, 16000), (44100, 5000)):
+    for fs_in, fs_out in ((22050, 16000), (44100, 5000)):
         up, down = rational_ratio(fs_in, fs_out)
         assert np.array_equal(resample(x, fs_in, fs_out, method="scipy-default"), resample_poly(x, up, down))
+    for fs_in, fs_out in ((16000, 5000), (5000, 16000), (8000, 5000), (48000, 5000)):
+        up, down = rational_ratio(fs_in, fs_out)
+        for method in RESAMPLERS:
+            ref = resample_poly(x, up, down, window=resampling_fir(fs_in, fs_out, method))
+            got = resample(x, fs_in, fs_out, method=method)
+            assert got.shape == ref.shape
+            assert 0 < np.max(np.abs(got - ref)) <= 1e-14 * np.max(np.abs(ref))  # the same sums, other rounding
     # other ratios than the 5 kHz path keep resample_poly's design with either setting
     assert np.array_equal(resample(x, 22050, 16000), resample_poly(x, 320, 441))
     for method in RESAMPLERS:
@@ -181,3 +191,35 @@ def test_resampler_setting_is_checked_and_selects_the_work_files(tmp_path):
     a, b = (AudioItem("s1", ch[:1], ("16k",), resampler=r) for r in RESAMPLERS)
     resample_item(a, work)
     assert is_current(work, b)
+
+
+@pytest.mark.parametrize("method", RESAMPLERS)
+@pytest.mark.parametrize("rates", [(AUDIO_FS, MODEL_FS), (MODEL_FS, AUDIO_FS)])
+def test_block_evaluation_of_any_output_range_is_the_whole_signals_bit_for_bit(method, rates):
+    """Any output range computed from a window of the input (augment/dsp/polyphase.py) equals the
+    whole conversion's samples exactly: blocks on an absolute grid read the same inputs."""
+    from augment.dsp.polyphase import input_range, resample_range
+    from augment.dsp.resample import conversion_plan
+
+    fs_in, fs_out = rates
+    plan = conversion_plan(fs_in, fs_out, method)
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        n = int(rng.integers(50, 4 * fs_in))
+        x = rng.standard_normal(n)
+        whole = resample(x, fs_in, fs_out, method=method)
+        for _ in range(12):
+            m0 = int(rng.integers(0, len(whole)))
+            m1 = int(rng.integers(m0 + 1, len(whole) + 300))
+            a, b = input_range(plan, m0, m1)
+            lo, hi = max(a, 0), min(b, n)
+            got = resample_range(plan, x[lo:hi], lo, n, m0, m1)  # only the window it reads
+            ref = np.zeros(m1 - m0)
+            part = whole[m0:m1]
+            ref[: len(part)] = part
+            if m1 > len(whole):  # beyond the output length: the filter's tail over zeros, not cut
+                got = got[: len(part)]
+                ref = ref[: len(part)]
+            assert np.array_equal(got, ref), (n, m0, m1)
+    with pytest.raises(ValueError, match="does not cover"):
+        resample_range(plan, np.zeros(10), 100, 10_000, 1000, 1200)

@@ -216,17 +216,26 @@ def _circular_reference(x, h):
     return out
 
 
+def _assert_single_precision_close(got, ref):
+    """The overlap-save spatialization runs in float32 (augment/dsp/spatial.py): its error is at
+    most 1e-6 of the reference's peak (float32 rounding of input, spectra and FFTs), and it is
+    not the double-precision result (so the test notices a change of precision)."""
+    assert got.dtype == np.float64 and got.shape == ref.shape
+    err = np.max(np.abs(got - ref)) / np.max(np.abs(ref))
+    assert 1e-12 < err < 1e-6, err
+
+
 def test_point_source_equals_convolution(toy_device):
     rng = np.random.default_rng(1)
     x = rng.standard_normal(N3S)
     for k in (0, 3, 7):
         outer, inear = point_source_noise(x, toy_device, k)
         assert outer.shape == inear.shape == x.shape
-        np.testing.assert_allclose(outer, _circular_reference(x, toy_device.outer[k]), atol=1e-10)
-        np.testing.assert_allclose(inear, _circular_reference(x, toy_device.inear[k]), atol=1e-10)
+        _assert_single_precision_close(outer, _circular_reference(x, toy_device.outer[k]))
+        _assert_single_precision_close(inear, _circular_reference(x, toy_device.inear[k]))
         # away from the wrapped tail it is the plain linear convolution
         L = toy_device.n_taps
-        np.testing.assert_allclose(outer[L:], signal.fftconvolve(x, toy_device.outer[k])[L:N3S], atol=1e-10)
+        _assert_single_precision_close(outer[L:], signal.fftconvolve(x, toy_device.outer[k])[L:N3S])
 
 
 def test_pseudo_diffuse_equals_sum_of_shifted_convolutions(toy_binaural):
@@ -497,5 +506,5 @@ def test_point_source_from_cached_spectra_equals_the_composite_filter(toy_device
         g = _composite_filters(toy_device.stacked[:, k : k + 1, :], np.zeros(1, dtype=np.int64), N3S, 1.0)
         ref = _circular_filter(x, g)
         o, i = point_source_noise(x, toy_device, k)
-        np.testing.assert_allclose(o, ref[0], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(i, ref[1], rtol=0, atol=1e-12)
+        _assert_single_precision_close(o, ref[0])
+        _assert_single_precision_close(i, ref[1])

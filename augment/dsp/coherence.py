@@ -40,11 +40,12 @@ the high band's residual ``R_hb(k)`` and outer energy (``Si = L·STFT16[y5k] + W
 Deterministic: ``Z`` (then ``Z_hb``) come from the seed sequence of a child of the sample's
 generator (``rng.spawn(1)``, a function of its seed alone), so a sample is regenerated from its
 recipe, and switching the model on or off (or the high band) changes no other draw of the sample
-(crop, noise, SNR). Cost: the coefficients are drawn per block of :data:`COEF_BLOCK` frames, each
-block from a generator seeded by (child seed, grid, block index), so the crop-only path draws only
-the frames of its window (not the whole utterance's) and gets the same values there; float32
-normals (complex64 coefficients); on the 16 kHz grid only the bins where the crossover passes the
-high band (``W > 0``, from 2.1 kHz) are drawn.
+(crop, noise, SNR). Cost: each grid's coefficients come from one generator (seeded by the child
+seed and the grid) that is *advanced* to the first frame asked for (:meth:`PCG64.advance`, one
+64-bit output per coefficient: two float32 uniforms), so the crop-only path draws only the frames
+of its window and gets the same values there; CN(0, 1) by Box–Muller in float32 (magnitude
+``sqrt(−ln(1 − u1))``, phase ``2π u2``; complex64 coefficients); on the 16 kHz grid only the bins
+where the crossover passes the high band (``W > 0``, from 2.1 kHz) are drawn.
 """
 
 from __future__ import annotations
@@ -79,22 +80,19 @@ class IncoherentModel:
     v_hb: np.ndarray | None = None
 
 
-COEF_BLOCK = 32  # frames per block of incoherent coefficients; each block has its own generator
-
-
 @dataclass(frozen=True)
 class IncoherentDraw:
     """The incoherent component of one utterance: per-frame variances, and its random coefficients
     drawn on demand for the frames a caller needs (:meth:`z` and :meth:`z_hb`).
 
-    The coefficients of frames ``[j B, (j + 1) B)`` (``B`` = :data:`COEF_BLOCK`) come from a
-    generator seeded by ``(seed, grid, j)`` alone, so any range of frames has the same values
-    whichever range is asked for: the crop-only path draws only the frames of its window and
-    gets the whole utterance's values there.
+    Frame ``l`` of a grid takes the generator outputs ``[l K', (l + 1) K')`` (``K'`` drawn bins)
+    of that grid's generator, seeded by ``(seed, grid)`` alone, so any range of frames has the
+    same values whichever range is asked for: the crop-only path draws only the frames of its
+    window and gets the whole utterance's values there.
 
     Attributes:
         v: per frame, shape (L, K), or one variance for all frames, shape (K,).
-        seed: the sample's child seed sequence (``rng.spawn(1)``) the blocks are seeded from.
+        seed: the sample's child seed sequence (``rng.spawn(1)``) the grids' generators are seeded from.
         n_frames, n_bins: L (frames of the whole utterance at 5 kHz) and K.
         v_hb: the high band's variance (HB_BINS,), or None (no high band).
         n_frames_hb: frames L16 of the utterance on the 16 kHz grid, or None.
@@ -111,7 +109,7 @@ class IncoherentDraw:
         """CN(0, 1) coefficients of the 5 kHz frames ``[l0, l1)`` (clipped to ``[0, L)`` like a
         slice), shape (l1 - l0, K), complex64; DC and Nyquist real N(0, 1)."""
         l0, l1 = _clip_range(l0, l1, self.n_frames)
-        return _block_normals(self.seed, 0, l0, l1, self.n_bins, 0, True)
+        return _frame_normals(self.seed, 0, l0, l1, self.n_bins, 0, True)
 
     def z_hb(self, j0: int = 0, j1: int | None = None) -> np.ndarray | None:
         """The high band's coefficients of the 16 kHz frames ``[j0, j1)``, shape (j1 - j0,
@@ -121,7 +119,7 @@ class IncoherentDraw:
         if self.n_frames_hb is None:
             return None
         j0, j1 = _clip_range(j0, j1, self.n_frames_hb)
-        return _block_normals(self.seed, 1, j0, j1, len(self.v_hb), _first_high_bin(len(self.v_hb)), False)
+        return _frame_normals(self.seed, 1, j0, j1, len(self.v_hb), _first_high_bin(len(self.v_hb)), False)
 
 
 def _clip_range(a: int, b: int | None, n: int) -> tuple[int, int]:
@@ -138,20 +136,16 @@ def _first_high_bin(n_bins: int) -> int:
     return int(np.flatnonzero(crossover_weights(f)[1] > 0)[0])
 
 
-def _block_normals(seed: np.random.SeedSequence, grid: int, a: int, b: int, n_bins: int, k0: int,
+def _frame_normals(seed: np.random.SeedSequence, grid: int, a: int, b: int, n_bins: int, k0: int,
                    real_dc: bool) -> np.ndarray:
     """Coefficients of frames ``[a, b)`` of one grid, bins ``k0 …`` drawn (below: 0), from the
-    blocks of :data:`COEF_BLOCK` frames that cover them (:class:`IncoherentDraw`)."""
+    grid's generator advanced to frame ``a`` (:class:`IncoherentDraw`). Shape (b - a, n_bins)."""
     out = np.zeros((b - a, n_bins), np.complex64)
     if b <= a:
         return out
-    B = COEF_BLOCK
-    j_first, j_last = a // B, (b - 1) // B
-    for j in range(j_first, j_last + 1):
-        ss = np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key) + (grid, j))
-        blk = complex_normals(np.random.Generator(np.random.PCG64(ss)), B, n_bins - k0, real_dc=real_dc)
-        lo, hi = max(a, j * B), min(b, (j + 1) * B)
-        out[lo - a : hi - a, k0:] = blk[lo - j * B : hi - j * B]
+    bg = np.random.PCG64(np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key) + (grid,)))
+    bg.advance(a * (n_bins - k0))  # one 64-bit output (two float32 uniforms) per coefficient
+    out[:, k0:] = complex_normals(np.random.Generator(bg), b - a, n_bins - k0, real_dc=real_dc)
     return out
 
 
@@ -248,7 +242,7 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
             techniques (one variance for every frame).
         n_frames: frames L of the utterance on the 5 kHz grid.
         alpha: the RTF smoothing constant, eq. (11), applied to the per-frame variances too.
-        rng: the sample's generator; the coefficients come from blocks seeded by its first
+        rng: the sample's generator; the coefficients come from generators seeded by its first
             child's seed sequence (``rng.spawn(1)``), so ``rng``'s own stream is not advanced, and
             are drawn only for the frames a caller asks for (:class:`IncoherentDraw`).
         n_frames_hb: frames of the utterance on the 16 kHz grid when the high band is applied.
@@ -270,15 +264,25 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
 
 
 def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_dc: bool = True) -> np.ndarray:
-    """i.i.d. CN(0, 1) coefficients, shape (n_frames, n_bins), complex64 (from float32 normals);
-    the last bin (Nyquist) and, with ``real_dc``, the first (DC) real N(0, 1) (the inverse real
-    FFT keeps only their real part)."""
-    g = rng.standard_normal((n_frames, n_bins, 2), dtype=np.float32)
-    z = g.view(np.complex64)[..., 0]
+    """i.i.d. CN(0, 1) coefficients, shape (n_frames, n_bins), complex64, by Box–Muller from
+    ``2 n_frames n_bins`` float32 uniforms (one 64-bit generator output per coefficient): magnitude
+    ``sqrt(−ln(1 − u1))`` (Rayleigh, ``E|z|² = 1``), phase ``2π u2``. The last bin (Nyquist) and,
+    with ``real_dc``, the first (DC) are real N(0, 1) (``sqrt(2)`` times the real part; the
+    inverse real FFT keeps only their real part)."""
+    u = rng.random((n_frames, 2, n_bins), dtype=np.float32)  # frame by frame: n_bins outputs each
+    r, ph = u[:, 0], u[:, 1]
+    np.subtract(np.float32(1.0), r, out=r)  # (0, 1]: the logarithm stays finite
+    np.log(r, out=r)
+    np.negative(r, out=r)
+    np.sqrt(r, out=r)
+    ph *= np.float32(2.0 * np.pi)
+    z = np.empty((n_frames, n_bins), np.complex64)
+    np.cos(ph, out=z.real)
+    np.sin(ph, out=z.imag)
+    z.real *= r
+    z.imag *= r
     edges = [0, -1] if real_dc else [-1]
-    real = g[:, edges, 0].copy()
-    z *= np.float32(1.0 / np.sqrt(2.0))
-    z[:, edges] = real
+    z[:, edges] = z.real[:, edges] * np.float32(np.sqrt(2.0))
     return z
 
 

@@ -92,18 +92,20 @@ class DeviceHRIRs:
         object.__setattr__(self, "fs", int(self.fs))
         object.__setattr__(self, "_spectra", {})
 
-    def spectra(self, n_fft: int) -> np.ndarray:
-        """(2, D, n_fft // 2 + 1) rfft of :attr:`stacked` zero-padded to ``n_fft`` (cached, read-only)."""
+    def spectra(self, n_fft: int, dtype=np.complex128) -> np.ndarray:
+        """(2, D, n_fft // 2 + 1) rfft of :attr:`stacked` zero-padded to ``n_fft``, as ``dtype``
+        (computed in double precision; cached, read-only)."""
         n_fft = int(n_fft)
         if n_fft < self.n_taps:
             raise ValueError(f"n_fft {n_fft} is shorter than the IRs ({self.n_taps} taps)")
-        out = self._spectra.get(n_fft)
+        key = (n_fft, np.dtype(dtype).str)
+        out = self._spectra.get(key)
         if out is None:
             if len(self._spectra) >= 4:  # a few segment lengths at most
                 self._spectra.clear()
-            out = np.fft.rfft(self.stacked, n=n_fft, axis=-1)
+            out = np.fft.rfft(self.stacked, n=n_fft, axis=-1).astype(dtype)
             out.setflags(write=False)
-            self._spectra[n_fft] = out
+            self._spectra[key] = out
         return out
 
     @property

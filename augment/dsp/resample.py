@@ -39,6 +39,7 @@ import numpy as np
 from scipy.signal import firwin, kaiserord, resample_poly
 
 from augment.constants import MAX_FS, MIN_FS, MODEL_FS  # noqa: F401  (the accepted input rate range, re-exported)
+from .polyphase import BlockPlan, block_plan, block_plan_supported, resample_range
 
 RESAMPLERS = ("sharp", "scipy-default")  # low-pass designs, see the module docstring
 DEFAULT_RESAMPLER = "sharp"
@@ -93,6 +94,16 @@ def fir_half_length(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) ->
     return (len(resampling_fir(fs_in, fs_out, method)) - 1) // 2
 
 
+def conversion_plan(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> BlockPlan:
+    """The block evaluation (:mod:`augment.dsp.polyphase`) of :func:`resampling_fir` from ``fs_in``
+    to ``fs_out``: what :func:`resample` uses to or from the model rate (cached)."""
+    _check_method(method)
+    up, down = rational_ratio(fs_in, fs_out)
+    if not block_plan_supported(up, down):
+        raise ValueError(f"{fs_in} -> {fs_out} Hz has too many phases for the block evaluation")
+    return block_plan(resampling_fir(fs_in, fs_out, method), up, down)
+
+
 def resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None,
              method: str = DEFAULT_RESAMPLER) -> np.ndarray:
     """Resample the last axis of ``x`` from ``fs_in`` to ``fs_out`` Hz.
@@ -110,6 +121,12 @@ def resample(x: np.ndarray, fs_in: int, fs_out: int, n_out: int | None = None,
     up, down = rational_ratio(fs_in, fs_out)
     if up == down == 1:
         y = x
+    elif MODEL_FS in (int(fs_in), int(fs_out)) and block_plan_supported(up, down) and x.shape[-1] > 0:
+        plan = conversion_plan(fs_in, fs_out, method)
+        n = x.shape[-1]
+        m1 = -(-n * up // down)
+        rows = x.reshape(-1, n)
+        y = np.stack([resample_range(plan, r, 0, n, 0, m1) for r in rows]).reshape(x.shape[:-1] + (m1,))
     else:
         y = resample_poly(x, up, down, axis=-1, window=resampling_fir(fs_in, fs_out, method))
     if n_out is not None:

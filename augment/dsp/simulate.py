@@ -36,11 +36,12 @@ a crossover at 2.1–2.4 kHz (:func:`augment.dsp.high_band.join_high_band`); wit
 ``[simulate] high_band = false``) the output is the paper's, bit for bit.
 
 Cost (the shard stage renders one sample per utterance and keeps a 3 s crop of it):
-:func:`simulate_inear_segment` computes only the part of the chain a crop depends on, a window of
-the input aligned to the 16 kHz / 5 kHz / frame grids plus a margin longer than the resampling
-filters' and the frames' reach, and gives exactly (bit for bit) the samples of
-:func:`simulate_inear` there. The resampling filters are designed once per ratio
-(:mod:`augment.dsp.resample`), and eq. (11) runs as one ``lfilter`` along the frames.
+:func:`simulate_inear_segment` computes only the part of the chain a crop depends on: the
+16 ↔ 5 kHz conversions run in blocks on an absolute grid (:mod:`augment.dsp.polyphase`, the
+resampler's FIR evaluated with FFTs), so the crop needs only the blocks and frames its samples
+depend on, and gives exactly (bit for bit) the samples of :func:`simulate_inear` there. The
+resampling filters are designed once per ratio (:mod:`augment.dsp.resample`), and eq. (11) runs
+as one ``lfilter`` along the frames.
 
 Resampler (beyond the paper, which says only "5 kHz"; issue #8): ``resampler`` names the 16 ↔
 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`): ``"sharp"`` (default) is flat to 2.3 kHz
@@ -50,14 +51,13 @@ own design, the chain's filter before issue #8 (``[simulate] resampler``).
 
 from __future__ import annotations
 
-from math import gcd
-
 import numpy as np
 from scipy.signal import butter, lfilter, sosfiltfilt
 
-from augment.constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, SMOOTHING_ALPHA, TECHNIQUES
+from augment.constants import AUDIO_FS, HOP, MODEL_FS, SMOOTHING_ALPHA, TECHNIQUES
 from .high_band import HB_FRAME, HB_FS, HB_HOP, join_high_band
-from .resample import DEFAULT_RESAMPLER, fir_half_length, rational_ratio, resample
+from .polyphase import block_plan_supported, input_range, resample_range
+from .resample import DEFAULT_RESAMPLER, conversion_plan, rational_ratio, resample
 from .stft import n_frames, wola_analysis, wola_synthesis
 
 INDIVIDUAL_TECHNIQUES = (
@@ -262,16 +262,20 @@ def simulate_inear(
     _check_high_band(technique, hb_rtf, fs)
     if technique == "lowpass":
         return lowpass_baseline(x, fs), None
-    x5 = resample(x, fs, MODEL_FS, method=resampler)
-    H, used = frame_rtfs(technique, si_rtf, sd_rtfs, n_frames(len(x5)), labels, alpha, rng, label_pool)
+    L = n_frames(model_length(len(x), fs))
+    H, used = frame_rtfs(technique, si_rtf, sd_rtfs, L, labels, alpha, rng, label_pool)
     inc = None
     if incoherent is not None:
         from .coherence import draw_incoherent
 
-        inc = draw_incoherent(incoherent, used, n_frames(len(x5)), alpha, rng,
+        inc = draw_incoherent(incoherent, used, L, alpha, rng,
                               n_frames(len(x), HB_HOP) if hb_rtf is not None else None)
-    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
-    y = resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
+    if len(x) and _block_chain(fs):
+        y = _low_band_range(x, H, 0, len(x), fs, resampler, inc)
+    else:  # an input rate without the block evaluation (e.g. 44.1 kHz): resample_poly
+        x5 = resample(x, fs, MODEL_FS, method=resampler)
+        y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
+        y = resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
     if hb_rtf is not None:
         y = join_high_band(y, x, hb_rtf, *((inc.v_hb, inc.z_hb()) if inc is not None else ()))
     return y, used
@@ -286,23 +290,50 @@ def _check_high_band(technique: str, hb_rtf, fs: int) -> None:
         raise ValueError(f"the high band is defined at {HB_FS} Hz, got a signal at {fs} Hz")
 
 
-def _window_grid(fs: int, resampler: str = DEFAULT_RESAMPLER) -> tuple[int, int]:
-    """``(align, margin)`` in samples at ``fs`` for :func:`simulate_inear_segment`.
+def _low_band_range(x: np.ndarray, H: np.ndarray, s0: int, s1: int, fs: int, resampler: str, inc) -> np.ndarray:
+    """Samples ``[s0, s1)`` of the paper's chain (5 kHz model, no high band) for the whole
+    utterance ``x``, computing only what they depend on, each sample bit for bit the whole
+    chain's (:func:`simulate_inear` gives ``_low_band_range(x, H, 0, N)``):
 
-    ``align``: input offsets that are multiples of it fall on the 5 kHz grid *and* on a frame
-    boundary of the model STFT (1024 samples = 320 at 5 kHz = 5 hops, at 16 kHz), so a window
-    starting there is resampled and framed exactly like the whole signal. ``margin``: more
-    than the reach of one output sample into the input (down-sampling FIR + one frame + the
-    up-sampling FIR: about 480 samples at 16 kHz with ``"scipy-default"``, 611 with ``"sharp"``).
+    1. the 16 kHz output blocks holding ``[s0, s1)`` read the 5 kHz samples ``[p0, p1)``
+       (:func:`augment.dsp.polyphase.input_range`, clipped to the signal);
+    2. those lie in the frames ``[l0, l1)`` (frame ``l`` covers ``[(l − 1) hop, (l + 1) hop)``),
+       analysed from the 5 kHz window ``[w0, w1)`` that starts one hop before frame ``l0`` (on the
+       frame grid) and holds every one of them whole;
+    3. that window is the down-conversion's blocks for ``[w0, w1)`` read from ``x`` itself.
+
+    Blocks and frames sit on absolute grids, so every value is computed from the same inputs by
+    the same operations as for the whole utterance. Shape (s1 - s0,).
     """
-    up, down = rational_ratio(fs, MODEL_FS)
-    align = down * HOP // gcd(up, HOP)
-    half_in = fir_half_length(fs, MODEL_FS, resampler)  # FIR half-lengths at the rate fs * up
-    half_out = fir_half_length(MODEL_FS, fs, resampler)
-    reach_in = -(-half_in // up) + 1  # input samples (fs) of one 5 kHz sample
-    reach_out = -(-half_out // down) + 1  # 5 kHz samples of one output sample
-    margin = reach_in + -(-(reach_out + FRAME_LENGTH) * down // up) + 1
-    return align, margin
+    n = x.shape[-1]
+    down = conversion_plan(fs, MODEL_FS, resampler)
+    up = conversion_plan(MODEL_FS, fs, resampler)
+    n5 = model_length(n, fs)
+    p0, p1 = input_range(up, s0, s1)
+    p0, p1 = max(p0, 0), min(p1, n5)
+    if p1 <= p0:  # the output blocks read only zeros: exactly zero, as in the whole chain
+        return resample_range(up, np.zeros(0), 0, n5, s0, s1)
+    L = n_frames(n5)
+    l0, l1 = p0 // HOP, min((p1 - 1) // HOP + 2, L)
+    w0, w1 = max(0, (l0 - 1) * HOP), min(l1 * HOP, n5)
+    f0 = w0 // HOP  # the window's frame 0 is the utterance's frame f0 (its frame 1 is l0 when w0 > 0)
+    x5 = resample_range(down, x, 0, n, w0, w1)
+    nf = n_frames(w1 - w0)
+    H = np.asarray(H)
+    if H.ndim == 2:
+        H = H[f0 : f0 + nf]
+    inc_args = ()
+    if inc is not None:
+        v = inc.v if inc.v.ndim == 1 else inc.v[f0 : f0 + nf]
+        inc_args = (v, inc.z(f0, f0 + nf))
+    y5 = simulate_inear_5k(x5, H, *inc_args)
+    return resample_range(up, y5, w0, n5, s0, s1)
+
+
+def _block_chain(fs: int) -> bool:
+    """Whether fs <-> 5 kHz has the block evaluation (:mod:`augment.dsp.polyphase`; 16 kHz does)."""
+    u, d = rational_ratio(fs, MODEL_FS)
+    return block_plan_supported(u, d)
 
 
 def simulate_inear_segment(
@@ -319,8 +350,8 @@ def simulate_inear_segment(
 
     Equals ``cut_segment(simulate_inear(x, ...)[0], start, seg_len)`` bit for bit (zeros beyond
     the end of ``x``): the same chain (resample to 5 kHz, WOLA with the frame RTFs ``H``,
-    resample back) on ``x[o:b]`` with ``o`` on the common grid (:func:`_window_grid`) at least a
-    margin before ``start`` and ``b`` a margin after the segment (or the ends of ``x``).
+    resample back) evaluated only for the resampling blocks and frames the segment depends on,
+    all on absolute grids (:func:`_low_band_range`).
     With ``hb_rtf``, the low band is computed this way for the segment widened by one 16 kHz
     frame (512 samples, the reach of the crossover's STFT) on each side, from a start on the
     16 kHz frame grid, and joined with the high band there (:func:`augment.dsp.high_band.join_high_band`).
@@ -356,19 +387,11 @@ def simulate_inear_segment(
             y = join_high_band(low, x[a:c], hb_rtf)
         out[: stop - start] = y[start - a : stop - a]
         return out
-    up, down = rational_ratio(fs, MODEL_FS)
-    align, margin = _window_grid(fs, resampler)
-    o = max(0, (start - margin) // align * align)
-    b = min(n, stop + margin)
-    x5 = resample(x[o:b], fs, MODEL_FS, method=resampler)
-    H = np.asarray(H)
-    l0 = o * up // down // HOP
-    if H.ndim == 2:
-        H = H[l0 : l0 + n_frames(len(x5))]
-    inc_args = ()
-    if inc is not None:
-        v = inc.v if inc.v.ndim == 1 else inc.v[l0 : l0 + n_frames(len(x5))]
-        inc_args = (v, inc.z(l0, l0 + n_frames(len(x5))))
-    y = resample(simulate_inear_5k(x5, H, *inc_args), MODEL_FS, fs, n_out=b - o, method=resampler)
-    out[: stop - start] = y[start - o : stop - o]
+    if _block_chain(fs):
+        out[: stop - start] = _low_band_range(x, H, start, stop, fs, resampler, inc)
+    else:  # a rate without the block evaluation (not the pipeline's 16 kHz): the whole chain, cut
+        x5 = resample(x, fs, MODEL_FS, method=resampler)
+        inc_args = (inc.v, inc.z()) if inc is not None else ()
+        y = resample(simulate_inear_5k(x5, H, *inc_args), MODEL_FS, fs, n_out=n, method=resampler)
+        out[: stop - start] = y[start:stop]
     return out
