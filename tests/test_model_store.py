@@ -80,3 +80,29 @@ def test_merge_adds_sums():
     assert m.talkers == ["t1", "t3"]
     assert np.allclose(m.sums["t1"].cross, a.sums["t1"].cross + b.sums["t1"].cross)
     assert np.allclose(m.sd(None), RTFModelSet(a.labels, {"x": m.pooled()}).sd("x"))
+
+
+def test_coherence_matched_variances_are_stored_and_equal_the_derived_ones(tmp_path, monkeypatch):
+    """The file keeps each group's incoherent variances; a reader uses them (no NNLS) and they are
+    the numbers derivation gives; a file without them (older) derives them on use."""
+    from augment.dsp import coherence
+
+    ms = _model_set(seed=3)
+    path = save_models(tmp_path / "m.h5", ms)
+    fresh = {t: ms.model(t).incoherent() for t in ms.talkers + [None]}
+    with h5py.File(path) as f:
+        assert f["talkers/t1/incoherent_v_sd"].shape == (5, 65) and "incoherent_v_si" in f["average"]
+    calls = []
+    monkeypatch.setattr(coherence, "precompensate", lambda *a: calls.append(1) or np.zeros(65))
+    back = load_models(path)
+    for t in ms.talkers + [None]:
+        got = back.model(t).incoherent()
+        assert np.array_equal(got.v_sd, fresh[t].v_sd) and np.array_equal(got.v_si, fresh[t].v_si)
+    assert calls == []  # read, not derived
+    monkeypatch.undo()
+    with h5py.File(path, "a") as f:  # a file written before the variances were stored
+        for g in (f["talkers/t1"], f["talkers/t2"], f["average"]):
+            del g["incoherent_v_si"], g["incoherent_v_sd"]
+    old = load_models(path)
+    assert old.incoherent_cache == {}
+    assert np.array_equal(old.model("t2").incoherent().v_sd, fresh["t2"].v_sd)

@@ -90,6 +90,9 @@ class RTFModelSet:
     meta: dict = field(default_factory=dict)
     hb_sums: dict[str, HighBandSums] = field(default_factory=dict)
     _models: dict = field(default_factory=dict, repr=False, compare=False)  # model(talker), derived once
+    #: coherence-matched variances stored with the file (model store), by talker / AVERAGE: used
+    #: instead of deriving them again (the same numbers; NNLS per label, ~0.4 s per 12 talkers)
+    incoherent_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def talkers(self) -> list[str]:
@@ -161,7 +164,10 @@ class RTFModelSet:
         per model set and talker (the sums do not change)."""
         key = AVERAGE if talker is None else talker
         if key not in self._models:
-            self._models[key] = self._derive(talker)
+            m = self._derive(talker)
+            if key in self.incoherent_cache:
+                m._incoherent = self.incoherent_cache[key]
+            self._models[key] = m
         return self._models[key]
 
     def _derive(self, talker: str | None) -> RTFModel:

@@ -34,6 +34,11 @@ Layout (schema version 3; documented in the README):
     = Σ Yi Yo* on the 16 kHz grid, ``hb_auto``, ``hb_inear_auto`` (HB_BINS,) float64,
     ``hb_frames`` (scalar int64), and every group ``hb_rtf`` (HB_BINS,) complex128 (guarded
     least squares) and ``hb_fallback`` (HB_BINS,) bool (bins replaced by the guard).
+    Every group also holds the coherence-matched model's coefficient variances derived from its
+    residuals (:func:`augment.dsp.coherence.incoherent_model`; stored so that shard workers read
+    them instead of running the NNLS again): ``incoherent_v_si`` (K,), ``incoherent_v_sd`` (P, K)
+    and, with the high band, ``incoherent_v_hb`` (HB_BINS,) float64. Files without them (written
+    before) are read as before and the variances derived on use.
 
 Schema versions 1 (before the high band) and 2 (before the residuals and the guard) are refused
 with a message to rebuild the file (``ovaug models build --force``); ``ovaug models build``
@@ -160,6 +165,12 @@ def _write_model(g: h5py.Group, models: RTFModelSet, talker: str | None) -> None
         g.create_dataset("hb_rtf", data=hb[0])
         g.create_dataset("hb_fallback", data=hb[1])
         g.create_dataset("hb_residual", data=m.hb_residual)
+    if m.residual is not None and m.energy is not None and float(np.sum(m.energy)) > 0:
+        inc = m.incoherent()  # derived data, stored so that shard workers need not run the NNLS again
+        g.create_dataset("incoherent_v_si", data=inc.v_si)
+        g.create_dataset("incoherent_v_sd", data=inc.v_sd)
+        if inc.v_hb is not None:
+            g.create_dataset("incoherent_v_hb", data=inc.v_hb)
 
 
 def read_attrs(path: str | os.PathLike) -> dict:
@@ -233,7 +244,26 @@ def load_models(path: str | os.PathLike) -> RTFModelSet:
                                          f"{hb[talker].auto.shape}, expected ({hbm.HB_BINS},)")
         _check_finite(path, "average", f["average"])
         meta = _attrs(f)
-    return RTFModelSet(labels, sums, utts, meta, hb)
+        cache = {key: inc for key, inc in ((t, _incoherent(g, len(labels))) for t, g in f["talkers"].items())
+                 if inc is not None}
+        avg = _incoherent(f["average"], len(labels))
+        if avg is not None:
+            cache[AVERAGE] = avg
+    return RTFModelSet(labels, sums, utts, meta, hb, incoherent_cache=cache)
+
+
+def _incoherent(g: h5py.Group, n_labels: int):
+    """The stored coherence-matched variances of a group (:mod:`augment.dsp.coherence`), or None
+    when the file has none (written before they were stored: derived again on use)."""
+    from augment.dsp.coherence import IncoherentModel
+
+    if "incoherent_v_si" not in g or "incoherent_v_sd" not in g:
+        return None
+    v_sd = g["incoherent_v_sd"][()]
+    if v_sd.ndim != 2 or v_sd.shape[0] != n_labels:
+        return None  # not this inventory's: derive again
+    return IncoherentModel(g["incoherent_v_si"][()], v_sd,
+                           g["incoherent_v_hb"][()] if "incoherent_v_hb" in g else None)
 
 
 def _check_finite(path: Path, name: str, g: h5py.Group) -> None:
