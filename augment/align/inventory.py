@@ -15,6 +15,7 @@ plus ``sil`` = 65 classes.
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 from dataclasses import dataclass, field
 from ..errors import OvaugError
 
@@ -44,8 +45,10 @@ class UnknownLabelError(OvaugError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+@lru_cache(maxsize=4096)
 def normalize_symbol(symbol: str) -> str:
-    """Canonical form of a phoneme name: stress marks stripped, every pause form -> ``"sil"``.
+    """Canonical form of a phoneme name: stress marks stripped, every pause form -> ``"sil"``
+    (memoized: a pure function of the string, called for every phone of every rendered sample).
 
     >>> [normalize_symbol(s) for s in ["", "_", "_:", "_|", "_!", "SIL", "sp", "ˈaː", "ts"]]
     ['sil', 'sil', 'sil', 'sil', 'sil', 'sil', 'sil', 'aː', 'ts']
