@@ -11,7 +11,6 @@ from augment.dsp.resample import (
     PASS_HZ,
     RESAMPLERS,
     STOP_HZ,
-    fir_half_length,
     rational_ratio,
     resample,
     resampling_fir,
@@ -123,9 +122,7 @@ def test_scipy_default_is_resample_poly_and_filters_are_cached_linear_phase():
         h = resampling_fir(16000, 5000, method)
         assert h is resampling_fir(16000, 5000, method) and not h.flags.writeable
         assert len(h) % 2 == 1 and np.array_equal(h, h[::-1]) and abs(h.sum() - 1) < 1e-12
-        assert fir_half_length(16000, 5000, method) == (len(h) - 1) // 2
     assert len(resampling_fir(16000, 5000)) > 2 * len(resampling_fir(16000, 5000, "scipy-default"))
-    assert fir_half_length(16000, 16000) == 0
     with pytest.raises(ValueError, match="resampler"):
         resample(x, 16000, 5000, method="best")
 

@@ -16,11 +16,11 @@ same inputs and seed give the same sample whatever process renders it:
 Only the crop is simulated (:func:`augment.dsp.simulate.simulate_inear_segment`, the same samples as
 simulating the whole utterance). With the model's high-band transfer (``rtfs.hb``, beyond the
 paper: :mod:`augment.dsp.high_band`) the recipe gets ``high_band`` = ``{"applied": true,
-"crossover_hz": [low, high]}``; without it the key is absent and the sample is the paper's, byte
-for byte as before the high band existed. The high band draws nothing from ``rng``. With the
+"crossover_hz": [low, high]}``; without it the key is absent and the sample is the paper's chain. The high band draws nothing from ``rng``. With the
 coherence-matched model (``rtfs.incoherent``, beyond the paper: :mod:`augment.dsp.coherence`) the
 incoherent component's coefficients (5 kHz grid, then the 16 kHz grid with the high band; drawn
-for the crop's window only, in blocks seeded from a child generator's seed, ``rng.spawn(1)``)
+for the crop's window only, from generators seeded by a child generator's seed, ``rng.spawn(1)``,
+and advanced to the window's first frame)
 change none of the draws above, and the recipe gets ``coherence_matched`` = ``{"applied": true}``;
 ``random_phoneme`` with ``rtfs.label_pool`` draws its labels from that pool (issue #8). The first call in a process also applies
 :func:`tune_allocator` (glibc), which changes no result.

@@ -86,14 +86,6 @@ def resampling_fir(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> 
     return _fir(int(fs_in), int(fs_out), method)
 
 
-def fir_half_length(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> int:
-    """``(n_taps - 1) // 2`` of :func:`resampling_fir`: how far one output sample reaches, in
-    samples at the FIR's rate ``fs_in * up`` (0 when the rates are equal)."""
-    if int(fs_in) == int(fs_out):
-        return 0
-    return (len(resampling_fir(fs_in, fs_out, method)) - 1) // 2
-
-
 def conversion_plan(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> BlockPlan:
     """The block evaluation (:mod:`augment.dsp.polyphase`) of :func:`resampling_fir` from ``fs_in``
     to ``fs_out``: what :func:`resample` uses to or from the model rate (cached)."""
