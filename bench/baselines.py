@@ -13,9 +13,12 @@
     down and up around ``scipy.signal.stft`` / ``istft`` for the RTF application per utterance
     (per-frame smoothing in a Python loop), one ``scipy.signal.oaconvolve`` per HRIR and
     direction (1 x 2 for a point source, 8 x 2 for pseudo-diffuse noise), a rejection loop for
-    the speech crop, RMS-based SNR mixing, ``tarfile`` for the shard. It does the same work as
-    the pipeline (same techniques, models, HRIRs, segment length, SNR range, white noise,
-    clipping guard, normalization statistics) but is not bit-compatible with it.
+    the speech crop, RMS-based SNR mixing, ``tarfile`` for the shard. It does the work of the
+    pipeline's *paper chain* (same techniques, models, HRIRs, segment length, SNR range, white
+    noise, clipping guard, normalization statistics; ``bench.PAPER_CHAIN``) but is not
+    bit-compatible with it; the default chain's additions beyond the paper (the high band's 16 kHz
+    join, the coherence-matched component, the 969-tap resampler) it does not compute, so the
+    default's ratio to it compares more work against less.
 
 Both take the same job tuples ``(split, index, specs, ctx, out_dir[, fields])`` (``fields``: a reduced
 stored-field set, ``[shards] fields``, honoured by the floor) and return ``(name, nsamples, nbytes)``.

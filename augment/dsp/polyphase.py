@@ -21,8 +21,11 @@ the whole signal's conversion: the crop-only simulation (:func:`augment.dsp.simu
 relies on it. Every operation is per row or elementwise (no BLAS product, whose summation order
 depends on the matrix shape: measured, a window's rows differed from the whole's in the last bit).
 
-Cost at 16 ↔ 5 kHz (bench: a 3.3 s window): 0.3–0.4 ms per direction, against 2.3–2.9 ms for
-``resample_poly`` with the same FIR; the results agree to ≤ 2e-15 of the peak (FFT rounding).
+Cost at 16 ↔ 5 kHz (this project's 2-core machine, quiet; ``bench/resampler_response.py``): a
+3 s round trip with the 969-tap "sharp" FIR takes 2.3 ms against 4.8 ms with ``resample_poly``
+(one direction on a 3.3 s window: 1.0–1.3 ms against 2.3–2.9 ms); with the 321-tap
+"scipy-default" FIR 1.45 ms against 1.5 ms (the blocks' cost hardly depends on the filter's
+length). The results agree with ``resample_poly``'s to ≤ 2e-15 of the peak (FFT rounding).
 """
 
 from __future__ import annotations
