@@ -194,3 +194,35 @@ def test_segment_equals_whole_utterance_over_many_random_crops(case):
             assert np.array_equal(seg, ref), (case, n, start, length)
             checked += 1
     assert checked == 60
+
+
+@pytest.mark.parametrize("hb_inc", [False, True])
+def test_segment_equals_whole_for_utterances_shorter_than_one_resampling_block(hb_inc):
+    """Utterances of 1 sample to ~2 blocks (a block is 1024 samples at 16 kHz): every crop of the
+    crop-only path is the whole chain's, with and without the high band and the incoherent part."""
+    from augment.dsp.coherence import IncoherentModel, draw_incoherent
+    from augment.dsp.high_band import HB_BINS
+    from augment.dsp.simulate import frame_rtfs, model_length, simulate_inear_segment
+    from augment.dsp.stft import n_frames
+
+    f5 = np.fft.rfftfreq(128, 1 / MODEL_FS)
+    si = 2.0 / (1 + (f5 / 700) ** 4)
+    sd = np.stack([si * g for g in (0.5, 1.0, 2.0)])
+    hb = 0.05 * np.exp(-1j * np.linspace(0, 40, HB_BINS)) if hb_inc else None
+    inc_m = IncoherentModel(np.full(N_BINS, 0.02), np.full((3, N_BINS), 0.03), np.full(HB_BINS, 0.01)) if hb_inc else None
+    rng = np.random.default_rng(17)
+    for n in (1, 3, 100, 511, 1023, 1025, 2100):
+        x = rng.standard_normal(n)
+        full, _ = simulate_inear(x, "random_phoneme", si, sd, None, 0.5, np.random.default_rng(n), hb_rtf=hb,
+                                 incoherent=inc_m)
+        r = np.random.default_rng(n)
+        L = n_frames(model_length(n))
+        H, used = frame_rtfs("random_phoneme", si, sd, L, None, 0.5, r)
+        inc = None if inc_m is None else draw_incoherent(inc_m, used, L, 0.5, r, n_frames(n, 256))
+        for start in sorted({0, n // 3, n - 1}):
+            for length in (1, 9, n):
+                seg = simulate_inear_segment(x, H, start, length, hb_rtf=hb, inc=inc)
+                ref = np.zeros(length)
+                part = full[start:start + length]
+                ref[: len(part)] = part
+                assert np.array_equal(seg, ref), (n, start, length)
