@@ -26,6 +26,16 @@ Cost at 16 ↔ 5 kHz (this project's 2-core machine, quiet; ``bench/resampler_re
 (one direction on a 3.3 s window: 1.0–1.3 ms against 2.3–2.9 ms); with the 321-tap
 "scipy-default" FIR 1.45 ms against 1.5 ms (the blocks' cost hardly depends on the filter's
 length). The results agree with ``resample_poly``'s to ≤ 2e-15 of the peak (FFT rounding).
+
+>>> import numpy as np
+>>> from augment.dsp.resample import conversion_plan
+>>> plan = conversion_plan(16000, 5000)  # the "sharp" FIR
+>>> x = np.random.default_rng(0).standard_normal(5000)
+>>> whole = resample_range(plan, x, 0, len(x), 0, 1563)  # all of ceil(5000 * 5 / 16) outputs
+>>> a, b = input_range(plan, 700, 900)  # what the blocks holding outputs 700 ... 899 read
+>>> part = resample_range(plan, x[max(a, 0):b], max(a, 0), len(x), 700, 900)
+>>> bool(np.array_equal(part, whole[700:900]))
+True
 """
 
 from __future__ import annotations

@@ -20,6 +20,10 @@ Two low-pass designs (the paper says only "5 kHz"; neither is more the paper's t
   to 2.4 kHz at only −10.7 dB (one downsampling).
 
 Filters are designed once per ratio and cached (deterministic: no randomness, no state).
+Conversions to or from the model rate with few polyphase phases (``up * down`` <= 256: 8, 16, 32,
+48 kHz) evaluate the same FIR in blocks with FFTs on an absolute grid (:mod:`augment.dsp.polyphase`:
+the same sums to <= 2e-15 of the peak, and any output range computable from a window of the
+input, bit for bit); other ratios call ``resample_poly``.
 
 >>> import numpy as np
 >>> resample(np.ones(16000), 16000, 5000).shape
