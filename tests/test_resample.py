@@ -220,3 +220,20 @@ def test_block_evaluation_of_any_output_range_is_the_whole_signals_bit_for_bit(m
             assert np.array_equal(got, ref), (n, m0, m1)
     with pytest.raises(ValueError, match="does not cover"):
         resample_range(plan, np.zeros(10), 100, 10_000, 1000, 1200)
+
+
+def test_long_ranges_are_computed_in_batches_of_blocks_with_the_same_values(monkeypatch):
+    """resample_range splits long ranges into batches of MAX_BLOCKS blocks (bounded memory for
+    long recordings); the batches are the same blocks, so every value is the one-batch value."""
+    from augment.dsp import polyphase
+    from augment.dsp.resample import conversion_plan
+
+    x = np.random.default_rng(12).standard_normal(40_000)
+    for fs_in, fs_out in ((AUDIO_FS, MODEL_FS), (MODEL_FS, AUDIO_FS)):
+        plan = conversion_plan(fs_in, fs_out)
+        m1 = -(-len(x) * plan.up // plan.down)
+        one = polyphase.resample_range(plan, x, 0, len(x), 0, m1)
+        monkeypatch.setattr(polyphase, "MAX_BLOCKS", 3)
+        for m0, m_end in ((0, m1), (777, m1 - 5), (5000, 9000)):
+            assert np.array_equal(polyphase.resample_range(plan, x, 0, len(x), m0, m_end), one[m0:m_end])
+        monkeypatch.undo()

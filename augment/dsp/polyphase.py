@@ -48,6 +48,7 @@ import numpy as np
 BLOCK_Q = 64  # q-indices per block: 64 U outputs from 64 D inputs (1024 samples at 16 kHz, 320 at 5 kHz)
 FFT_SIZE = 80  # points of each block's FFTs (>= BLOCK_Q + span - 1; 2^4 * 5, a fast size)
 MAX_PHASES = 256  # U * D above this (e.g. 44.1 -> 5 kHz) is left to resample_poly (one FFT per phase)
+MAX_BLOCKS = 1024  # blocks per batch of FFTs (about 20 s of 16 kHz audio; bounds the working memory)
 
 
 @dataclass(frozen=True)
@@ -140,14 +141,29 @@ def resample_range(plan: BlockPlan, x: np.ndarray, x_start: int, n_total: int, m
             they are the filter's tail over zeros).
     Returns:
         shape (m1 - m0,), float64; each sample bit for bit the whole signal's.
+
+    Long ranges are computed :data:`MAX_BLOCKS` blocks at a time (the same blocks, so the same
+    values; memory stays that of a few seconds of audio, not of the whole recording).
     """
     x = np.asarray(x, np.float64)
-    U, D, span = plan.up, plan.down, plan.span
-    b0, b1 = _blocks(plan, m0, m1)
     a, b = input_range(plan, m0, m1)
     lo, hi = max(a, 0), min(b, n_total)
     if lo < hi and (lo < x_start or hi > x_start + len(x)):
         raise ValueError(f"input [{x_start}, {x_start + len(x)}) does not cover [{lo}, {hi}) for outputs [{m0}, {m1})")
+    b0, b1 = _blocks(plan, m0, m1)
+    if b1 - b0 <= MAX_BLOCKS:
+        return _range_of_blocks(plan, x, x_start, n_total, m0, m1)
+    per = plan.out_per_block
+    cuts = [m0] + [k * per for k in range(b0 + MAX_BLOCKS, b1, MAX_BLOCKS)] + [m1]
+    return np.concatenate([_range_of_blocks(plan, x, x_start, n_total, c0, c1) for c0, c1 in zip(cuts, cuts[1:])])
+
+
+def _range_of_blocks(plan: BlockPlan, x: np.ndarray, x_start: int, n_total: int, m0: int, m1: int) -> np.ndarray:
+    """:func:`resample_range` for one batch of blocks (inputs already checked)."""
+    U, D, span = plan.up, plan.down, plan.span
+    b0, b1 = _blocks(plan, m0, m1)
+    a, b = input_range(plan, m0, m1)
+    lo, hi = max(a, 0), min(b, n_total)
     xp = np.zeros(b - a)
     if lo < hi:
         xp[lo - a : hi - a] = x[lo - x_start : hi - x_start]
