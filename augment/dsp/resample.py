@@ -92,8 +92,14 @@ def resampling_fir(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> 
 
 def conversion_plan(fs_in: int, fs_out: int, method: str = DEFAULT_RESAMPLER) -> BlockPlan:
     """The block evaluation (:mod:`augment.dsp.polyphase`) of :func:`resampling_fir` from ``fs_in``
-    to ``fs_out``: what :func:`resample` uses to or from the model rate (cached)."""
+    to ``fs_out``: what :func:`resample` uses to or from the model rate (cached per ratio and
+    method: called twice per rendered sample)."""
     _check_method(method)
+    return _conversion_plan(int(fs_in), int(fs_out), method)
+
+
+@lru_cache(maxsize=32)
+def _conversion_plan(fs_in: int, fs_out: int, method: str) -> BlockPlan:
     up, down = rational_ratio(fs_in, fs_out)
     if not block_plan_supported(up, down):
         raise ValueError(f"{fs_in} -> {fs_out} Hz has too many phases for the block evaluation")

@@ -273,9 +273,7 @@ def simulate_inear(
     if len(x) and _block_chain(fs):
         y = _low_band_range(x, H, 0, len(x), fs, resampler, inc)
     else:  # an input rate without the block evaluation (e.g. 44.1 kHz): resample_poly
-        x5 = resample(x, fs, MODEL_FS, method=resampler)
-        y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
-        y = resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
+        y = _low_band_whole(x, H, fs, resampler, inc)
     if hb_rtf is not None:
         y = join_high_band(y, x, hb_rtf, *((inc.v_hb, inc.z_hb()) if inc is not None else ()))
     return y, used
@@ -328,6 +326,14 @@ def _low_band_range(x: np.ndarray, H: np.ndarray, s0: int, s1: int, fs: int, res
         inc_args = (v, inc.z(f0, f0 + nf))
     y5 = simulate_inear_5k(x5, H, *inc_args)
     return resample_range(up, y5, w0, n5, s0, s1)
+
+
+def _low_band_whole(x: np.ndarray, H: np.ndarray, fs: int, resampler: str, inc) -> np.ndarray:
+    """The paper's chain for the whole utterance with ``resample_poly`` (rates without the block
+    evaluation); shape (N,)."""
+    x5 = resample(x, fs, MODEL_FS, method=resampler)
+    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
+    return resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
 
 
 def _block_chain(fs: int) -> bool:
@@ -390,8 +396,5 @@ def simulate_inear_segment(
     if _block_chain(fs):
         out[: stop - start] = _low_band_range(x, H, start, stop, fs, resampler, inc)
     else:  # a rate without the block evaluation (not the pipeline's 16 kHz): the whole chain, cut
-        x5 = resample(x, fs, MODEL_FS, method=resampler)
-        inc_args = (inc.v, inc.z()) if inc is not None else ()
-        y = resample(simulate_inear_5k(x5, H, *inc_args), MODEL_FS, fs, n_out=n, method=resampler)
-        out[: stop - start] = y[start:stop]
+        out[: stop - start] = _low_band_whole(x, H, fs, resampler, inc)[start:stop]
     return out

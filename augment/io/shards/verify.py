@@ -97,18 +97,26 @@ def _load_index(path: Path, problems: list[str]) -> list[dict] | None:
         entries.append(e)
     return entries
 
-def _sidecar_warnings(folder: Path, res: ShardCheck, warnings: list[str]) -> None:
-    side = sidecar_path(folder, res.name)
-    if not side.is_file():
-        side = folder / f"{res.name}.json"  # the visible sidecar of an older folder
-    if not side.is_file():
-        return
+def _json_object(path: Path, legacy: Path, warnings: list[str], unreadable: str) -> tuple[Path, dict | None]:
+    """``(file read, its JSON object)`` of ``path``, or of ``legacy`` (an older folder's name) when
+    ``path`` is absent; the object is None when neither exists, when the file is unreadable (a
+    warning ``"<name>: <unreadable>"``) or when it holds no JSON object."""
+    p = path if path.is_file() else legacy
+    if not p.is_file():
+        return p, None
     try:
-        info = json.loads(side.read_text(encoding="utf-8"))
+        data = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        warnings.append(f"{side.name}: unreadable sidecar")
-        return
-    if not isinstance(info, dict):
+        warnings.append(f"{p.name}: {unreadable}")
+        return p, None
+    return p, (data if isinstance(data, dict) else None)
+
+
+def _sidecar_warnings(folder: Path, res: ShardCheck, warnings: list[str]) -> None:
+    # the sidecar, or the visible sidecar of an older folder
+    side, info = _json_object(sidecar_path(folder, res.name), folder / f"{res.name}.json", warnings,
+                              "unreadable sidecar")
+    if info is None:
         return
     hint = "; a rebuild would keep this shard: delete the sidecar to force a rewrite"
     if res.md5 is not None and info.get("md5") not in (None, res.md5):
@@ -233,17 +241,9 @@ def _folder_warnings(folder: Path, rep: VerifyReport) -> None:
     for tmp in sorted(folder.glob(".*.tmp")):
         warnings.append(f"{tmp.name}: leftover temporary file of an interrupted write (safe to delete)")
     for split, counts in rep.per_split.items():
-        stats = split_stats_path(folder, split)
-        if not stats.is_file():
-            stats = folder / f"{split}-stats.json"  # older folders
-        if not stats.is_file():
-            continue
-        try:
-            st = json.loads(stats.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            warnings.append(f"{stats.name}: unreadable")
-            continue
-        if isinstance(st, dict):
+        stats, st = _json_object(split_stats_path(folder, split), folder / f"{split}-stats.json", warnings,
+                                 "unreadable")  # (older folders: the second name)
+        if st is not None:
             for k, have in (("shards", counts["shards"]), ("samples", counts["indexed_samples"])):
                 if k in st and st[k] != have:
                     warnings.append(f"{stats.name}: {k} {st[k]!r} but the index has {have}")
