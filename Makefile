@@ -14,7 +14,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
-.PHONY: install-train train compare golden
+.PHONY: install-train train compare golden golden-variants
 
 all: models
 
@@ -23,7 +23,7 @@ $(BIN)/activate:
 
 install: $(BIN)/activate
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e '.[test]' -c constraints.txt
 
 $(OVAUG):
 	$(MAKE) install
@@ -115,6 +115,11 @@ compare: install-train
 	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --out $(COMPARE_OUT) $(COMPARE_OPTS)
 
-# Byte-identical shards (tests/golden_shards.py): rewrite the recorded md5s after an intended DSP change
+# The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
+# after an intended DSP change (and say so in the commit message)
 golden: $(OVAUG)
 	$(BIN)/python tests/golden_shards.py --write
+
+# The same build under other BLAS kernels and numpy SIMD paths: bytes identical? values in contract?
+golden-variants: $(OVAUG)
+	$(BIN)/python tests/golden_shards.py --variants

@@ -12,6 +12,13 @@ inferred as ``list<null>`` from the first samples, so ``spatial.shifts_samples``
 is ``[0]`` (its one copy, unshifted), not ``[]``. ``frame_labels`` is ``[]`` only for techniques
 that use no labels, which holds for every sample of such a set.
 
+Values measured on the rendered arrays (:data:`MEASURED`: levels, gains, normalization
+statistics) are stored to :data:`MEASURED_DIGITS` significant digits. Their last bits depend on
+the BLAS kernel and the SIMD path a machine runs (measured: relative differences of 1e-16 to 1e-15
+between OpenBLAS's SkylakeX and Haswell kernels and numpy's AVX-512 and AVX2 loops), which
+would change a shard's bytes for no difference in meaning; ten digits are far more than any
+reader needs. Drawn values (crop, SNR, direction, noise offset) are stored exactly.
+
 Bump :data:`SAMPLE_META_VERSION` when the stored fields or sentinels change: it is part of every
 shard's inputs hash, so a rebuild rewrites shards written with the old layout.
 """
@@ -21,7 +28,13 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-SAMPLE_META_VERSION = 3  # 1: nulls for absent values; 2: the sentinels below; 3: audio_fields ([shards] fields)
+SAMPLE_META_VERSION = 4  # 1: nulls; 2: the sentinels below; 3: audio_fields; 4: MEASURED rounded
+
+#: dotted fields (or prefixes ending in ".") whose values are measured on the rendered arrays;
+#: stored rounded to MEASURED_DIGITS significant digits, and compared across machines within a
+#: tolerance (tests/golden_shards.py), while every other field must be identical
+MEASURED: tuple[str, ...] = ("gains.", "normalization.", "measured_snr_db", "inear_snr_db", "white_noise_db")
+MEASURED_DIGITS = 10
 
 #: dotted field -> value stored when the Python value is ``None`` (what "absent" means there)
 ABSENT: dict[str, Any] = {
@@ -60,6 +73,26 @@ def typed_meta(meta: dict) -> dict:
     return _filled(meta, "")
 
 
+def is_measured(path: str) -> bool:
+    """Whether the dotted field ``path`` holds a value measured on the arrays (:data:`MEASURED`).
+
+    >>> is_measured("normalization.outer.std"), is_measured("snr_db")
+    (True, False)
+    """
+    return any(path.startswith(m) if m.endswith(".") else path == m for m in MEASURED)
+
+
+def round_measured(x: float, digits: int = MEASURED_DIGITS) -> float:
+    """``x`` rounded to ``digits`` significant digits (sentinels and non-finite values unchanged).
+
+    >>> round_measured(10.561501221445424), round_measured(-999.0), round_measured(0.0)
+    (10.56150122, -999.0, 0.0)
+    """
+    if x == 0.0 or x != x or x in (float("inf"), float("-inf")):
+        return x
+    return float(f"{x:.{digits}g}")
+
+
 _SCALARS = (int, float, str, bool)
 
 
@@ -75,6 +108,8 @@ def _filled(obj: Any, prefix: str) -> Any:
                         f"augment/io/sample_meta.py ABSENT (loaders need one type per field)"
                     )
                 out[k] = copy.deepcopy(ABSENT[path])
+            elif isinstance(v, float) and is_measured(path):
+                out[k] = round_measured(v)
             else:
                 out[k] = _filled(v, path + ".")
         return out
