@@ -41,7 +41,7 @@ from augment.stages.shards import (
     Context,
     ShardPlan,
     ShardsReport,
-    _sample,
+    render_sample_of,
     write_set,
     shard_config_hash,
 )
@@ -299,7 +299,7 @@ def regenerate_sample(cfg: Config, key: str, technique: str | None = None, test_
     plan = plan_set(cfg, technique, test_set, echo=lambda *a: None)
     for spec in plan.specs:
         if spec.key == key:
-            return _sample(spec, plan.ctx)
+            return render_sample_of(spec, plan.ctx)
     raise StageError(f"no sample with key {key!r} in this set")
 
 def build_shards(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,

@@ -121,11 +121,24 @@ def _inventory(labels: tuple[str, ...]):
 
     return Inventory(labels)
 
-def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int) -> tuple[str, ModelRTFs | None, object]:
+def draw_key(key: str, epoch: int = 0) -> str:
+    """The name a sample's random draws are seeded from: its key in epoch 0 (the shard set), and
+    ``<key>@<epoch>`` in a later epoch of on-the-fly generation (:mod:`augment.online`), so every
+    epoch draws a new crop, noise file and offset, SNR, direction and talker a, reproducibly.
+
+    >>> draw_key("c01_s00"), draw_key("c01_s00", 3)
+    ('c01_s00', 'c01_s00@3')
+    """
+    if epoch < 0:
+        raise ValueError(f"epoch must be >= 0, got {epoch}")
+    return key if epoch == 0 else f"{key}@{int(epoch)}"
+
+
+def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int, epoch: int = 0) -> tuple[str, ModelRTFs | None, object]:
     """``(talker a, rtfs, frame labels)`` of a speech sample: talker a drawn from the sample's
-    ``talker/<key>`` generator, the chosen model's RTFs (:class:`augment.dsp.recipe.ModelRTFs`; None
+    ``talker/<key>`` generator (``<key>``: :func:`draw_key`), the chosen model's RTFs (:class:`augment.dsp.recipe.ModelRTFs`; None
     for the low-pass baseline) and, for the label techniques, the utterance's frame labels."""
-    talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{spec.key}").integers(len(ctx.model_talkers)))]
+    talker = ctx.model_talkers[int(rng_for(ctx.seed, f"talker/{draw_key(spec.key, epoch)}").integers(len(ctx.model_talkers)))]
     rtfs = labels = None
     technique = ctx.technique
     if technique != "lowpass":
@@ -145,28 +158,32 @@ def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int) -> tuple[str, Mo
     return talker, rtfs, labels
 
 
-def render_spec(spec: SampleSpec, ctx: Context, speech, inear=None):
+def render_spec(spec: SampleSpec, ctx: Context, speech, inear=None, epoch: int = 0):
     """One sample from its decoded speech (and, for recorded pairs, in-ear) signal: everything the
     shard worker does between decoding and encoding. Returns ``(signals, recipe, talker, noise id,
-    HRTF file, device)``."""
+    HRTF file, device)``. ``epoch`` > 0 draws the recipe anew (:func:`draw_key`)."""
+    key = draw_key(spec.key, epoch)
     if spec.kind == "recorded":
         technique, talker, rtfs, labels = "recorded", spec.hrtf_talker, None, None
     else:
         technique = ctx.technique
-        talker, rtfs, labels = model_inputs(spec, ctx, len(speech))
-    nid, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{spec.key}").integers(ctx.n_noise))]
+        talker, rtfs, labels = model_inputs(spec, ctx, len(speech), epoch)
+    nid, npath = _noise_list(ctx.noise_list)[int(rng_for(ctx.seed, f"noise/{key}").integers(ctx.n_noise))]
     noise = _noise(npath, os.stat(npath).st_mtime_ns)
     hrtf_path = hrtf_file_for(ctx.hrtf, talker)
     device = load_device(str(hrtf_path), ctx.outer_receiver, ctx.inear_receiver, ctx.derived_inear)
     signals, recipe = render_sample(
-        speech, noise, device, rng_for(ctx.seed, spec.key), technique=technique, rtfs=rtfs,
+        speech, noise, device, rng_for(ctx.seed, key), technique=technique, rtfs=rtfs,
         labels=labels, alpha=ctx.alpha, seg_len=ctx.seg_len, inear=inear, snr_db=spec.snr_db,
         snr_range=ctx.snr_range, resampler=ctx.resampler, diffuse_copies=ctx.diffuse_copies,
     )
     return signals, recipe, talker, nid, hrtf_path, device
 
 
-def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
+def render_sample_of(spec: SampleSpec, ctx: Context, epoch: int = 0) -> tuple[dict, dict]:
+    """``(signals, meta)`` of one planned sample: its audio read from the work folder, rendered by
+    :func:`render_spec`, and the json the shard stores (the arrays before encoding). Epoch 0 is
+    what the shard holds; a later epoch draws a new recipe (on-the-fly generation)."""
     inear = None
     if spec.kind == "recorded":
         speech, _ = read_mono(audio_paths(Path(ctx.work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
@@ -175,7 +192,7 @@ def _sample(spec: SampleSpec, ctx: Context) -> tuple[dict, dict]:
         speech, inear = speech[:n], inear[:n]
     else:
         speech, _ = read_mono(audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k"), AUDIO_FS)
-    signals, recipe, talker, nid, hrtf_path, device = render_spec(spec, ctx, speech, inear)
+    signals, recipe, talker, nid, hrtf_path, device = render_spec(spec, ctx, speech, inear, epoch)
     technique = "recorded" if spec.kind == "recorded" else ctx.technique
     if ctx.fields != AUDIO_FIELDS:  # [shards] fields: the others are not stored (nor encoded)
         signals = {f: signals[f] for f in ctx.fields}
@@ -209,7 +226,7 @@ def shard_job(args):
     samples, failures, stats = [], [], []
     for spec in specs:
         try:
-            signals, meta = _sample(spec, ctx)
+            signals, meta = render_sample_of(spec, ctx)
         except OutputError:
             raise
         except OvaugError as e:  # bad input: recorded per sample; anything else is a bug and propagates

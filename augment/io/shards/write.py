@@ -196,12 +196,18 @@ def make_sample(
     sample: dict[str, Any] = {"__key__": sanitize_key(key)}
     for name, x in audio.items():
         sample[audio_field(name, fmt)] = encode_audio(x, fs, fmt, clip=clip)
+    sample["json"] = encode_json(sample_json(meta, fs, fmt, audio))
+    return sample
+
+
+def sample_json(meta: Mapping[str, Any] | None, fs: int, fmt: str, audio_names) -> dict[str, Any]:
+    """The ``json`` a sample stores: ``meta`` with ``sampling_rate``, ``audio_format`` and
+    ``audio_fields`` (in the order of :data:`AUDIO_FIELDS`) added unless present."""
     info = dict(meta or {})
     info.setdefault("sampling_rate", int(fs))
     info.setdefault("audio_format", fmt)
-    info.setdefault("audio_fields", [f for f in AUDIO_FIELDS if f in audio])
-    sample["json"] = encode_json(info)
-    return sample
+    info.setdefault("audio_fields", [f for f in AUDIO_FIELDS if f in audio_names])
+    return info
 
 def _encode_fields(sample: Mapping[str, Any]) -> dict[str, Any]:
     """Validate a sample and turn every field value into bytes; returns a new dict."""
