@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .constants import AUDIO_FIELDS, SEED, SEGMENT_SECONDS, SMOOTHING_ALPHA, SNR_RANGE_DB, TEST_SNRS_DB
 from .errors import OvaugError
+from .io.text import read_text_file
 
 # --- typed configuration -------------------------------------------------------------------
 # One dataclass per TOML table; the defaults are the embedded toy corpus and the paper's constants.
@@ -43,6 +44,12 @@ class CorpusConfig:
     speech: str = ""  # JSONL manifest of the single-channel speech corpus
     noise: str = ""  # folder of noise files (recursive)
     hrtf: str = ""  # folder of SOFA files, one per talker (or one shared)
+    # text encoding of the manifests (JSONL): "" = UTF-8 with or without a BOM; e.g. "latin-1"
+    # (augment/io/text.py). Transcripts are read when a manifest is made: ovaug manifest ... --encoding
+    text_encoding: str = ""
+    # speech files with several channels: true = the downsample stage takes the mean of the
+    # channels; false = a speech file that is not mono is an error before any work starts
+    downmix: bool = False
 
 
 @dataclass
@@ -208,8 +215,12 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"{p}: configuration file not found")
+        # UTF-8 (a BOM from Windows editors is fine); TOML is UTF-8 by definition, so another
+        # encoding is a one-line error naming the byte and the encoding it looks like
+        text = read_text_file(p, hint="convert it (iconv -f {encoding} -t utf-8 OLD > NEW): TOML is UTF-8 "
+                              "by definition")
         try:
-            data = tomllib.loads(p.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is fine
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML ({e})") from None
         cfg = _merge(cfg, data, "", origin)
@@ -321,6 +332,18 @@ def _is_num(v) -> bool:
     return (isinstance(v, (int, float)) and not isinstance(v, bool)) and math.isfinite(v)
 
 
+def _known_encoding(v) -> bool:
+    import codecs
+
+    if v == "":
+        return True
+    try:
+        codecs.lookup(v)
+    except LookupError:
+        return False
+    return True
+
+
 def _choices(*vals):
     return (lambda v: v in vals, "one of " + ", ".join(repr(x) for x in vals))
 
@@ -356,6 +379,9 @@ def _schema() -> dict:
         ("pipeline", "backend"): _choices("loky", "dask"),
         ("pipeline", "max_failure_rate"): _range(0, 1),
         ("corpus", "toy_utterances"): _range(1, 1000, integer=True),
+        ("corpus", "text_encoding"): (_known_encoding, "a text encoding Python knows (e.g. utf-8, latin-1, cp1252) "
+                                      "or \"\" for UTF-8"),
+        ("corpus", "downmix"): (lambda v: isinstance(v, bool), "true or false"),
         ("align", "backend"): _choices("auto", "forced", "phone_loop", "textgrid", "manifest"),
         ("estimate", "talkers"): _range(0, integer=True),
         ("estimate", "utterances"): _range(0, integer=True),

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import OvaugError
+from ..io.text import read_text_file
 from .inventory import SILENCE, normalize_symbol
 
 __all__ = ["TextGridError", "read_textgrid", "write_textgrid"]
@@ -20,7 +21,7 @@ class TextGridError(OvaugError, ValueError):
     """A TextGrid could not be read or written (the message names the file)."""
 
 
-def read_textgrid(path: str | Path, tier: str = "phones") -> list[Segment]:
+def read_textgrid(path: str | Path, tier: str = "phones", encoding: str | None = None) -> list[Segment]:
     """Read one interval tier as segments.
 
     Parameters
@@ -29,6 +30,9 @@ def read_textgrid(path: str | Path, tier: str = "phones") -> list[Segment]:
         TextGrid file (long or short text format, or praatio JSON).
     tier : str
         Interval tier name.
+    encoding : str or None
+        Text encoding; None = UTF-8 with or without BOM, or UTF-16 with its BOM (what Praat and
+        MFA write); other bytes are a one-line error (:mod:`augment.io.text`).
 
     Returns
     -------
@@ -41,14 +45,23 @@ def read_textgrid(path: str | Path, tier: str = "phones") -> list[Segment]:
     ------
     TextGridError
         The file is missing or unreadable, the tier is missing, or it is not an interval tier.
+    TextEncodingError
+        The file is not in ``encoding`` (UTF-8 / UTF-16 with BOM).
     """
     from praatio import textgrid as ptg
 
     path = Path(path)
     if not path.is_file():
         raise TextGridError(f"TextGrid file {str(path)!r} does not exist")
+    # decoded by our reader (UTF-8 with or without BOM; Praat's UTF-16 with its BOM), so a file in
+    # another encoding is a one-line error naming the encoding, not praatio's UnicodeDecodeError
+    head = path.read_bytes()[:2]
+    text = read_text_file(path, "utf-16" if head in (b"\xff\xfe", b"\xfe\xff") else encoding,
+                          hint="convert it (iconv -f {encoding} -t utf-8)")
     try:
-        tg = ptg.openTextgrid(str(path), includeEmptyIntervals=True, reportingMode="silence")
+        from praatio.utilities import textgrid_io
+
+        tg = ptg._dictionaryToTg(textgrid_io.parseTextgridStr(text, includeEmptyIntervals=True), "silence")
     except Exception as exc:  # praatio raises assorted errors on malformed files
         raise TextGridError(f"cannot read TextGrid {str(path)!r}: {exc}") from exc
     if tier not in tg.tierNames:

@@ -17,6 +17,13 @@ from .options import (
 )
 
 
+def _encoding_option(what: str):
+    return click.option(
+        "--encoding", default=None, metavar="CODEC",
+        help=f"Text encoding of {what} (e.g. latin-1, cp1252, utf-16). [default: UTF-8, with or without a "
+        "byte-order mark; other bytes are an error naming the file and the encoding they look like]")
+
+
 @main.group(context_settings=CONTEXT)
 def manifest() -> None:
     """Build and validate corpus manifests (JSONL, schema in manifests/SCHEMA.md)."""
@@ -25,13 +32,18 @@ def manifest() -> None:
 @manifest.command("validate", context_settings=CONTEXT)
 @click.argument("file", type=click.Path(dir_okay=False))
 @click.option("--no-audio", is_flag=True, help="Check the JSON only, not the audio files.")
+@_encoding_option("the manifest")
 @friendly
-def manifest_validate(file, no_audio) -> None:
+def manifest_validate(file, no_audio, encoding) -> None:
     """Check a paired-recordings manifest: fields, files, rates, lengths, channels, duplicates."""
     from augment.io.manifest.jsonl import read_manifest
     from augment.io.manifest.validate import validate_recordings
 
-    recs = validate_recordings(read_manifest(file), Path(file).parent, check_audio=not no_audio)
+    from augment.io.text import check_encoding
+
+    recs = validate_recordings(read_manifest(file, encoding=check_encoding(encoding, "--encoding"),
+                                             hint="give --encoding {encoding}"),
+                               Path(file).parent, check_audio=not no_audio)
     splits = Counter(r.split for r in recs)
     click.echo(f"{file}: {len(recs)} recordings OK ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
 
@@ -42,12 +54,16 @@ def manifest_validate(file, no_audio) -> None:
 @click.option("--taps", is_flag=True, help="TAPS naming: pXX_uYY_am.wav (outer) / pXX_uYY_tm.wav (in-ear).")
 @click.option("--language", default="de", help="Language of the recordings (espeak-ng code) for G2P.")
 @click.option("--seed", type=int, default=0, help="Seed of the deterministic talker split (when no splits.tsv).")
+@_encoding_option("the transcripts (.txt) and splits.tsv")
 @friendly
-def manifest_paired(root, out, taps, language, seed) -> None:
-    """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
+def manifest_paired(root, out, taps, language, seed, encoding) -> None:
+    """Manifest of a folder of paired recordings (layout in manifests/README.md).
+
+    The manifest is written as UTF-8 whatever --encoding the transcripts are in."""
     from augment.recipes.paired import build_paired_manifest
 
-    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed)
+    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed,
+                              encoding=encoding)
     click.echo(f"{out}: {n} recordings")
 
 
@@ -57,12 +73,15 @@ def manifest_paired(root, out, taps, language, seed) -> None:
 @click.option("--fraction", type=float, default=1.0, help="Reproducible fraction of rows to keep (paper: 0.1).")
 @click.option("--seed", type=int, default=0, help="Seed of the fraction.")
 @click.option("--tsv", default="validated.tsv", help="TSV file inside ROOT.")
+@_encoding_option("the TSV")
 @friendly
-def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
+def manifest_commonvoice(root, out, fraction, seed, tsv, encoding) -> None:
     """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
     from augment.recipes.commonvoice import build_commonvoice_manifest
+    from augment.io.text import check_encoding
 
-    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv)
+    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv,
+                                   encoding=check_encoding(encoding, "--encoding"))
     click.echo(f"{out}: {n} utterances")
 
 
@@ -78,8 +97,9 @@ def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
 @click.option("--talker-per-file", is_flag=True,
               help="Treat each file as its own talker (talkers not known); one talker's files may then "
               "land in both train and val.")
+@_encoding_option("the transcripts (.txt)")
 @friendly
-def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -> None:
+def manifest_speech(root, out, split, language, talker_regex, talker_per_file, encoding) -> None:
     """Speech manifest of a folder of audio files (recursive; same-name .txt = transcript).
 
     \b
@@ -90,13 +110,14 @@ def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -
 
     Hidden and Python folders (.venv, __pycache__), hidden and macOS ._* files
     and dangling symlinks are skipped and counted. Nothing is written on error.
+    The manifest is written as UTF-8 whatever --encoding the transcripts are in.
     """
     from augment.recipes.folder import build_speech_manifest
 
     if talker_regex is not None and talker_per_file:
         raise click.UsageError("--talker-from-name and --talker-per-file exclude each other; choose one")
     n = build_speech_manifest(root, out, split=split, language=language, talker_from_name=talker_regex,
-                              talker_per_file=talker_per_file, report=click.echo)
+                              talker_per_file=talker_per_file, report=click.echo, encoding=encoding)
     click.echo(f"{out}: {n} utterances")
 
 
@@ -179,7 +200,7 @@ def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir) -> None:
             raise click.UsageError("the configuration names no recordings or speech manifest; give --manifest")
     out = out_dir or str(Path("lhotse") / cfg.pipeline.name)
     written = export_lhotse(manifests, out, alignment=alignment, work_dir=work_dir or cfg.pipeline.work_dir,
-                            echo=click.echo)
+                            echo=click.echo, encoding=cfg.corpus.text_encoding or None)
     click.echo(f"{out}: {len(written)} Lhotse manifests written")
 
 

@@ -176,15 +176,16 @@ def to_lhotse(records: Iterable[Record], manifest_dir: str | os.PathLike | None 
 
 
 def export_lhotse(manifests: Sequence[str | os.PathLike], out_dir: str | os.PathLike, alignment: str = "auto",
-                  work_dir: str | os.PathLike | None = None, echo=print) -> list[Path]:
+                  work_dir: str | os.PathLike | None = None, echo=print, encoding: str | None = None) -> list[Path]:
     """Write ``<out_dir>/<paired|speech>_{recordings,supervisions,cuts}_<split>.jsonl.gz`` for each
-    of our manifests; returns the files written (atomically: temporary name, then rename)."""
+    of our manifests (text ``encoding``: ``[corpus] text_encoding``, None = UTF-8); returns the
+    files written (atomically: temporary name, then rename)."""
     _lhotse()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for m in manifests:
-        records = list(read_manifest(m))
+        records = list(read_manifest(m, encoding=encoding))
         if not records:
             raise LhotseError(f"{m}: the manifest is empty")
         prefix = "paired" if isinstance(records[0], OwnVoiceRecording) else "speech"

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from augment.io.hashing import unit_hash
+from augment.io.text import iter_text_lines
 from augment.io.manifest.jsonl import write_manifest
 from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,
@@ -33,6 +34,7 @@ def read_commonvoice(
     default_split: str = "train",
     language: str = DEFAULT_LANGUAGE,
     probe: bool = False,
+    encoding: str | None = None,
 ) -> Iterator[SpeechRecording]:
     """Stream :class:`SpeechRecording` s from a CommonVoice release folder (``ROOT/<tsv>`` + ``ROOT/clips/``).
 
@@ -46,6 +48,7 @@ def read_commonvoice(
     [client_id]`` if given there, else ``default_split`` (``"train"``). mp3s are not opened unless
     ``probe`` (header read for ``sampling_rate``/``num_samples``); otherwise these and ``duration``
     are ``None`` and are filled by the downsample stage (:meth:`SpeechRecording.with_audio_info`).
+    The TSV is UTF-8 (a BOM is removed) unless ``encoding`` names another (:mod:`augment.io.text`).
     """
     root = Path(root).absolute()
     if not 0.0 <= fraction <= 1.0:
@@ -53,25 +56,27 @@ def read_commonvoice(
     if default_split not in SPLITS:
         raise ValueError(f"default_split must be one of {list(SPLITS)}, got {default_split!r}")
     table = root / tsv
-    with open(table, encoding="utf-8", newline="") as f:
-        reader = csv.reader(f, delimiter="\t", quoting=csv.QUOTE_NONE)
-        header = next(reader, None)
-        if header is None:
-            raise ManifestError("empty TSV (no header row)", table, 1)
-        col = {name: i for i, name in enumerate(header)}
-        missing = [c for c in COMMONVOICE_REQUIRED_COLUMNS if c not in col]
-        if missing:
-            raise ManifestError(f"missing required column(s) {missing}; header has {header}", table, 1)
-        for row in reader:
-            lineno = reader.line_num
-            if not row:
-                continue
-            if len(row) < len(header):
-                raise ManifestError(f"row has {len(row)} fields, header has {len(header)}", table, lineno)
-            clip = row[col["path"]]
-            if fraction < 1.0 and not unit_hash(f"{seed}:{clip}") < fraction:
-                continue
-            yield _commonvoice_record(root, row, col, split_map, default_split, language, probe, table, lineno)
+    if not table.is_file():
+        raise ManifestError("TSV file not found (--tsv)", table)
+    lines = iter_text_lines(table, encoding, "give --encoding {encoding} (ovaug manifest commonvoice)")
+    reader = csv.reader(lines, delimiter="\t", quoting=csv.QUOTE_NONE)
+    header = next(reader, None)
+    if header is None:
+        raise ManifestError("empty TSV (no header row)", table, 1)
+    col = {name: i for i, name in enumerate(header)}
+    missing = [c for c in COMMONVOICE_REQUIRED_COLUMNS if c not in col]
+    if missing:
+        raise ManifestError(f"missing required column(s) {missing}; header has {header}", table, 1)
+    for row in reader:
+        lineno = reader.line_num
+        if not row:
+            continue
+        if len(row) < len(header):
+            raise ManifestError(f"row has {len(row)} fields, header has {len(header)}", table, lineno)
+        clip = row[col["path"]]
+        if fraction < 1.0 and not unit_hash(f"{seed}:{clip}") < fraction:
+            continue
+        yield _commonvoice_record(root, row, col, split_map, default_split, language, probe, table, lineno)
 
 def _commonvoice_record(
     root: Path,

@@ -19,6 +19,7 @@ from augment.io.manifest.records import (
     _log,
 )
 from augment.io.scan import scan_audio
+from augment.io.text import check_encoding
 from augment.recipes.commonvoice import _relocated
 from augment.recipes.paired import _read_transcript
 
@@ -35,6 +36,7 @@ def read_speech_folder(
     probe: bool = True,
     exclude: Iterable[PathLike] = (),
     report: Callable[[str], None] | None = None,
+    encoding: str | None = None,
 ) -> list[SpeechRecording]:
     """Records for every audio file under ``root`` (recursive, sorted by relative path).
 
@@ -53,13 +55,15 @@ def read_speech_folder(
       talkers are not known; then one talker's files may land in different splits.
 
     ``id`` = relative path without extension, ``/`` replaced by ``_`` (a collision is an error);
-    ``text`` from a same-name ``.txt`` beside the file, if any; ``source`` absolute. ``probe`` reads
+    ``text`` from a same-name ``.txt`` beside the file, if any (UTF-8, a BOM removed, unless
+    ``encoding`` names another: :mod:`augment.io.text`); ``source`` absolute. ``probe`` reads
     headers (no decode) for ``sampling_rate``/``num_samples``/``duration``. ``report`` receives two
     lines (the scan summary, the number of talkers); by default they are logged at INFO.
     """
     shown, root = Path(root), Path(root).absolute()  # messages name the folder as given
     say = report or (lambda line: _log.info("%s", line))
     rule = _talker_rule(talker_from_name, talker_per_file)
+    encoding = check_encoding(encoding, "--encoding")
     scan = scan_audio(root, extensions, exclude)
     say(f"{shown}: {scan.summary()}")
     found: dict[str, tuple[Path, str]] = {}
@@ -96,7 +100,7 @@ def read_speech_folder(
     for rid, (p, speaker) in found.items():
         rec = SpeechRecording(
             id=rid, speaker=speaker, split=split, source=p.as_posix(),
-            text=_read_transcript(p.with_suffix(".txt")), language=language,
+            text=_read_transcript(p.with_suffix(".txt"), encoding), language=language,
         )
         if probe:
             try:

@@ -22,6 +22,7 @@ from augment.io.manifest.records import (
 from augment.io.manifest.splits import read_splits_tsv, talker_splits
 from augment.io.manifest.validate import validate_recordings
 from augment.io.scan import ScanResult, scan_audio
+from augment.io.text import check_encoding, read_text_file
 
 # ----------------------------------------------------------------------------------------------
 # Builders
@@ -40,10 +41,17 @@ def _rel(path: Path, base: Path, relative: bool) -> str:
         return path.as_posix()
     return Path(os.path.relpath(path, base.absolute())).as_posix()
 
-def _read_transcript(path: Path) -> str | None:
+#: what a user can do about a transcript or table that is not UTF-8 (augment.io.text)
+TEXT_HINT = "give --encoding {encoding} (ovaug manifest paired / speech / commonvoice)"
+
+def _read_transcript(path: Path, encoding: str | None = None) -> str | None:
+    """The transcript in ``path`` (whitespace and a UTF-8 BOM removed), or None without one.
+
+    UTF-8 unless ``encoding`` (``--encoding``) names another; other bytes are a one-line
+    :class:`~augment.io.text.TextEncodingError` naming the file, the byte and the likely encoding."""
     if not path.is_file():
         return None
-    return path.read_text(encoding="utf-8").strip()
+    return read_text_file(path, encoding, TEXT_HINT).strip()
 
 def _scan_pairs(root: Path, pattern: str, scan: ScanResult) -> dict[tuple[str, str], dict[str, Path]]:
     """{(talker, utt): {"outer": path, "inear": path}} for the layout ``pattern``; strict pairing.
@@ -89,6 +97,7 @@ def build_paired_manifest(
     seed: int = 0,
     relative: bool = True,
     check_audio: bool = True,
+    encoding: str | None = None,
 ) -> int:
     """Build an :class:`OwnVoiceRecording` manifest from a folder of paired recordings; return the count.
 
@@ -106,7 +115,11 @@ def build_paired_manifest(
     with ``check_audio`` every pair is validated first (mono, equal rates, lengths within 10 ms) and
     an :class:`AudioValidationError` lists all problems. Paths are written relative to the manifest's
     folder (``relative=True``) or absolute. Records are sorted by id; the write is atomic.
+
+    Transcripts and ``splits.tsv`` are UTF-8 (a BOM is removed) unless ``encoding`` names another
+    (:mod:`augment.io.text`); the manifest is always written as UTF-8.
     """
+    encoding = check_encoding(encoding, "--encoding")
     root, out_path = Path(root), Path(out_path)
     if pattern not in _PAIRED_PATTERNS:
         raise ValueError(f"pattern must be one of {_PAIRED_PATTERNS}, got {pattern!r}")
@@ -120,17 +133,18 @@ def build_paired_manifest(
         raise ManifestError(f"no paired recordings found for pattern {pattern!r}"
                             + (f" ({scan.summary()})" if skipped else ""), root)
     talkers = sorted({t for t, _ in pairs})
-    splits = _resolve_splits(root, talkers, split_map, seed)
+    splits = _resolve_splits(root, talkers, split_map, seed, encoding)
     out_path.parent.mkdir(parents=True, exist_ok=True)  # relative paths through it must resolve
-    records = _paired_records(root, out_path.parent, pairs, splits, pattern, language, relative)
+    records = _paired_records(root, out_path.parent, pairs, splits, pattern, language, relative, encoding)
     if check_audio:
         validate_recordings(records, out_path.parent)
     return write_manifest(out_path, records)
 
-def _resolve_splits(root: Path, talkers: list[str], split_map: Mapping[str, str] | None, seed: int) -> dict[str, str]:
+def _resolve_splits(root: Path, talkers: list[str], split_map: Mapping[str, str] | None, seed: int,
+                    encoding: str | None = None) -> dict[str, str]:
     tsv = root / "splits.tsv"
     if split_map is None and tsv.is_file():
-        split_map, source = read_splits_tsv(tsv), str(tsv)
+        split_map, source = read_splits_tsv(tsv, encoding), str(tsv)
     elif split_map is not None:
         source = "split_map"
     else:
@@ -151,6 +165,7 @@ def _paired_records(
     pattern: str,
     language: str,
     relative: bool,
+    encoding: str | None = None,
 ) -> list[OwnVoiceRecording]:
     records: dict[str, OwnVoiceRecording] = {}
     for (talker, utt), paths in sorted(pairs.items()):
@@ -167,7 +182,7 @@ def _paired_records(
             num_samples=min(n_o, n_i),
             duration=min(n_o, n_i) / fs,
             sources={role: _rel(p, manifest_dir, relative) for role, p in paths.items()},
-            text=_read_transcript(txt),
+            text=_read_transcript(txt, encoding),
             language=language,
         )
     return [records[k] for k in sorted(records)]

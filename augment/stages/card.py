@@ -134,13 +134,13 @@ def config_toml(cfg: Config, header: str = "") -> str:
 # --- dataset card --------------------------------------------------------------------------
 
 
-def _manifest_licences(path: str) -> list[str]:
+def _manifest_licences(path: str, encoding: str | None = None) -> list[str]:
     """Distinct ``custom.license`` / ``custom.licence`` values of a manifest (empty if none)."""
     from augment.io.manifest.jsonl import read_manifest
 
     found: set[str] = set()
     try:
-        for r in read_manifest(path):
+        for r in read_manifest(path, encoding=encoding):
             c = r.custom or {}
             for k in ("license", "licence"):
                 if isinstance(c.get(k), str) and c[k]:
@@ -264,7 +264,7 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         L.append(TOY_LICENCE)
     else:
         used = [c.recordings] + ([] if plan.technique == "recorded" or test_set else [c.speech])
-        lic = sorted({x for p in used for x in _manifest_licences(p)})
+        lic = sorted({x for p in used for x in _manifest_licences(p, cfg.corpus.text_encoding or None)})
         L.append("Licences named by the manifests (`custom.license`): " + (", ".join(lic) if lic else "none") + ".")
     sofa = _sofa_licences(c.hrtf)
     if sofa:

@@ -80,7 +80,7 @@ def _manifest(cfg: Config, key: str, what: str, rep: CheckReport):
         path = corpus_source(cfg, key, f"the JSONL manifest of the {what}")
         if not path.is_file():
             raise ConfigError(f"{path}: {what} manifest not found (set [corpus] {key})")
-        records = list(read_manifest(path))
+        records = list(read_manifest(path, encoding=cfg.corpus.text_encoding or None))
     except OvaugError as e:
         rep.problems.append(str(e))
         return None
@@ -364,8 +364,10 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
         rep.problems.append(f"{c.toy_dir}: the toy corpus is not generated yet (`ovaug toy`), so there is nothing to plan")
         return rep
     try:
-        recordings = list(read_manifest(corpus_source(cfg, "recordings", "the paired recordings manifest")))
-        speech = [] if technique == "recorded" else list(read_manifest(corpus_source(cfg, "speech", "the speech manifest")))
+        enc = cfg.corpus.text_encoding or None
+        recordings = list(read_manifest(corpus_source(cfg, "recordings", "the paired recordings manifest"), encoding=enc))
+        speech = [] if technique == "recorded" else list(read_manifest(corpus_source(cfg, "speech", "the speech manifest"),
+                                                                       encoding=enc))
         specs = plan_samples(cfg, technique, test_set, speech, recordings)
     except OvaugError as e:
         rep.problems.append(str(e))

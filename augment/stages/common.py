@@ -266,7 +266,8 @@ def load_recordings(cfg: Config):
     path = corpus_source(cfg, "recordings", "the JSONL manifest of the paired recordings (ovaug manifest paired)")
     if not path.is_file():
         raise StageError(f"{path}: recordings manifest not found (set [corpus] recordings)")
-    records = validate_recordings(read_manifest(path), path.parent, check_audio=False)
+    records = validate_recordings(read_manifest(path, encoding=cfg.corpus.text_encoding or None), path.parent,
+                                  check_audio=False)
     if not records:
         raise StageError(f"{path}: the manifest has no recordings")
     return records, path.parent, manifest_hash(path)

@@ -197,7 +197,7 @@ def prepare_speech(cfg: Config, workers, need_labels: bool):
     path = corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
     if not path.is_file():
         raise StageError(f"{path}: speech manifest not found (set [corpus] speech)")
-    records = list(read_manifest(path))
+    records = list(read_manifest(path, encoding=cfg.corpus.text_encoding or None))
     if not records:
         raise StageError(f"{path}: the speech manifest is empty")
     work = Path(cfg.pipeline.work_dir) / "speech"

@@ -275,8 +275,13 @@ def shard_config_hash(cfg: Config) -> str:
     ``[simulate] high_band = false`` (the paper's chain) is hashed as if the key did not exist, so
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
-    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8)."""
+    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8). ``[corpus]
+    text_encoding`` never changes a sample (the decoded text is the text) and ``downmix = false``
+    is the behaviour before the key existed: both are hashed as if absent (issue #18)."""
     d = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    d["corpus"].pop("text_encoding", None)
+    if not d["corpus"].get("downmix", False):
+        d["corpus"].pop("downmix", None)
     sim, sp = d["simulate"], d["spatial"]
     for key, before in (("high_band", False), ("resampler", "scipy-default"), ("coherence_matched", False),
                         ("random_labels", "all")):

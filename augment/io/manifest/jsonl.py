@@ -26,18 +26,20 @@ from augment.io.manifest.records import (
 # ----------------------------------------------------------------------------------------------
 
 
-def _open_text(path: PathLike, mode: str) -> IO[str]:
-    if str(path).endswith(".gz"):
-        return gzip.open(path, mode + "t", encoding="utf-8")  # type: ignore[return-value]
-    return open(path, mode, encoding="utf-8", newline="\n" if "w" in mode else None)
+#: what a user can do about a manifest that is not UTF-8 (augment.io.text)
+MANIFEST_HINT = "set [corpus] text_encoding = \"{encoding}\" (ovaug manifest validate: --encoding {encoding})"
 
-def read_manifest(source: PathLike | IO[str], kind: Any = None) -> Iterator[Record]:
+def read_manifest(source: PathLike | IO[str], kind: Any = None, encoding: str | None = None,
+                  hint: str = MANIFEST_HINT) -> Iterator[Record]:
     """Stream records from a JSONL manifest, one line at a time (the file is never loaded whole).
 
     Args:
         source: manifest path (``.jsonl`` or ``.jsonl.gz``) or an open text stream.
         kind: ``"ownvoice"``, ``"speech"`` (or the class) to require one kind; ``None`` infers the kind
             from the first record and requires every later record to be of the same kind.
+        encoding: the file's text encoding; ``None``: UTF-8 with or without a BOM
+            (:func:`augment.io.text.iter_text_lines`; ``[corpus] text_encoding``, ``--encoding``).
+        hint: what the user can do about another encoding, for the message.
 
     Yields:
         :class:`OwnVoiceRecording` or :class:`SpeechRecording` with ``origin = (file, line)``.
@@ -46,11 +48,15 @@ def read_manifest(source: PathLike | IO[str], kind: Any = None) -> Iterator[Reco
         ManifestError: ``file:line: cause`` for malformed JSON, a non-object line, a missing, unknown
             or invalid field (e.g. a split other than train/val/test), or a record of the wrong kind.
             Blank lines are skipped.
+        TextEncodingError: bytes that are not ``encoding`` (UTF-8): the file, the byte offset and
+            line, and the encoding they look like.
     """
     if isinstance(source, (str, os.PathLike)):
-        name = str(source)
-        with _open_text(source, "r") as stream:
-            yield from _read_stream(stream, name, kind)
+        from augment.io.text import iter_text_lines
+
+        if not Path(source).is_file():
+            raise ManifestError("manifest not found", source)
+        yield from _read_stream(iter_text_lines(source, encoding, hint), str(source), kind)
     else:
         yield from _read_stream(source, str(getattr(source, "name", "<stream>")), kind)
 

@@ -49,21 +49,25 @@ def talker_splits(
     result.update({t: "train" for t in names[n_test + n_val :]})
     return result
 
-def read_splits_tsv(path: PathLike) -> dict[str, str]:
-    """``talker<TAB>split`` per line (``#`` comments and blank lines skipped) -> {talker: split}."""
+def read_splits_tsv(path: PathLike, encoding: str | None = None) -> dict[str, str]:
+    """``talker<TAB>split`` per line (``#`` comments and blank lines skipped) -> {talker: split}.
+
+    UTF-8 (a BOM is removed) unless ``encoding`` names another (:mod:`augment.io.text`)."""
+    from augment.io.text import iter_text_lines
+
     result: dict[str, str] = {}
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            parts = text.split("\t")
-            if len(parts) != 2:
-                raise ManifestError(f"expected 'talker<TAB>split', got {line.rstrip()!r}", path, lineno)
-            talker, split = parts[0].strip(), parts[1].strip()
-            if split not in SPLITS:
-                raise ManifestError(f"split must be one of {list(SPLITS)}, got {split!r}", path, lineno)
-            if talker in result:
-                raise ManifestError(f"talker {talker!r} listed twice", path, lineno)
-            result[talker] = split
+    lines = iter_text_lines(path, encoding, "give --encoding {encoding} (ovaug manifest paired)")
+    for lineno, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        parts = text.split("\t")
+        if len(parts) != 2:
+            raise ManifestError(f"expected 'talker<TAB>split', got {line.rstrip()!r}", path, lineno)
+        talker, split = parts[0].strip(), parts[1].strip()
+        if split not in SPLITS:
+            raise ManifestError(f"split must be one of {list(SPLITS)}, got {split!r}", path, lineno)
+        if talker in result:
+            raise ManifestError(f"talker {talker!r} listed twice", path, lineno)
+        result[talker] = split
     return result
