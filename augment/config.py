@@ -115,8 +115,9 @@ class ShardsConfig:
     max_bytes: int = 1_000_000_000  # bytes per shard at most (estimated from raw PCM size)
     format: str = "flac24"  # flac24 | npy (float32)
     samples_per_utterance: int = 1
-    # speech corpora without a "val" split (CommonVoice's validated.tsv): this fraction of
-    # the talkers (by blake2b of seed:speaker, so no talker straddles) becomes validation
+    # speech corpora without a "val" split (CommonVoice's validated.tsv): round(val_fraction x
+    # talkers) talkers (half up; at least one stays in train; chosen by blake2b of seed, talker, so
+    # no talker straddles) become validation; too few talkers (2 at 0.1) give no validation, with a note
     val_fraction: float = 0.05
     # audio fields each sample stores (outer and inear always; e.g. ["outer", "inear", "clean"]
     # for a trainer that does no remixing: the samples' values are the same, fewer are encoded)

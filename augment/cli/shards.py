@@ -45,6 +45,10 @@ def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force) -> 
     Builds (or reuses) the models first. Re-running with unchanged inputs rewrites nothing.
     Outputs are named after the pipeline: shards/<name>/<technique>/ (a recording-effort
     subset: <technique>-T<N>-U<M>/); a folder made from other inputs is refused unless --force.
+
+    A speech corpus without a val split of its own is split by talker: round(val_fraction x
+    talkers) talkers (half up, [shards] val_fraction) become validation, at least one stays in
+    train; too few talkers for the fraction (2 at 0.1) give no validation set, with a note.
     """
     from augment.stages.pipeline import build_shards
 

@@ -220,7 +220,7 @@ def _outputs(cfg: Config, rep: CheckReport) -> None:
 
 def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     """Samples, hours, shards and bytes the speech corpus gives (train + val)."""
-    from augment.stages.shard_plan import plan_samples, samples_per_shard  # the same rules as shards build
+    from augment.stages.shard_plan import plan_samples, samples_per_shard, val_split_note  # as shards build
 
     m, sh = cfg.mix, cfg.shards
     try:
@@ -236,10 +236,9 @@ def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     n = len(specs)
     if speech and not splits.get("train"):
         rep.problems.append(f"{cfg.corpus.speech}: no train samples (check the manifest's split values)")
-    if speech and not splits.get("val"):
-        rep.notes.append(f"no validation samples: no speech talker falls into val (val_fraction = "
-                         f"{sh.val_fraction:g} of {len({r.speaker or r.id for r in speech})} talkers); "
-                         f"raise [shards] val_fraction or give the manifest a val split")
+    note = val_split_note(speech, float(sh.val_fraction)) if speech else None
+    if note:
+        rep.notes.append(note)
     rep.sections.append(("shards (per technique, train + val)", [
         f"{n} samples ({', '.join(f'{c} {s}' for s, c in sorted(splits.items())) or 'none'}) of "
         f"{m.segment_seconds:g} s = {_hours(n * m.segment_seconds)}, "

@@ -36,6 +36,7 @@ from augment.stages.shard_plan import (
     plan_samples,
     scan_noise,
     shards_per_split,
+    val_split_note,
 )
 from augment.stages.shards import (
     Context,
@@ -284,6 +285,9 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         fields=shard_fields(cfg),
     )
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
+    note = val_split_note(speech, float(cfg.shards.val_fraction)) if speech else None
+    if note:
+        echo(f"note: {note}")
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     sh = cfg.shards

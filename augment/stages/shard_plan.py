@@ -10,11 +10,11 @@ if TYPE_CHECKING:
 
 from collections import Counter, defaultdict
 from dataclasses import dataclass
+import math
 from functools import lru_cache
 from pathlib import Path
 
 from augment.errors import StageError
-from augment.io.hashing import stable_hash
 
 from ..constants import AUDIO_FS
 from ..io.scan import ScanResult, scan_audio
@@ -141,18 +141,33 @@ def plan_samples(cfg: Config, technique: str, test_set: bool, speech_records, re
     return sorted(specs, key=lambda s: (s.split, s.key))
 
 def val_talkers(speech_records, val_fraction: float, seed: int) -> set[str]:
-    """Talkers of a train-only speech corpus that become validation (no talker straddles).
+    """Talkers of a train-only speech corpus that become validation (no talker straddles):
+    ``round(val_fraction × talkers)`` (half up), at least one train talker, chosen in the order of
+    ``blake2b(seed, talker)`` (:func:`augment.io.manifest.splits.speech_val_talkers`). Too few
+    talkers for the fraction (2 at 0.1) give no validation set (:func:`val_split_note` says so)."""
+    from augment.io.manifest.splits import speech_val_talkers
 
-    A talker goes to val when ``blake2b(seed:talker)`` as a number in [0, 1) is below
-    ``val_fraction``. The train split never ends up empty: when every talker would go to val
-    (a corpus of one or a few talkers), the one with the largest number stays in train.
-    """
-    talkers = sorted({r.speaker or r.id for r in speech_records if r.split == "train"})
-    u = {t: int(stable_hash(seed, t), 16) / 16.0 ** 16 for t in talkers}
-    val = {t for t in talkers if u[t] < val_fraction}
-    if talkers and len(val) == len(talkers):
-        val.discard(max(talkers, key=lambda t: (u[t], t)))
-    return val
+    return speech_val_talkers({r.speaker or r.id for r in speech_records if r.split == "train"}, val_fraction, seed)
+
+
+def val_split_note(speech_records, val_fraction: float) -> str | None:
+    """Why a speech corpus gives no validation samples, or None when it gives some (or has its
+    own val split)."""
+    from augment.io.manifest.splits import val_talker_count
+
+    if any(r.split == "val" for r in speech_records):
+        return None
+    n = len({r.speaker or r.id for r in speech_records if r.split == "train"})
+    if not n or val_talker_count(n, val_fraction):
+        return None
+    if n == 1:
+        why = "one speech talker cannot be split by talker"
+        todo = "add talkers, or give the manifest a val split"
+    else:
+        need = math.ceil(50.0 / n) / 100  # the smallest fraction (in %) that rounds to one talker
+        why = f"round({val_fraction:g} × {n} talkers) = 0 validation talkers"
+        todo = f"raise [shards] val_fraction to ≥ {need:g} for one, or give the manifest a val split"
+    return f"validation is empty: {why} (the split is by talker, at least one stays in train); {todo}"
 
 def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str, n_fields: int = 6) -> int:
     """``min(max_count, max_bytes // bytes_per_sample)`` (at least 1), with the sample size

@@ -49,6 +49,34 @@ def talker_splits(
     result.update({t: "train" for t in names[n_test + n_val :]})
     return result
 
+def val_talker_count(n_talkers: int, val_fraction: float) -> int:
+    """Validation talkers of a speech corpus of ``n_talkers`` talkers: ``val_fraction * n_talkers``
+    rounded half up, at most ``n_talkers - 1`` (train keeps at least one talker).
+
+    Too few talkers for the fraction give 0 (no validation set, e.g. 2 talkers at 0.1: 0.2 -> 0);
+    one talker is reached from ``val_fraction >= 0.5 / n_talkers``.
+
+    >>> [val_talker_count(n, 0.1) for n in (1, 2, 4, 5, 10, 20)]
+    [0, 0, 0, 1, 1, 2]
+    """
+    import math
+
+    if n_talkers < 2 or val_fraction <= 0:
+        return 0
+    return min(n_talkers - 1, math.floor(val_fraction * n_talkers + 0.5 + 1e-9))
+
+
+def speech_val_talkers(talkers: Iterable[str], val_fraction: float, seed: int = 0) -> set[str]:
+    """The talkers of a speech corpus (no val split of its own) that become validation:
+    :func:`val_talker_count` of them, the first in the order of ``blake2b(seed, talker)``
+    (:func:`augment.io.hashing.stable_hash`; deterministic, independent of input order, no talker
+    straddles the splits)."""
+    from augment.io.hashing import stable_hash
+
+    names = sorted(set(talkers), key=lambda t: (stable_hash(seed, t), t))
+    return set(names[: val_talker_count(len(names), val_fraction)])
+
+
 def read_splits_tsv(path: PathLike, encoding: str | None = None) -> dict[str, str]:
     """``talker<TAB>split`` per line (``#`` comments and blank lines skipped) -> {talker: split}.
 
