@@ -61,3 +61,33 @@ def test_failures_register_once_per_run(tmp_path):
     assert [e["id"] for e in run_failures("run-b")] == ["x"]
     assert run_failures("run-c") == [] and run_failures("") == []
     assert len(log.read_text().splitlines()) == 2  # x (once across runs) and y
+
+
+def test_card_and_stats_count_the_inputs_skipped_in_the_run(corpus):
+    """A speech file that cannot be read, with --fault-tolerant: the set is built without it and
+    its dataset card and split stats say 1 skipped, as failures.jsonl does (issue #18: "failed 0")."""
+    root, cfg = corpus
+    (root / "toy" / "speech" / "c01_s00.flac").write_bytes(np.random.default_rng(1).bytes(5000))
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg), "--technique", "lowpass",
+                                  "--set", "align.backend=manifest"])
+    assert r.exit_code == 0, r.output
+    assert "1 inputs skipped (1 downsample)" in r.output, r.output
+    log = [json.loads(line) for line in (root / "work" / "ft" / "failures.jsonl").read_text().splitlines()]
+    assert [(e["id"], e["stage"]) for e in log] == [("c01_s00", "downsample")], log
+    out = root / "shards" / "ft" / "lowpass"
+    card = (out / "README.md").read_text()
+    assert "Skipped inputs (`--fault-tolerant`): 1 in the run that wrote this card (1 downsample)" in card, card
+    assert f"listed in `{(root / 'work' / 'ft' / 'failures.jsonl').as_posix()}`" in card
+    for split in ("train", "val"):
+        st = json.loads((out / f".{split}-stats.json").read_text())
+        assert st["skipped_inputs"] == {"total": 1, "by_stage": {"downsample": 1}}, st
+    samples = sum(json.loads((out / f".{s}-stats.json").read_text())["samples"] for s in ("train", "val"))
+    assert samples == 11  # 12 toy speech utterances, one skipped
+
+    shutil.copy(root / "toy" / "speech" / "c01_s01.flac", root / "toy" / "speech" / "c01_s00.flac")  # "fixed"
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg), "--technique", "lowpass",
+                                  "--set", "align.backend=manifest"])
+    assert r.exit_code == 0, r.output
+    card = (out / "README.md").read_text()
+    assert "Skipped inputs (`--fault-tolerant`): 0 in the run that wrote this card" in card, card
+    assert json.loads((out / ".train-stats.json").read_text())["skipped_inputs"]["total"] == 0

@@ -251,6 +251,14 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         L.append(f"| `{s}` | `{HF_SPLIT.get(s, s)}` | {st.get('shards', 0)} | {st.get('samples', 0)} | "
                  f"{st.get('hours', 0.0):.4f} | {sources} | {modes.get('point', 0)} / {modes.get('diffuse', 0)} | "
                  f"{talkers} | {st.get('failures', 0)} |")
+    skipped = next((st["skipped_inputs"] for st in stats.values() if "skipped_inputs" in st), None)
+    failed = sum(int(st.get("failures", 0)) for st in stats.values())
+    if skipped is not None and (cfg.pipeline.fault_tolerant or skipped["total"] or failed):
+        log = (Path(cfg.pipeline.work_dir) / "failures.jsonl").as_posix()
+        stages = ", ".join(f"{n} {s}" for s, n in skipped["by_stage"].items())
+        L += ["", (f"Skipped inputs (`--fault-tolerant`): {skipped['total']} in the run that wrote this card"
+                   f"{f' ({stages})' if stages else ''}, listed in `{log}`; {failed} sample"
+                   f"{'s' * (failed != 1)} of the set failed to render (column `failed`).")]
     L += ["", "## Inputs and licences", ""]
     if plan.technique == "recorded" or test_set:
         L.append(f"- paired recordings: `{c.recordings}`")

@@ -296,7 +296,7 @@ def shard_config_hash(cfg: Config) -> str:
 def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
     from augment.io.shards.index import write_shard_index, write_split_stats
-    from augment.stages.common import failures_for
+    from augment.stages.common import failures_for, run_failures, run_id_of
 
     ctx, out_dir = plan.ctx, plan.out_dir
     p = cfg.pipeline
@@ -328,11 +328,12 @@ def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
             failures.record(f["id"], f["key"], StageError(f"{f['error']}: {f['message']}"))
         infos[name] = info
     failures.check(len(plan.specs))
+    skipped = skipped_inputs(run_failures(run_id_of(cfg)))
     counts, all_stats = {}, {}
     for split in plan.shards:
         split_infos = [infos[n] for n in sorted(infos) if n.startswith(f"{split}-")]
         write_shard_index(out_dir, split, split_infos)
-        all_stats[split] = split_stats(split_infos, plan.technique, ctx.seg_len)
+        all_stats[split] = split_stats(split_infos, plan.technique, ctx.seg_len) | {"skipped_inputs": skipped}
         write_split_stats(out_dir, split, all_stats[split])
         counts[split] = sum(i["nsamples"] for i in split_infos)
     from .card import write_set_docs
@@ -357,6 +358,15 @@ def _remove_stale(out_dir: Path, keep: set[str]) -> None:
             side = sidecar_path(out_dir, p.name)
             if side.exists():
                 side.unlink()
+
+def skipped_inputs(entries: list[dict]) -> dict:
+    """``{"total": n, "by_stage": {stage: n}}`` of the inputs a fault-tolerant run skipped before
+    rendering (``entries``: :func:`augment.stages.common.run_failures`, the run's lines of
+    ``failures.jsonl``): recordings, speech and noise files that could not be downsampled,
+    utterances that could not be aligned. Samples that failed to render are counted per split
+    (``failures``), so the ``shards`` stage is left out here; the two add up to the run's entries."""
+    by_stage = Counter(e["stage"] for e in entries if e.get("stage") != "shards")
+    return {"total": int(sum(by_stage.values())), "by_stage": dict(sorted(by_stage.items()))}
 
 def split_stats(infos: list[dict], technique: str, seg_len: int) -> dict:
     """Hours, counts, SNR histogram (5 dB bins), talkers, spatial modes and failures of a split."""
