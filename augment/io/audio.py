@@ -19,8 +19,11 @@ CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an inp
 class AudioError(OvaugError, ValueError):
     """An audio file that cannot be used; the message names the file and the cause."""
 
-def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np.ndarray, int]:
+def read_mono(path: str | os.PathLike, expect_fs: int | None = None, downmix: bool = False) -> tuple[np.ndarray, int]:
     """Read a mono audio file as float64 with checks that name the file and the cause.
+
+    ``downmix`` (``[corpus] downmix``, speech files): a file with several channels is read as the
+    mean of its channels (full scale stays full scale), instead of being refused.
 
     Raises:
         AudioError: missing, unreadable or truncated file (also a WAV whose ``data`` chunk
@@ -41,9 +44,10 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np
         raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
     if 0 < declared and len(x) < declared:
         raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {len(x)} could be read")
-    if x.shape[1] != 1:
-        raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
-    x = x[:, 0]
+    if x.shape[1] != 1 and not downmix:
+        raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels "
+                         "(speech: set [corpus] downmix = true to take the mean of the channels)")
+    x = x[:, 0] if x.shape[1] == 1 else np.mean(x, axis=1)
     if expect_fs is not None and fs != expect_fs:
         raise AudioError(f"{p}: sampling rate {fs} Hz, expected {expect_fs} Hz")
     if x.size == 0:

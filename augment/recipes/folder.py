@@ -15,9 +15,11 @@ from augment.io.manifest.records import (
     ManifestError,
     PathLike,
     SpeechRecording,
-    _audio_info_from_file,
     _log,
 )
+import soundfile as sf
+
+from augment.constants import MAX_FS, MIN_FS
 from augment.io.scan import scan_audio
 from augment.io.text import check_encoding
 from augment.recipes.commonvoice import _relocated
@@ -57,8 +59,11 @@ def read_speech_folder(
     ``id`` = relative path without extension, ``/`` replaced by ``_`` (a collision is an error);
     ``text`` from a same-name ``.txt`` beside the file, if any (UTF-8, a BOM removed, unless
     ``encoding`` names another: :mod:`augment.io.text`); ``source`` absolute. ``probe`` reads
-    headers (no decode) for ``sampling_rate``/``num_samples``/``duration``. ``report`` receives two
-    lines (the scan summary, the number of talkers); by default they are logged at INFO.
+    headers (no decode) for ``sampling_rate``/``num_samples``/``duration``, and files that are not
+    mono or have a rate outside ``MIN_FS``-``MAX_FS`` get a warning line (their count and the first
+    file: the build refuses them, or averages the channels with ``[corpus] downmix = true``).
+    ``report`` receives these lines (the scan summary, the number of talkers, the warnings); by
+    default they are logged at INFO.
     """
     shown, root = Path(root), Path(root).absolute()  # messages name the folder as given
     say = report or (lambda line: _log.info("%s", line))
@@ -97,6 +102,8 @@ def read_speech_folder(
         raise ManifestError(f"file name {unmatched[0].stem!r} gives no talker with --talker-from-name "
                             f"'{rule.pattern}'{more}", unmatched[0])
     records: list[SpeechRecording] = []
+    multi: list[tuple[Path, int]] = []
+    odd: list[tuple[Path, int]] = []
     for rid, (p, speaker) in found.items():
         rec = SpeechRecording(
             id=rid, speaker=speaker, split=split, source=p.as_posix(),
@@ -104,10 +111,23 @@ def read_speech_folder(
         )
         if probe:
             try:
-                rec = rec.with_audio_info(*_audio_info_from_file(p))
+                info = sf.info(str(p))
+                rec = rec.with_audio_info(int(info.samplerate), int(info.frames))
             except Exception as exc:
                 raise AudioValidationError([f"{p}: unreadable audio: {exc}"]) from None
+            if info.channels != 1:
+                multi.append((shown / p.relative_to(root), int(info.channels)))
+            if not MIN_FS <= info.samplerate <= MAX_FS:
+                odd.append((shown / p.relative_to(root), int(info.samplerate)))
         records.append(rec)
+    if multi:
+        (first, ch), n = multi[0], len(multi)
+        say(f"warning: {n} of {len(records)} files are not mono (first: {first}, {ch} channels); the build "
+            "refuses them unless the pipeline sets [corpus] downmix = true (the mean of the channels)")
+    if odd:
+        (first, fs), n = odd[0], len(odd)
+        say(f"warning: {n} of {len(records)} files have a sampling rate outside {MIN_FS}–{MAX_FS} Hz "
+            f"(first: {first}, {fs} Hz); the build refuses them: resample them to 16 kHz first")
     if records:
         n = len({r.speaker for r in records})
         how = ("first sub-folder below the folder" if rule is None else "one per file" if rule == "per-file"

@@ -52,15 +52,16 @@ def _rates(rates: Counter) -> str:
     return ", ".join(f"{n} × {fs} Hz" for fs, n in sorted(rates.items()))
 
 
-def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counter]:
-    """Header checks of every record (problems appended); returns total seconds and rates."""
+def _probe_records(records, mdir: Path, rep: CheckReport, require_mono: bool = True) -> tuple[float, Counter, list]:
+    """Header checks of every record (problems appended); returns total seconds, rates and, with
+    ``require_mono`` False, the ``(file, channels)`` of the files that are not mono."""
     import soundfile as sf
 
     from augment.io.manifest.validate import check_recording
 
-    seconds, rates = 0.0, Counter()
+    seconds, rates, multi = 0.0, Counter(), []
     for r in records:
-        rep.problems.extend(check_recording(r, mdir, check_audio=True))
+        rep.problems.extend(check_recording(r, mdir, check_audio=True, require_mono=require_mono))
         path = r.paths(mdir)["outer"] if hasattr(r, "paths") else r.path(mdir)
         try:
             info = sf.info(str(path))
@@ -68,12 +69,14 @@ def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counte
             continue
         seconds += info.frames / info.samplerate
         rates[info.samplerate] += 1
-    return seconds, rates
+        if info.channels != 1:
+            multi.append((path, info.channels))
+    return seconds, rates, multi
 
 
-def _manifest(cfg: Config, key: str, what: str, rep: CheckReport):
-    """``(path, records, seconds, rates, talkers per split)`` of ``[corpus] <key>``, or None
-    (the problem appended) when it is unset, missing or malformed."""
+def _manifest(cfg: Config, key: str, what: str, rep: CheckReport, require_mono: bool = True):
+    """``(path, records, seconds, rates, talkers per split, files not mono)`` of ``[corpus] <key>``,
+    or None (the problem appended) when it is unset, missing or malformed."""
     from augment.io.manifest.jsonl import read_manifest
 
     try:
@@ -84,18 +87,18 @@ def _manifest(cfg: Config, key: str, what: str, rep: CheckReport):
     except OvaugError as e:
         rep.problems.append(str(e))
         return None
-    seconds, rates = _probe_records(records, path.parent, rep)
+    seconds, rates, multi = _probe_records(records, path.parent, rep, require_mono)
     talkers = defaultdict(set)
     for r in records:
         talkers[r.split].add(r.speaker)
-    return path, records, seconds, rates, talkers
+    return path, records, seconds, rates, talkers, multi
 
 
 def _recordings(cfg: Config, rep: CheckReport) -> list:
     found = _manifest(cfg, "recordings", "paired recordings", rep)
     if found is None:
         return []
-    path, records, seconds, rates, talkers = found
+    path, records, seconds, rates, talkers, _ = found
     with_text = sum(1 for r in records if r.text)
     lines = [f"{path}: {len(records)} pairs, {_hours(seconds)}, {_rates(rates)}",
              "talkers per split: " + ", ".join(f"{s} {len(t)} ({', '.join(sorted(t))})" for s, t in sorted(talkers.items())),
@@ -131,13 +134,24 @@ def _labels(cfg: Config, records, speech, rep: CheckReport) -> None:
 
 
 def _speech(cfg: Config, rep: CheckReport) -> list:
-    found = _manifest(cfg, "speech", "speech corpus", rep)
+    found = _manifest(cfg, "speech", "speech corpus", rep, require_mono=False)
     if found is None:
         return []
-    path, records, seconds, rates, talkers = found
+    path, records, seconds, rates, talkers, multi = found
     no_talker = sum(1 for r in records if not r.speaker)
-    lines = [f"{path}: {len(records)} utterances, {_hours(seconds)}, {_rates(rates)}",
+    other = sum(n for fs, n in rates.items() if fs != AUDIO_FS)
+    lines = [f"{path}: {len(records)} utterances, {_hours(seconds)}, {_rates(rates)}"
+             + (f" ({other} resampled to {AUDIO_FS} Hz by the build)" if other else ""),
              "talkers per split: " + ", ".join(f"{s} {len(t)}" for s, t in sorted(talkers.items()))]
+    if multi:
+        (first, ch), n = multi[0], len(multi)
+        if cfg.corpus.downmix:
+            lines.append(f"{n} of {len(records)} files have several channels (first: {first}, {ch} "
+                         "channels): the build takes the mean of the channels ([corpus] downmix = true)")
+        else:
+            rep.problems.append(f"{first}: {ch} channels, expected mono ({n} of {len(records)} speech files are "
+                                "not mono; the build stops at the first); set [corpus] downmix = true to take "
+                                "the mean of the channels, or convert them")
     if no_talker:
         lines.append(f"{no_talker} utterances without a speaker: each counts as its own talker for the val split")
     if not records:
@@ -322,7 +336,8 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
                 n = min(len(speech), len(inear))
                 speech, inear, technique = speech[:n], inear[:n], "recorded"
             else:
-                x, f = read_mono(resolve(r.source, r.origin.dir) if r.origin else r.path())
+                x, f = read_mono(resolve(r.source, r.origin.dir) if r.origin else r.path(),
+                                 downmix=bool(cfg.corpus.downmix))
                 speech, inear = resample(x, f, AUDIO_FS), None
             talker = r.speaker if kind == "recorded" else model_talker
             device = load_device(str(hrtf_file_for(cfg.corpus.hrtf, talker)), str(sp.outer_receiver),

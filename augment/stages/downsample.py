@@ -43,6 +43,7 @@ class AudioItem:
     min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
     kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
     resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
+    downmix: bool = False  # [corpus] downmix: a file with several channels is read as their mean
 
     @property
     def name(self) -> str:
@@ -55,6 +56,8 @@ def _fingerprint(item: AudioItem) -> str:
     parts = [STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates]
     if "5k" in item.rates and item.resampler != "scipy-default":  # the filter of the stamps before #8
         parts.append(item.resampler)
+    if item.downmix:  # stamps written before the key existed stay current
+        parts.append("downmix")
     return stable_hash(*parts)
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
@@ -75,7 +78,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
     """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
     signals, fs0 = {}, None
     for channel, path in item.channels:
-        x, fs = read_mono(path)
+        x, fs = read_mono(path, downmix=item.downmix)
         if not MIN_FS <= fs <= MAX_FS:
             raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz")
         if len(x) < item.min_seconds * fs:
@@ -132,6 +135,35 @@ def run_downsample(
     failures.check(len(items))
     return status
 
+
+def check_headers(items: list[AudioItem], work_dir: Path, what: str) -> None:
+    """Refuse, before any work, the first input that the stage would refuse for its header: more
+    than one channel (unless the item downmixes) or a sampling rate outside ``MIN_FS``-``MAX_FS``.
+    Items whose outputs are current are not opened (a rerun costs a stat per file). The message
+    names the file and how many of ``what`` share the problem."""
+    import soundfile as sf
+
+    multi, odd = [], []
+    for item in items:
+        if is_current(work_dir, item):
+            continue
+        for _, path in item.channels:
+            try:
+                info = sf.info(path)
+            except Exception:  # missing or unreadable: the stage names it with its cause
+                continue
+            if info.channels != 1 and not item.downmix:
+                multi.append((path, info.channels))
+            if not MIN_FS <= info.samplerate <= MAX_FS:
+                odd.append((path, info.samplerate))
+    if multi:
+        (path, ch), n = multi[0], len(multi)
+        raise AudioError(f"{path}: {ch} channels, expected mono ({n} of {len(items)} {what} are not mono); "
+                         "set [corpus] downmix = true to take the mean of the channels, or convert them")
+    if odd:
+        (path, fs), n = odd[0], len(odd)
+        raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz "
+                         f"({n} of {len(items)} {what}); resample them to 16 kHz first")
 
 def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
     """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz

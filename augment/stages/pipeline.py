@@ -22,7 +22,7 @@ from augment.stages.common import (
     load_recordings,
     workers_for,
 )
-from augment.stages.downsample import AudioItem, recording_items, run_downsample
+from augment.stages.downsample import AudioItem, check_headers, recording_items, run_downsample
 from augment.stages.evaluate import (
     estimation_cv,
     evaluate_models,
@@ -187,13 +187,13 @@ def estimate_models(cfg: Config, force: bool = False, overwrite: bool = False) -
 # --- the stage ------------------------------------------------------------------------------
 
 
-def prepare_speech(cfg: Config, workers, need_labels: bool):
-    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
+def speech_items(cfg: Config):
+    """``(records, items, work folder)`` of the speech corpus: its manifest's records and their
+    downsample items (16 kHz; ``[corpus] downmix``: files with several channels averaged)."""
     from augment.io.manifest.jsonl import read_manifest
     from augment.io.manifest.records import resolve
 
     from ..config import corpus_source
-    from augment.stages.align import align_items
 
     path = corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
     if not path.is_file():
@@ -203,7 +203,14 @@ def prepare_speech(cfg: Config, workers, need_labels: bool):
         raise StageError(f"{path}: the speech manifest is empty")
     work = Path(cfg.pipeline.work_dir) / "speech"
     items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
-                       MIN_SPEECH_SECONDS, "speech utterance") for r in records]
+                       MIN_SPEECH_SECONDS, "speech utterance", downmix=bool(cfg.corpus.downmix)) for r in records]
+    return records, items, work
+
+def prepare_speech(cfg: Config, workers, need_labels: bool):
+    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
+    from augment.stages.align import align_items
+
+    records, items, work = speech_items(cfg)
     st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
     ok = [r for r in records if st.get(r.id) != "failed"]
     if need_labels:
@@ -255,6 +262,11 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     corpus_source(cfg, "noise", "the folder of noise files")
     if technique != "recorded":
         corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
+    if technique != "recorded" and not cfg.pipeline.fault_tolerant:
+        # a stereo or odd-rate speech file stops the run now, not after the models (fault-tolerant
+        # runs skip and log it in the downsample stage instead)
+        _, items, work = speech_items(cfg)
+        check_headers(items, work, "speech files")
     rep = build_models(cfg, echo, overwrite=overwrite)  # up to date: no work
     models_path = Path(rep.output)
     recordings, _, _ = load_recordings(cfg)
