@@ -134,13 +134,13 @@ def config_toml(cfg: Config, header: str = "") -> str:
 # --- dataset card --------------------------------------------------------------------------
 
 
-def _manifest_licences(path: str) -> list[str]:
+def _manifest_licences(path: str, encoding: str | None = None) -> list[str]:
     """Distinct ``custom.license`` / ``custom.licence`` values of a manifest (empty if none)."""
     from augment.io.manifest.jsonl import read_manifest
 
     found: set[str] = set()
     try:
-        for r in read_manifest(path):
+        for r in read_manifest(path, encoding=encoding):
             c = r.custom or {}
             for k in ("license", "licence"):
                 if isinstance(c.get(k), str) and c[k]:
@@ -251,6 +251,14 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         L.append(f"| `{s}` | `{HF_SPLIT.get(s, s)}` | {st.get('shards', 0)} | {st.get('samples', 0)} | "
                  f"{st.get('hours', 0.0):.4f} | {sources} | {modes.get('point', 0)} / {modes.get('diffuse', 0)} | "
                  f"{talkers} | {st.get('failures', 0)} |")
+    skipped = next((st["skipped_inputs"] for st in stats.values() if "skipped_inputs" in st), None)
+    failed = sum(int(st.get("failures", 0)) for st in stats.values())
+    if skipped is not None and (cfg.pipeline.fault_tolerant or skipped["total"] or failed):
+        log = (Path(cfg.pipeline.work_dir) / "failures.jsonl").as_posix()
+        stages = ", ".join(f"{n} {s}" for s, n in skipped["by_stage"].items())
+        L += ["", (f"Skipped inputs (`--fault-tolerant`): {skipped['total']} in the run that wrote this card"
+                   f"{f' ({stages})' if stages else ''}, listed in `{log}`; {failed} sample"
+                   f"{'s' * (failed != 1)} of the set failed to render (column `failed`).")]
     L += ["", "## Inputs and licences", ""]
     if plan.technique == "recorded" or test_set:
         L.append(f"- paired recordings: `{c.recordings}`")
@@ -264,7 +272,7 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         L.append(TOY_LICENCE)
     else:
         used = [c.recordings] + ([] if plan.technique == "recorded" or test_set else [c.speech])
-        lic = sorted({x for p in used for x in _manifest_licences(p)})
+        lic = sorted({x for p in used for x in _manifest_licences(p, cfg.corpus.text_encoding or None)})
         L.append("Licences named by the manifests (`custom.license`): " + (", ".join(lic) if lic else "none") + ".")
     sofa = _sofa_licences(c.hrtf)
     if sofa:
