@@ -312,3 +312,38 @@ def test_compare_table_from_finished_runs(tmp_path, capsys):
     assert claims[("sd_ind", "si_ind")]["pesq"]["beyond_spread"] is True
     pytest.importorskip("matplotlib", reason="matplotlib is not installed")
     assert (out / "compare.png").stat().st_size > 10_000
+
+
+# -- on the fly (--on-the-fly PIPELINE) -----------------------------------------------------------
+
+def test_on_the_fly_epoch_zero_is_the_shard_set_and_later_epochs_differ(rp_shards):
+    from trainer.online import OnTheFlySet
+
+    cfg_path, shards = rp_shards
+    otf, stored = OnTheFlySet(str(cfg_path), "random_phoneme", "train"), ShardSet(shards, "train")
+    assert len(otf) == len(stored)
+    a, b = list(otf.ordered()), list(stored.ordered())
+    assert [e.key for e in a] == [e.key for e in b]
+    for x, y in zip(a, b):  # the same normalized inputs up to the 24-bit encoding of the shards
+        assert np.max(np.abs(x.noisy - y.noisy)) <= 2.0 ** -24 * 1.001
+        assert np.allclose(x.x, y.x, atol=1e-4) and x.meta["snr_db"] == y.meta["snr_db"]
+    e1 = {e.key: e for e in otf.epoch(seed=0, epoch=1)}
+    assert sorted(e1) == sorted(e.key for e in a), "every utterance once per epoch"
+    assert sum(e1[x.key].meta["snr_db"] != x.meta["snr_db"] for x in a) == len(a), "epoch 1 draws anew"
+    resumed = [e.key for e in otf.epoch(seed=0, epoch=1, skip=3)]
+    assert resumed == [e.key for e in otf.epoch(seed=0, epoch=1)][3:]
+
+
+def test_train_on_the_fly_from_the_cli(rp_shards, tmp_path):
+    from trainer.cli import main as train_main
+
+    cfg_path, _ = rp_shards
+    out = tmp_path / "otf"
+    rc = train_main(["train", "--on-the-fly", str(cfg_path), "--technique", "random_phoneme", "--out", str(out),
+                     "--f-hidden", "8", "--t-hidden", "8", "--batch-size", "4", "--crop-seconds", "0.5",
+                     "--epochs", "2", "--threads", "1", "--no-progress"])
+    assert rc == 0
+    hist = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+    assert len(hist) == 2 and all(np.isfinite(h["train_loss"]) and np.isfinite(h["val_loss"]) for h in hist)
+    assert json.loads((out / "config.json").read_text())["on_the_fly"] == str(cfg_path)
+    assert train_main(["train", "--out", str(tmp_path / "none")]) == 2  # neither shards nor --on-the-fly

@@ -1,4 +1,9 @@
-"""The reference trainer (trainer/) reads the shards like any trainer: no import of augment."""
+"""The reference trainer (trainer/) reads the shards like any trainer: no import of augment.
+
+The one exception is trainer/online.py, the on-the-fly path (``--on-the-fly PIPELINE``), which
+renders samples with augment.online; it is imported only inside that branch of train(), so the
+shard path never loads augment.
+"""
 
 import ast
 from pathlib import Path
@@ -7,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_trainer_sources_never_import_augment():
-    files = sorted((REPO / "trainer").rglob("*.py"))
+    files = sorted(f for f in (REPO / "trainer").rglob("*.py") if f.name != "online.py")
     assert files, "trainer/ has no sources"
     bad = []
     for f in files:
@@ -31,3 +36,29 @@ def test_trainer_sources_never_import_augment():
             if needle in text:
                 bad.append(f"{f.name}: mentions {needle!r}")
     assert not bad, "trainer/ must not use augment: " + "; ".join(bad)
+
+
+def test_only_the_on_the_fly_branch_imports_the_online_module():
+    """trainer/online.py is imported by train.py only, inside a function (never at module level)."""
+    users = []
+    for f in sorted((REPO / "trainer").rglob("*.py")):
+        tree = ast.parse(f.read_text(), filename=str(f))
+        top = {id(n) for n in tree.body}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").endswith("online") and node.level == 1:
+                users.append((f.name, id(node) in top))
+    assert users == [("train.py", False)], users
+
+
+def test_the_shard_path_loads_no_augment_module():
+    """Importing the trainer and reading shards' index helpers loads no augment module."""
+    import subprocess
+    import sys
+    code = ("import sys, trainer.train, trainer.data, trainer.evaluate; "
+            "bad = [m for m in sys.modules if m == 'augment' or m.startswith('augment.')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    if "No module named 'torch'" in r.stderr:
+        import pytest
+        pytest.skip("torch is not installed (optional: pip install -e '.[train]')")
+    assert r.returncode == 0, r.stdout + r.stderr

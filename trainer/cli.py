@@ -21,7 +21,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train (or resume, or fine-tune) an FT-JNF model on a shard folder",
                        description="Train an FT-JNF own-voice reconstruction model on ovaug shards. Presets: " + _presets_help())
-    t.add_argument("shards", help="shard folder with a train split (.train-shardindex.json), e.g. shards/toy/random_phoneme")
+    t.add_argument("shards", nargs="?", default="",
+                   help="shard folder with a train split (.train-shardindex.json), e.g. shards/toy/random_phoneme "
+                        "(or --on-the-fly)")
+    t.add_argument("--on-the-fly", default="", metavar="PIPELINE",
+                   help="render the training data from this pipeline file instead of reading shards: epoch 0 is "
+                        "the shard set's samples, every later epoch new draws (dynamic mixing; imports augment)")
+    t.add_argument("--technique", default="", help="with --on-the-fly: the set's technique [the pipeline's]")
     t.add_argument("--out", required=True, help="run folder (checkpoints, history)")
     t.add_argument("--val", default="", help="shard folder with a val split (.val-shardindex.json) [default: the train folder]")
     t.add_argument("--preset", choices=sorted(PRESETS), default="small")
@@ -81,7 +87,11 @@ def _run(args) -> int:
     if args.cmd == "train":
         from .train import TrainConfig, train
 
-        cfg = TrainConfig(train=args.shards, out=args.out, val=args.val, preset=args.preset, f_hidden=args.f_hidden,
+        if bool(args.shards) == bool(args.on_the_fly) and not args.resume:
+            raise ValueError("give a shard folder or --on-the-fly PIPELINE (one of them)")
+        if args.technique and not args.on_the_fly:
+            raise ValueError("--technique goes with --on-the-fly (a shard folder is one technique's set)")
+        cfg = TrainConfig(train=args.shards, on_the_fly=args.on_the_fly, technique=args.technique, out=args.out, val=args.val, preset=args.preset, f_hidden=args.f_hidden,
                           t_hidden=args.t_hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
                           max_steps=args.max_steps, crop_seconds=args.crop_seconds, lr_patience=args.lr_patience,
                           stop_patience=args.stop_patience, seed=args.seed, init=args.init, finetune=args.finetune,

@@ -143,12 +143,17 @@ class Example:
 
 def make_example(sample: dict) -> Example:
     meta = json.loads(sample["json"]) if "json" in sample else {}
-    sig = {f: decode_audio(sample, f) for f in TRAIN_FIELDS}
-    n = min(len(v) for v in sig.values())
-    sig = {k: v[:n] for k, v in sig.items()}
+    return example_from_signals(sample["__key__"], {f: decode_audio(sample, f) for f in TRAIN_FIELDS}, meta)
+
+
+def example_from_signals(key: str, sig: dict, meta: dict) -> Example:
+    """An :class:`Example` from decoded ``outer``, ``inear`` and ``clean`` arrays and the recipe
+    (from a shard sample, or rendered on the fly: trainer/online.py)."""
+    n = min(len(sig[f]) for f in TRAIN_FIELDS)
+    sig = {k: np.asarray(sig[k], dtype=np.float64)[:n] for k in TRAIN_FIELDS}
     mean, std, scale = normalization(meta, sig)
     x = np.stack([(sig[m] - mean[i]) / std[i] for i, m in enumerate(MICS)]).astype(np.float32)
-    return Example(sample["__key__"], x, (sig["clean"] * scale).astype(np.float32), meta, scale,
+    return Example(key, x, (sig["clean"] * scale).astype(np.float32), meta, scale,
                    np.stack([sig[m] for m in MICS]), sig["clean"])
 
 

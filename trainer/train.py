@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from .data import ShardSet, batches, has_split
+from .data import DataError, ShardSet, batches, has_split
 from .presets import PRESETS
 from .model import FTJNF, ModelConfig, TimeFreqL1, count_parameters, set_trainable
 
@@ -55,6 +55,8 @@ class TrainConfig:
     finetune: str = "all"  # with init: all | dense | t_lstm | f_lstm
     buffer: int = 1000  # shuffle buffer (samples)
     save_every: int = 0  # also write last.pt every N steps (0 = at epoch ends only)
+    on_the_fly: str = ""  # a pipeline file: render the training data per epoch instead of reading `train`
+    technique: str = ""  # with on_the_fly: the set's technique ("" = the pipeline's)
 
     def resolved(self) -> "TrainConfig":
         if self.preset not in PRESETS:
@@ -75,7 +77,7 @@ class TrainConfig:
         c.crop_seconds = p["crop_seconds"] if c.crop_seconds < 0 else c.crop_seconds
         c.lr_patience = p["lr_patience"] if c.lr_patience < 0 else c.lr_patience
         c.stop_patience = p["stop_patience"] if c.stop_patience < 0 else c.stop_patience
-        c.val = c.val or c.train
+        c.val = c.val or ("" if c.on_the_fly else c.train)
         return c
 
 
@@ -217,8 +219,20 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
     for g in opt.param_groups:
         g["lr"] = state["lr"]
 
-    train_set = ShardSet(cfg.train, "train")
-    val_set = ShardSet(cfg.val, "val") if has_split(cfg.val, "val") else None
+    if cfg.on_the_fly:  # rendered per epoch (dynamic mixing): the one path that imports augment
+        from .online import OnTheFlySet
+
+        train_set = OnTheFlySet(cfg.on_the_fly, cfg.technique, "train")
+        if cfg.val:
+            val_set = ShardSet(cfg.val, "val") if has_split(cfg.val, "val") else None
+        else:
+            try:
+                val_set = OnTheFlySet(cfg.on_the_fly, cfg.technique, "val")
+            except DataError:
+                val_set = None
+    else:
+        train_set = ShardSet(cfg.train, "train")
+        val_set = ShardSet(cfg.val, "val") if has_split(cfg.val, "val") else None
     if val_set is None:
         log(f"{cfg.val}: no val split; the best checkpoint is chosen by the training loss")
     crop_len = int(round(cfg.crop_seconds * 16000)) or None
