@@ -39,9 +39,9 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from augment.reader import normalize_sample, per_rank_length
+from augment.reader import collate, normalize_sample, per_rank_length
 
-__all__ = ["OnTheFly", "epoch_positions"]
+__all__ = ["OnTheFly", "collate", "epoch_positions"]
 
 
 def epoch_positions(n: int, epoch: int = 0, *, rank: int = 0, world_size: int = 1, worker: int = 0,

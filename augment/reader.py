@@ -25,6 +25,12 @@ on the seed, the epoch, the number of ranks and the number of loader workers:
    one; the parts add up to the block), so each shard is read by one worker (two at a boundary);
 4. with ``shuffle=True`` each worker's part permuted (seed, epoch, rank, worker).
 
+**Resume** (``batch_size=B``): the rank's block (the order above for one worker) is instead served
+in runs of ``B`` samples, run ``j`` by DataLoader worker ``j mod num_workers``, so a DataLoader
+with ``batch_size=B`` gives its batches in the block's order whatever the number of workers, and
+:meth:`ShardSet.state_dict` after ``m`` batches (``consumed = m * B``) and
+:meth:`ShardSet.load_state_dict` resume at the next sample (as :mod:`augment.online` does).
+
 Samples are read by random access (the tar members' offsets, scanned once per shard and
 process), so a worker reads only its own samples.
 
@@ -163,7 +169,8 @@ class ShardSet:
 
     def __init__(self, directory: str | os.PathLike, split: str = "train", *, fields: Sequence[str] | None = None,
                  normalize: bool = False, recipe: bool = True, shuffle: bool = False, seed: int = 0,
-                 drop_last: bool = False, rank: int | None = None, world_size: int | None = None):
+                 drop_last: bool = False, rank: int | None = None, world_size: int | None = None,
+                 batch_size: int | None = None):
         self.directory = Path(directory)
         self.split = "val" if split == "validation" else split
         indexes = shard_index_paths(self.directory)
@@ -181,7 +188,10 @@ class ShardSet:
         self.normalize, self.recipe = bool(normalize), bool(recipe)
         self.shuffle, self.seed, self.drop_last = bool(shuffle), int(seed), bool(drop_last)
         self._rank, self._world_size = rank, world_size
-        self.epoch = 0
+        if batch_size is not None and int(batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.batch_size = None if batch_size is None else int(batch_size)
+        self.epoch, self._start = 0, 0
         self._starts = np.concatenate([[0], np.cumsum(self.counts)]).astype(int)
 
     # --- sizes and epochs ---
@@ -208,14 +218,37 @@ class ShardSet:
 
     def set_epoch(self, epoch: int) -> None:
         """Choose the epoch the next iteration gives (call before each epoch, on every rank)."""
-        self.epoch = int(epoch)
+        self.epoch, self._start = int(epoch), 0
+
+    def state_dict(self, consumed: int = 0) -> dict:
+        """Where to resume: ``{"epoch", "position"}`` after ``consumed`` more samples of this
+        rank's epoch (``batches * batch_size``); needs ``batch_size`` (module docstring)."""
+        return {"epoch": self.epoch, "position": self._start + int(consumed)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Resume: the next iteration starts at ``state["position"]`` of epoch ``state["epoch"]``."""
+        if self.batch_size is None:
+            raise ValueError("resuming mid-epoch needs ShardSet(..., batch_size=B) with the DataLoader's B")
+        position = int(state["position"])
+        if not 0 <= position <= len(self):
+            raise ValueError(f"position {position} is not in [0, {len(self)}] (samples of this rank per epoch)")
+        self.set_epoch(int(state["epoch"]))
+        self._start = position
 
     def epoch_indices(self, epoch: int | None = None, worker: int = 0, num_workers: int = 1) -> np.ndarray:
         """Indices (``self[i]``) one worker of this rank reads in ``epoch`` (default: the current)."""
         rank, world = self._dist()
-        return epoch_indices(self.counts, self.epoch if epoch is None else epoch, rank=rank, world_size=world,
-                             worker=worker, num_workers=num_workers, shuffle=self.shuffle, seed=self.seed,
-                             drop_last=self.drop_last)
+        e = self.epoch if epoch is None else epoch
+        if self.batch_size is None:
+            return epoch_indices(self.counts, e, rank=rank, world_size=world, worker=worker,
+                                 num_workers=num_workers, shuffle=self.shuffle, seed=self.seed,
+                                 drop_last=self.drop_last)
+        if not 0 <= worker < num_workers:
+            raise ValueError(f"worker {worker} is not in [0, {num_workers})")
+        block = epoch_indices(self.counts, e, rank=rank, world_size=world, shuffle=self.shuffle, seed=self.seed,
+                              drop_last=self.drop_last)[self._start:]
+        runs = np.arange(len(block)) // self.batch_size
+        return block[runs % num_workers == worker]
 
     # --- samples ---
 

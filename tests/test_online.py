@@ -165,3 +165,30 @@ def test_torch_dataloader_workers_and_resume(built):
     assert keys(ds, 2) == one, "the same order with 2 DataLoader workers"
     ds.load_state_dict(ds.state_dict(consumed=4))
     assert keys(ds, 2) == one[4:]
+
+
+def test_readme_on_the_fly_loop_runs_as_printed(toy_root, tmp_path):
+    pytest.importorskip("torch", reason="torch is not installed (optional; the README example uses it)")
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    m = re.search(r"<!-- online-example -->\n```python\n(.*?)```", (REPO / "README.md").read_text(encoding="utf-8"),
+                  re.S)
+    assert m, "README.md has no on-the-fly example"
+    code = m.group(1)
+    assert len([line for line in code.splitlines() if line.strip()]) <= 10
+    (tmp_path / "pipelines").mkdir()
+    shutil.copy(REPO / "pipelines" / "toy.toml", tmp_path / "pipelines" / "toy.toml")
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "toy").symlink_to(toy_root / "toy")  # the toy corpus the pipeline names
+    probe = code + "\nprint('loss', float(loss), 'batches', len(loader), 'epoch', epoch, b['key'])\n"
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = re.search(r"loss (\S+) batches (\d+) epoch (\d+)", r.stdout)
+    assert got and np.isfinite(float(got.group(1))) and got.group(2) == "2" and got.group(3) == "1", r.stdout

@@ -146,3 +146,33 @@ def test_readme_training_loop_runs_as_printed(rp_shards, tmp_path):
     assert r.returncode == 0, r.stderr
     m = re.search(r"loss (\S+) batches (\d+) epoch (\d+)", r.stdout)
     assert m and np.isfinite(float(m.group(1))) and m.group(2) == "2" and m.group(3) == "1", r.stdout
+
+
+def test_shardset_resume_mid_epoch_with_a_dataloader(rp_shards):
+    """batch_size=B: DataLoader batches in block order for any workers; load_state_dict resumes there."""
+    torch = pytest.importorskip("torch", reason="torch is not installed (optional)")
+    from augment.reader import ShardSet, collate
+
+    _, folder = rp_shards
+    def keys(ds, workers):
+        dl = torch.utils.data.DataLoader(ds.torch(), batch_size=2, num_workers=workers, collate_fn=collate)
+        return [k for b in dl for k in b["key"]]
+
+    ds = ShardSet(folder, "train", fields=("outer",), recipe=False, shuffle=True, batch_size=2)
+    ds.set_epoch(3)
+    one = keys(ds, 0)
+    assert sorted(one) == sorted(ds[i]["key"] for i in range(ds.num_samples))
+    assert keys(ds, 2) == one and keys(ds, 3) == one
+    ds.load_state_dict(ds.state_dict(consumed=4))
+    assert keys(ds, 2) == one[4:]
+
+
+def test_shardset_resume_needs_a_batch_size(rp_shards):
+    from augment.reader import ShardSet
+
+    _, folder = rp_shards
+    with pytest.raises(ValueError, match="batch_size"):
+        ShardSet(folder, "train").load_state_dict({"epoch": 0, "position": 2})
+    ds = ShardSet(folder, "train", batch_size=2)
+    parts = [ds.epoch_indices(worker=w, num_workers=3).tolist() for w in range(3)]
+    assert sorted(sum(parts, [])) == list(range(ds.num_samples))
