@@ -58,3 +58,19 @@ MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer and in-ear lengths of a pair may diff
 # --- Shards ----------------------------------------------------------------------------------
 #: the audio fields a shard sample can store, in their canonical order ([shards] fields picks)
 AUDIO_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+
+# --- Plausibility of a paired recording (augment/dsp/plausibility.py; README "Bad input") ------
+# Derived from the real pairs in ../shared/data/paired_body (TAPS air/throat, EBEN reference/in-ear)
+# and the toy corpus, against swapped, copied and delayed variants (bench/pair_plausibility.py).
+PAIR_LOW_BAND_HZ = (50.0, 2000.0)  # Hz, the band where an in-ear microphone carries own voice
+PAIR_HIGH_BAND_HZ = (2000.0, 7000.0)  # Hz, above it (capped at 0.45 x the sampling rate)
+PAIR_MIN_HIGH_SHARE_DROP_DB = 3.0  # dB, the in-ear's energy share above 2 kHz (re 50 Hz-2 kHz)
+#   must be at least this much below the outer's (real pairs: 8.5-32 dB below; swapped: 8.5-32 above)
+PAIR_MAX_HIGH_LEVEL_EXCESS_DB = 6.0  # dB, the in-ear may be at most this much louder than the
+#   outer above 2 kHz (real pairs: at most +3.1 dB, a TAPS throat sensor)
+PAIR_MAX_LAG_MS = 10.0  # ms, |lag| of the in-ear re the outer (GCC-PHAT, 100 Hz-2 kHz) allowed
+#   (real pairs: within 4.9 ms, EBEN's clocks drift by 6.8 ms over 41.7 s; 20 ms delays: >= 15 ms)
+PAIR_LAG_SEARCH_MS = 300.0  # ms, lags searched either side
+PAIR_LAG_BAND_HZ = (100.0, 2000.0)  # Hz, band of the lag's cross-correlation
+PAIR_COPY_MIN_MSC = 0.99  # median outer/in-ear coherence (100 Hz-7 kHz) at or above which, with
+PAIR_COPY_MAX_DEV_DB = 1.0  # dB, |H| within this of 0 dB everywhere, the in-ear is a copy of the outer
