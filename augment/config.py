@@ -43,6 +43,11 @@ class CorpusConfig:
     speech: str = ""  # JSONL manifest of the single-channel speech corpus
     noise: str = ""  # folder of noise files (recursive)
     hrtf: str = ""  # folder of SOFA files, one per talker (or one shared)
+    # implausible outer/in-ear pairs (swapped, copied, lagging; augment/dsp/plausibility.py):
+    # error (stop, or skip with fault_tolerant) | warn (log the evidence and use the pair)
+    pair_check: str = "error"
+    # off | auto: shift each pair's in-ear by its measured lag (GCC-PHAT) before it is used
+    align_lag: str = "off"
 
 
 @dataclass
@@ -356,6 +361,8 @@ def _schema() -> dict:
         ("pipeline", "backend"): _choices("loky", "dask"),
         ("pipeline", "max_failure_rate"): _range(0, 1),
         ("corpus", "toy_utterances"): _range(1, 1000, integer=True),
+        ("corpus", "pair_check"): _choices("error", "warn"),
+        ("corpus", "align_lag"): _choices("off", "auto"),
         ("align", "backend"): _choices("auto", "forced", "phone_loop", "textgrid", "manifest"),
         ("estimate", "talkers"): _range(0, integer=True),
         ("estimate", "utterances"): _range(0, integer=True),
@@ -386,7 +393,8 @@ def _schema() -> dict:
 #: command-line options that set a key (named in the message when the value came from them)
 _OPTIONS = {("pipeline", "workers"): "--workers", ("pipeline", "seed"): "--seed",
             ("pipeline", "max_failure_rate"): "--max-failure-rate", ("estimate", "talkers"): "--talkers",
-            ("estimate", "utterances"): "--utterances", ("simulate", "alpha"): "--alpha"}
+            ("estimate", "utterances"): "--utterances", ("simulate", "alpha"): "--alpha",
+            ("corpus", "pair_check"): "--pair-check", ("corpus", "align_lag"): "--align-lag"}
 
 
 def shard_bytes_per_sample(segment_seconds: float, fmt: str, n_fields: int = 6) -> int:

@@ -136,9 +136,15 @@ def test_prepare_noise_excludes_work_and_shard_folders(tmp_path, monkeypatch, ca
 
 
 def test_hrtf_folder_ignores_macos_resource_forks(tmp_path):
+    _junk(tmp_path / "hrtf" / "default.sofa")
+    _junk(tmp_path / "hrtf" / "._t1.sofa")
+    assert shard_plan.hrtf_file_for(str(tmp_path / "hrtf"), "t1") == tmp_path / "hrtf" / "default.sofa"
+    (tmp_path / "hrtf" / "default.sofa").unlink()
     _junk(tmp_path / "hrtf" / "head.sofa")
-    _junk(tmp_path / "hrtf" / "._head.sofa")
-    assert shard_plan.hrtf_file_for(str(tmp_path / "hrtf"), "t1") == tmp_path / "hrtf" / "head.sofa"
+    with pytest.raises(StageError) as e:  # no longer the "only SOFA file" for every talker (issue 18)
+        shard_plan.hrtf_file_for(str(tmp_path / "hrtf"), "t1")
+    assert "no HRTF set for talker t1" in str(e.value) and "(the folder has head.sofa and" in str(e.value)
+    assert "._t1.sofa" not in str(e.value) and "rename it default.sofa" in str(e.value)
 
 
 def _paired(root: Path) -> None:

@@ -82,7 +82,25 @@ def config_option(f, set_option=None):
     ]
     for o in reversed(opts):
         f = o(f)
-    return f
+    return pair_options(f)
+
+
+def _store_corpus_option(ctx, param, value):
+    if value is not None:
+        ctx.meta.setdefault("ovaug_corpus", {})[param.name] = value
+    return value
+
+
+def pair_options(f):
+    """``--pair-check`` / ``--align-lag``: ``[corpus] pair_check`` / ``align_lag`` (issue 18)."""
+    f = click.option("--align-lag", "align_lag", type=click.Choice(["off", "auto"]), default=None,
+                     expose_value=False, callback=_store_corpus_option,
+                     help="auto: shift each paired recording's in-ear by its measured lag (GCC-PHAT) "
+                     "before use. [default: from config, off]")(f)
+    return click.option("--pair-check", "pair_check", type=click.Choice(["error", "warn"]), default=None,
+                        expose_value=False, callback=_store_corpus_option,
+                        help="An implausible outer/in-ear pair (swapped, copied, lagging) is an error, or a "
+                        "logged warning. [default: from config, error]")(f)
 
 
 def set_config_option(f):
@@ -134,6 +152,8 @@ def _load(config=None, **sections) -> Config:
     run = dict(meta.get("ovaug_run", {}))
     config = run.pop("config", None) or config
     over.setdefault("pipeline", {}).update({k: v for k, v in run.items() if v is not None})
+    for k, v in meta.get("ovaug_corpus", {}).items():
+        over.setdefault("corpus", {})[k] = v
     for k, v in sections.items():
         if v is not None:
             over.setdefault(k.split("__")[0], {})[k.split("__")[1]] = v

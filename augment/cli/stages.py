@@ -84,7 +84,8 @@ def downsample() -> None:
     cfg = _load()
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
-    st = run_downsample(recording_items(records, mdir, cfg.simulate.resampler), Path(cfg.pipeline.work_dir),
+    st = run_downsample(recording_items(records, mdir, cfg.simulate.resampler, cfg.corpus.pair_check,
+                                         cfg.corpus.align_lag), Path(cfg.pipeline.work_dir),
                         failures_for(cfg, "downsample"), workers_for(cfg))
     click.echo(f"downsample: {_summary(st)}")
 

@@ -10,6 +10,7 @@ stamp (except ``"scipy-default"``, the filter of the stamps written before it wa
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,11 @@ class AudioItem:
     min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
     kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
     resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
+    # an outer/in-ear pair checked by augment/dsp/plausibility.py: "error" (an implausible pair is an
+    # AudioError) | "warn" (logged, used anyway) | "" (not a pair: no check)
+    pair_check: str = ""
+    align_lag: str = "off"  # "auto": the in-ear is shifted by the pair's measured lag before use
+
 
     @property
     def name(self) -> str:
@@ -55,6 +61,8 @@ def _fingerprint(item: AudioItem) -> str:
     parts = [STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates]
     if "5k" in item.rates and item.resampler != "scipy-default":  # the filter of the stamps before #8
         parts.append(item.resampler)
+    if item.align_lag != "off":  # the stamps before issue 18 had no lag alignment
+        parts.append(("align_lag", item.align_lag))
     return stable_hash(*parts)
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
@@ -71,8 +79,25 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
         audio_paths(work_dir, item.id, c, r).exists() for c, _ in item.channels for r in item.rates
     )
 
-def resample_item(item: AudioItem, work_dir: Path) -> dict:
-    """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
+def pair_message(item: AudioItem, problems) -> str:
+    """One line naming the pair's files and id, and the evidence of each broken rule."""
+    paths = dict(item.channels)
+    hint = ('; set [corpus] align_lag = "auto" to shift the in-ear by the measured lag'
+            if any("outer by" in p for p in problems) else "")
+    return (f"{paths.get('outer')} + {paths.get('inear')} ({item.id}): implausible outer/in-ear pair: "
+            f"{'; '.join(problems)}{hint} (or [corpus] pair_check = \"warn\" to use it anyway)")
+
+
+def read_item(item: AudioItem) -> tuple[dict[str, np.ndarray], int, dict]:
+    """Read and check the channels of one utterance as the build does: ``(signals, fs, info)``,
+    the channels cut to their common length (for a pair with ``align_lag = "auto"``: aligned).
+
+    Raises :class:`AudioError` naming the file and the cause: every rule of
+    :func:`augment.io.audio.read_mono`, the rate range, ``min_seconds``, channels of different rates
+    or lengths (> 10 ms apart) and, for a pair (``pair_check = "error"``), an implausible pair
+    (:mod:`augment.dsp.plausibility`). ``info``: ``{"pair": statistics, "warnings": [...],
+    "inear_shift_samples": k}`` for a pair, else ``{}``. ``ovaug check`` calls this too, so check
+    and build cannot disagree."""
     signals, fs0 = {}, None
     for channel, path in item.channels:
         x, fs = read_mono(path)
@@ -93,7 +118,35 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
         desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
         raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
     n = min(lengths)
-    out = {(c, r): resample(x[:n], fs0, RATES[r], method=item.resampler) for c, x in signals.items() for r in item.rates}
+    signals = {c: x[:n] for c, x in signals.items()}
+    info: dict = {}
+    if item.pair_check and {"outer", "inear"} <= set(signals):
+        from augment.dsp.plausibility import aligned_pair, pair_plausibility
+
+        m = pair_plausibility(signals["outer"], signals["inear"], fs0)
+        shift = 0
+        if item.align_lag == "auto" and m.lag_samples:
+            shift = m.lag_samples
+            signals["outer"], signals["inear"] = aligned_pair(signals["outer"], signals["inear"], shift)
+            m = pair_plausibility(signals["outer"], signals["inear"], fs0)
+        info = {"pair": {"lag_ms": round(m.lag_ms, 3), "lag_peak": round(m.lag_peak, 2),
+                         "high_share_drop_db": round(m.high_share_drop_db, 2),
+                         "high_level_diff_db": round(m.high_level_diff_db, 2),
+                         "msc_median": round(m.msc_median, 4), "h_dev_db": round(m.h_dev_db, 2)},
+                "inear_shift_samples": int(shift), "warnings": []}
+        if m.problems:
+            if item.pair_check == "error":
+                raise AudioError(pair_message(item, m.problems))
+            info["warnings"].append(pair_message(item, m.problems))
+    return signals, int(fs0), info
+
+
+def resample_item(item: AudioItem, work_dir: Path) -> dict:
+    """Read and check (:func:`read_item`) and resample the channels of one utterance; write
+    16 kHz and 5 kHz FLACs."""
+    signals, fs0, checked = read_item(item)
+    n = len(next(iter(signals.values())))
+    out = {(c, r): resample(x, fs0, RATES[r], method=item.resampler) for c, x in signals.items() for r in item.rates}
     # Resampling can overshoot full scale near a loud input's peaks; rather than clip, all
     # channels of the utterance get one common gain (keeps the outer/in-ear relation) - recorded.
     peak = max(float(np.max(np.abs(y))) for y in out.values())
@@ -102,6 +155,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
         write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), gain * y, RATES[rate])
     info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak_resampled": peak, "gain": gain,
             "fingerprint": _fingerprint(item)}
+    info.update(checked)
     write_json_atomic(_stamp(work_dir, item), info)
     return info
 
@@ -124,6 +178,8 @@ def run_downsample(
         else:
             todo.append(item)
     for item, info, err in progress_map(_job, [(i, work_dir) for i in todo], workers, label, unit="files"):
+        for w in (info or {}).get("warnings", ()):
+            logging.getLogger("ovaug").warning("%s", w)
         if err is not None:
             status[item.id] = "failed"
             failures.record(item.id, item.channels[0][1], err)
@@ -133,14 +189,17 @@ def run_downsample(
     return status
 
 
-def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
+def recording_items(records, manifest_dir: Path, resampler: str = "sharp", pair_check: str = "error",
+                    align_lag: str = "off") -> list[AudioItem]:
     """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
-    copies' low-pass, ``[simulate] resampler``)."""
+    copies' low-pass, ``[simulate] resampler``; ``pair_check`` and ``align_lag``: ``[corpus]
+    pair_check`` / ``align_lag``, the plausibility rules of :mod:`augment.dsp.plausibility`)."""
     from augment.io.manifest.records import resolve
 
     return [
         AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
                          ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
-                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler)
+                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler,
+                  pair_check=pair_check, align_lag=align_lag)
         for r in records
     ]

@@ -32,6 +32,7 @@ from augment.stages.evaluate import (
     split_records,
 )
 from augment.stages.shard_plan import (
+    hrtf_sets,
     noise_id,
     plan_samples,
     scan_noise,
@@ -136,7 +137,7 @@ def _build_models(cfg: Config, work: Path, recordings, force: bool, overwrite: b
     """The stages of :func:`build_models` for ``recordings`` = ``load_recordings(cfg)``."""
     workers = workers_for(cfg)
     records, mdir, mhash = recordings
-    ds = run_downsample(recording_items(records, mdir, cfg.simulate.resampler), work,
+    ds = run_downsample(recording_items(records, mdir, cfg.simulate.resampler, cfg.corpus.pair_check, cfg.corpus.align_lag), work,
                         failures_for(cfg, "downsample"), workers,
                         "downsample recordings")
     ok = [r for r in records if ds.get(r.id) != "failed"]
@@ -286,6 +287,9 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
+    # every talker whose HRTF set a sample may use has one (one error naming all that lack one)
+    hrtf_sets(cfg.corpus.hrtf, {s.hrtf_talker for s in specs if s.hrtf_talker is not None}
+              | (set() if technique == "recorded" else set(models.talkers)))
     sh = cfg.shards
     shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
     # a recording-effort subset of the models gets its own folder; recorded sets use no models

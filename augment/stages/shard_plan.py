@@ -62,9 +62,24 @@ def noise_files(noise_dir: str, exclude=()) -> list[Path]:
 def noise_id(path: Path, root: Path) -> str:
     return "noise/" + path.relative_to(root).as_posix()
 
+def _sofa_files(folder: Path) -> list[Path]:
+    return sorted(f for f in folder.glob("*.sofa") if not f.name.startswith("."))  # no macOS ._x.sofa
+
+
+def _lacking_message(folder: Path, lacking: list[str]) -> str:
+    files = _sofa_files(folder)
+    have = ", ".join(f.name for f in files) or "no SOFA file"
+    hint = (f"; to use {files[0].name} for every talker, rename it default.sofa or set [corpus] hrtf to the file"
+            if len(files) == 1 else "")
+    return (f"{folder}: no HRTF set for talker{'s' if len(lacking) > 1 else ''} {', '.join(lacking)} "
+            f"(the folder has {have} and no default.sofa): add <talker>.sofa for each, or a default.sofa "
+            f"for every talker without its own{hint}")
+
+
 def hrtf_file_for(hrtf: str, talker: str) -> Path:
-    """SOFA file of a talker: ``<hrtf>/<talker>.sofa``; else ``<hrtf>/default.sofa`` or the only
-    SOFA file in the folder; or ``hrtf`` itself when it is a file (one set for everybody)."""
+    """SOFA file of a talker: ``<hrtf>/<talker>.sofa``, else ``<hrtf>/default.sofa``; or ``hrtf``
+    itself when it is a file (one set for everybody). A folder with neither for the talker is a
+    :class:`StageError` (a single other file in it is not silently used for every talker)."""
     p = Path(hrtf)
     if p.is_file():
         return p
@@ -75,10 +90,24 @@ def hrtf_file_for(hrtf: str, talker: str) -> Path:
         return own
     if (p / "default.sofa").is_file():
         return p / "default.sofa"
-    files = sorted(f for f in p.glob("*.sofa") if not f.name.startswith("."))  # no macOS ._x.sofa
-    if len(files) == 1:
-        return files[0]
-    raise StageError(f"{p}: no {talker}.sofa and no default.sofa for talker {talker}")
+    raise StageError(_lacking_message(p, [talker]))
+
+
+def hrtf_sets(hrtf: str, talkers) -> dict[str, Path]:
+    """``{talker: SOFA file}`` (:func:`hrtf_file_for`) of every talker; one :class:`StageError`
+    naming all talkers that have no set (no ``<talker>.sofa`` and no ``default.sofa``)."""
+    p = Path(hrtf)
+    out, lacking = {}, []
+    for t in sorted(set(talkers)):
+        try:
+            out[t] = hrtf_file_for(hrtf, t)
+        except StageError:
+            if not p.is_dir():
+                raise
+            lacking.append(t)
+    if lacking:
+        raise StageError(_lacking_message(p, lacking))
+    return out
 
 @lru_cache(maxsize=64)
 def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_inear: str = "leakage"):

@@ -275,9 +275,15 @@ def shard_config_hash(cfg: Config) -> str:
     ``[simulate] high_band = false`` (the paper's chain) is hashed as if the key did not exist, so
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
-    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8)."""
+    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8); ``[corpus]
+    pair_check`` and ``align_lag = "off"`` (issue 18) never."""
     d = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     sim, sp = d["simulate"], d["spatial"]
+    # [corpus] pair_check decides only whether a pair is used (issue 18), align_lag = "off" is the
+    # chain before it: neither is hashed, so shards keep the bytes they had before the keys existed
+    del d["corpus"]["pair_check"]
+    if d["corpus"]["align_lag"] == "off":
+        del d["corpus"]["align_lag"]
     for key, before in (("high_band", False), ("resampler", "scipy-default"), ("coherence_matched", False),
                         ("random_labels", "all")):
         if sim[key] == before:
