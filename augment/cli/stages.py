@@ -14,6 +14,7 @@ from .group import main
 from .options import (
     CONTEXT,
     SET_OPTION,
+    pair_options,
     _failure_note,
     _load,
     _summary,
@@ -51,20 +52,26 @@ def toy(out: str, seed: int, utterances_per_talker: int, force: bool) -> None:
 @main.command(context_settings=CONTEXT)
 @click.option("--config", "config", type=click.Path(dir_okay=False), default=None,
               help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus.")
+@click.option("--workers", type=int, default=None, help="Parallel processes reading the audio (-1 = all cores). "
+              "[default: from config, 1]")
+@pair_options
 @SET_OPTION
 @friendly
-def check(config) -> None:
+def check(config, workers) -> None:
     """Dry run of a pipeline's inputs: what will be used and every problem found.
 
     Lists the paired recordings (pairs, hours, sampling rates, talkers per split), the labels the
     aligner will produce, the speech corpus, the noise files taken and skipped, the HRTF set of
-    every train talker with the directions used, the samples / hours / shards / bytes a shard
-    set will have, and the output paths. Reads headers and manifests only and writes nothing.
-    Exit status 1 when a problem was found.
+    every recording talker with the directions used, the samples / hours / shards / bytes a shard
+    set will have, and the output paths. Reads every audio file once with the build's own rules
+    (silent, NaN/Inf, clipped, DC-only, truncated, too short, implausible outer/in-ear pairs),
+    checks duplicate ids, the transcripts' espeak-ng languages and the HRTF set of every talker;
+    writes nothing. Many problems of one kind are one summary line. Exit status 1 when a problem
+    was found.
     """
     from ..stages.check import check_inputs
 
-    rep = check_inputs(_load(config))
+    rep = check_inputs(_load(config, pipeline__workers=workers))
     click.echo(rep.text())
     if not rep.ok:
         sys.exit(1)

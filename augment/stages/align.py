@@ -76,7 +76,7 @@ def _check_inventory(segments, inventory, item_id: str, origin: str) -> list:
 
 def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> dict:
     """Labels of one utterance with the configured backend (see module docstring)."""
-    from ..align import label_utterance, read_textgrid, text_to_phoneme_words
+    from ..align import label_utterance, read_textgrid
 
     fallback_reason = None
     if backend == "manifest":
@@ -87,19 +87,13 @@ def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str,
         path = Path(textgrid_dir) / f"{item.id}.TextGrid"
         segments, method, origin = read_textgrid(path), "textgrid", str(path)
     else:
-        from ..align import AlignmentError, EspeakError
+        from ..align import AlignmentError
 
         origin = str(audio_paths(work_dir, item.id, "outer", "16k"))
         audio, _ = read_mono(origin, AUDIO_FS)
         words = None
         if backend in ("auto", "forced") and item.text:
-            try:
-                words = text_to_phoneme_words(item.text, item.language)
-            except EspeakError as e:  # an unknown language is the record's fault, not a fallback
-                raise LabelError(
-                    f"utterance {item.id}: cannot convert the transcript to phonemes "
-                    f"(language {item.language!r}): {e}"
-                ) from None
+            words = transcript_phonemes(item)
         elif backend == "forced":
             raise LabelError(f"utterance {item.id}: backend 'forced' needs a transcript (text)")
         try:
@@ -157,6 +151,21 @@ def run_align(
             status[item.id] = data["method"] + ("+fallback" if data.get("fallback_reason") else "")
     failures.check(len(items))
     return status
+
+
+def transcript_phonemes(item: AlignItem) -> list[list[str]]:
+    """The transcript of ``item`` as phoneme words (espeak-ng G2P in ``item.language``); an unknown
+    language is a :class:`LabelError` naming the utterance (the record's fault, not a fallback).
+    ``ovaug check`` calls this too."""
+    from ..align import EspeakError, text_to_phoneme_words
+
+    try:
+        return text_to_phoneme_words(item.text, item.language)
+    except EspeakError as e:
+        raise LabelError(
+            f"utterance {item.id}: cannot convert the transcript to phonemes "
+            f"(language {item.language!r}): {e}"
+        ) from None
 
 
 def align_items(records, language: str = "de") -> list[AlignItem]:

@@ -1,4 +1,5 @@
-"""``ovaug check``: a dry run of a pipeline's inputs. Reads headers and manifests, writes nothing.
+"""``ovaug check``: a dry run of a pipeline's inputs. Reads the manifests and every audio file once
+(the build's own reader and validators, :func:`augment.stages.downsample.read_item`), writes nothing.
 
 It reports what a run would use (files, hours, sampling rates, talkers per split, the labels the
 aligner will produce, noise files, HRTF sets with the directions taken from each, the samples,
@@ -25,6 +26,7 @@ class CheckReport:
     sections: list[tuple[str, list[str]]] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # worth knowing, but the run can start
+    header_bad: set = field(default_factory=set)  # ids with a missing file (its audio is not read)
 
     @property
     def ok(self) -> bool:
@@ -53,14 +55,24 @@ def _rates(rates: Counter) -> str:
 
 
 def _probe_records(records, mdir: Path, rep: CheckReport) -> tuple[float, Counter]:
-    """Header checks of every record (problems appended); returns total seconds and rates."""
+    """Header checks of every record and duplicate ids (problems appended); returns total seconds
+    and rates. Records with a missing file are marked in ``rep.header_bad`` (no audio to read)."""
     import soundfile as sf
 
-    from augment.io.manifest.validate import check_recording
+    from augment.io.manifest.records import AudioValidationError
+    from augment.io.manifest.validate import check_recording, validate_recordings
 
+    try:  # the build's own check (load_recordings): duplicate ids, named with both file:line
+        validate_recordings(records, mdir, check_audio=False)
+    except AudioValidationError as e:
+        rep.problems.extend(e.problems)
     seconds, rates = 0.0, Counter()
     for r in records:
-        rep.problems.extend(check_recording(r, mdir, check_audio=True))
+        found = check_recording(r, mdir, check_audio=True)
+        files = r.paths(mdir).values() if hasattr(r, "paths") else [r.path(mdir)]
+        if any(not Path(f).is_file() for f in files):  # named once, as missing
+            rep.header_bad.add(r.id)
+        rep.problems.extend(found)
         path = r.paths(mdir)["outer"] if hasattr(r, "paths") else r.path(mdir)
         try:
             info = sf.info(str(path))
@@ -149,14 +161,14 @@ def _speech(cfg: Config, rep: CheckReport) -> list:
 def _noise(cfg: Config, rep: CheckReport) -> int:
     import soundfile as sf
 
-    from augment.stages.shard_plan import scan_noise
+    from augment.stages.shard_plan import noise_id, scan_noise
 
     try:
         root = corpus_source(cfg, "noise", "the folder of noise files")
         scan = scan_noise(str(root), (cfg.pipeline.work_dir, cfg.shards.out_dir))
     except OvaugError as e:
         rep.problems.append(str(e))
-        return 0
+        return []
     seconds, rates = 0.0, Counter()
     for p in scan.files:
         try:
@@ -169,11 +181,11 @@ def _noise(cfg: Config, rep: CheckReport) -> int:
         if info.channels != 1:
             rep.problems.append(f"{p}: expected mono audio, found {info.channels} channels")
     rep.sections.append(("noise", [f"{root}: {scan.summary()}", f"{_hours(seconds)}, {_rates(rates)}"]))
-    return len(scan.files)
+    return [(noise_id(p, root), p) for p in scan.files]
 
 
 def _hrtf(cfg: Config, talkers: list[str], rep: CheckReport) -> None:
-    from augment.stages.shard_plan import hrtf_file_for, load_device
+    from augment.stages.shard_plan import hrtf_file_for, hrtf_sets, load_device
 
     try:
         corpus_source(cfg, "hrtf", "the SOFA file or folder of SOFA files")
@@ -182,12 +194,17 @@ def _hrtf(cfg: Config, talkers: list[str], rep: CheckReport) -> None:
         return
     sp = cfg.spatial
     lines, seen = [], {}
-    for t in talkers:
-        try:
-            path = hrtf_file_for(cfg.corpus.hrtf, t)
-        except OvaugError as e:
-            rep.problems.append(str(e))
-            continue
+    try:
+        sets = hrtf_sets(cfg.corpus.hrtf, talkers)
+    except OvaugError as e:  # one line naming every talker without a set
+        rep.problems.append(str(e))
+        sets = {}
+        for t in talkers:
+            try:
+                sets[t] = hrtf_file_for(cfg.corpus.hrtf, t)
+            except OvaugError:
+                pass
+    for t, path in sorted(sets.items()):
         if path not in seen:
             try:
                 d = load_device(str(path), str(sp.outer_receiver), str(sp.inear_receiver), str(sp.derived_inear))
@@ -201,6 +218,99 @@ def _hrtf(cfg: Config, talkers: list[str], rep: CheckReport) -> None:
                 seen[path] = "unusable"
         lines.append(f"{t}: {path} — {seen[path]}")
     rep.sections.append(("HRTF sets", lines))
+
+
+MAX_LISTED = 5  # problems of one cause listed one by one; more are one summary line
+
+
+def _check_audio_item(item):
+    """``(item id, problem or None, pair warnings)``: the build's reader and rules on one item."""
+    from augment.stages.downsample import read_item
+
+    try:
+        _, _, info = read_item(item)
+    except OvaugError as e:
+        return item.id, str(e), []
+    return item.id, None, info.get("warnings", [])
+
+
+def _cause(message: str, paths) -> str:
+    """A message without its file names and numbers: what problems of one kind share."""
+    import re
+
+    for p in paths:
+        message = message.replace(str(p), "")
+    return re.sub(r"[-+]?\d[\d.]*", "#", message)
+
+
+def _summarized(found: list[tuple[object, str]], what: str) -> list[str]:
+    """Problems as lines: up to MAX_LISTED of a cause one by one, more as one summary line."""
+    groups: dict[str, list[str]] = defaultdict(list)
+    for item, msg in found:
+        groups[_cause(msg, [p for _, p in item.channels])].append(msg)
+    lines = []
+    for msgs in groups.values():
+        if len(msgs) <= MAX_LISTED:
+            lines += msgs
+        else:
+            lines.append(f"{len(msgs)} {what} with the same problem, e.g. {msgs[0]} (and {len(msgs) - 1} more like it)")
+    return lines
+
+
+def _audio(cfg: Config, records, speech, noise, rep: CheckReport) -> None:
+    """Every audio file read once, as the build reads it (:func:`augment.stages.downsample.read_item`:
+    silence, NaN/Inf, clipping, DC, truncation, minimum durations, rates, pair lengths and the
+    pair plausibility rules), in ``[pipeline] workers`` processes with a progress bar."""
+    from augment.io.manifest.records import resolve
+    from augment.stages.common import progress_map, workers_for
+    from augment.stages.downsample import AudioItem, recording_items
+
+    from ..constants import MIN_NOISE_SECONDS, MIN_SPEECH_SECONDS
+
+    c = cfg.corpus
+    groups = [
+        ("paired recordings", [i for i in recording_items(records, Path(c.recordings).parent, cfg.simulate.resampler,
+                                                             c.pair_check, c.align_lag) if i.id not in rep.header_bad]),
+        ("speech utterances", [AudioItem(r.id, (("outer", str(resolve(r.source, Path(c.speech).parent))),),
+                                         ("16k",), MIN_SPEECH_SECONDS, "speech utterance")
+                               for r in speech if r.id not in rep.header_bad]),
+        ("noise files", [AudioItem(nid, (("noise", str(p)),), ("16k",), MIN_NOISE_SECONDS, "noise recording")
+                         for nid, p in noise]),
+    ]
+    items = [(what, i) for what, its in groups for i in its]
+    found: dict[str, list] = defaultdict(list)
+    warned = 0
+    results = progress_map(_check_audio_item, [i for _, i in items], workers_for(cfg), "check audio", unit="files")
+    for (what, item), (_, problem, warnings) in zip(items, results):
+        if problem is not None:
+            found[what].append((item, problem))
+        for w in warnings:
+            rep.notes.append(f"warning (pair_check = warn): {w}")
+            warned += 1
+    lines = [f"{len(its)} {what}: {len(its) - len(found[what])} usable" for what, its in groups if its]
+    rep.sections.append(("audio (every file read as the build reads it)", lines))
+    for what, _ in groups:
+        rep.problems.extend(_summarized(found[what], what))
+
+
+def _languages(cfg: Config, records, rep: CheckReport) -> None:
+    """The transcripts' espeak-ng languages (forced alignment): one problem per unknown language,
+    found by the build's own G2P call (:func:`augment.stages.align.transcript_phonemes`)."""
+    from augment.errors import LabelError
+    from augment.stages.align import align_items, transcript_phonemes
+
+    if cfg.align.backend not in ("auto", "forced"):
+        return
+    by_language: dict[str, list] = defaultdict(list)
+    for item in align_items([r for r in records if r.text], cfg.align.language):
+        by_language[item.language].append(item)
+    for lang, items in sorted(by_language.items()):
+        try:
+            transcript_phonemes(items[0])
+        except LabelError as e:
+            ids = ", ".join(i.id for i in items[:MAX_LISTED]) + (" …" if len(items) > MAX_LISTED else "")
+            rep.problems.append(f"{len(items)} utterance{'s' if len(items) > 1 else ''} ({ids}) in language "
+                                f"{lang!r}: {e}")
 
 
 def _outputs(cfg: Config, rep: CheckReport) -> None:
@@ -259,8 +369,11 @@ def check_inputs(cfg: Config) -> CheckReport:
     records = _recordings(cfg, rep)
     speech = _speech(cfg, rep)
     _labels(cfg, records, speech, rep)
-    _noise(cfg, rep)
-    _hrtf(cfg, sorted({r.speaker for r in records if r.split == "train"}) or ["default"], rep)
+    noise = _noise(cfg, rep)
+    _audio(cfg, records, speech, noise, rep)
+    _languages(cfg, list(records) + list(speech), rep)
+    # the recorded sets (train, val, test) use every recording talker's set; speech sets the train talkers'
+    _hrtf(cfg, sorted({r.speaker for r in records}) or ["default"], rep)
     _plan(cfg, speech, rep)
     _outputs(cfg, rep)
     return rep
