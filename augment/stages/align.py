@@ -93,6 +93,8 @@ def label_item(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str,
         audio, _ = read_mono(origin, AUDIO_FS)
         words = None
         if backend in ("auto", "forced") and item.text:
+            from augment.stages.common import transcript_phonemes
+
             words = transcript_phonemes(item)
         elif backend == "forced":
             raise LabelError(f"utterance {item.id}: backend 'forced' needs a transcript (text)")
@@ -151,21 +153,6 @@ def run_align(
             status[item.id] = data["method"] + ("+fallback" if data.get("fallback_reason") else "")
     failures.check(len(items))
     return status
-
-
-def transcript_phonemes(item: AlignItem) -> list[list[str]]:
-    """The transcript of ``item`` as phoneme words (espeak-ng G2P in ``item.language``); an unknown
-    language is a :class:`LabelError` naming the utterance (the record's fault, not a fallback).
-    ``ovaug check`` calls this too."""
-    from ..align import EspeakError, text_to_phoneme_words
-
-    try:
-        return text_to_phoneme_words(item.text, item.language)
-    except EspeakError as e:
-        raise LabelError(
-            f"utterance {item.id}: cannot convert the transcript to phonemes "
-            f"(language {item.language!r}): {e}"
-        ) from None
 
 
 def align_items(records, language: str = "de") -> list[AlignItem]:

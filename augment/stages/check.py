@@ -225,7 +225,7 @@ MAX_LISTED = 5  # problems of one cause listed one by one; more are one summary 
 
 def _check_audio_item(item):
     """``(item id, problem or None, pair warnings)``: the build's reader and rules on one item."""
-    from augment.stages.downsample import read_item
+    from augment.stages.common import read_item
 
     try:
         _, _, info = read_item(item)
@@ -263,7 +263,7 @@ def _audio(cfg: Config, records, speech, noise, rep: CheckReport) -> None:
     pair plausibility rules), in ``[pipeline] workers`` processes with a progress bar."""
     from augment.io.manifest.records import resolve
     from augment.stages.common import progress_map, workers_for
-    from augment.stages.downsample import AudioItem, recording_items
+    from augment.stages.common import AudioItem, recording_items
 
     from ..constants import MIN_NOISE_SECONDS, MIN_SPEECH_SECONDS
 
@@ -297,13 +297,17 @@ def _languages(cfg: Config, records, rep: CheckReport) -> None:
     """The transcripts' espeak-ng languages (forced alignment): one problem per unknown language,
     found by the build's own G2P call (:func:`augment.stages.align.transcript_phonemes`)."""
     from augment.errors import LabelError
-    from augment.stages.align import align_items, transcript_phonemes
+    from types import SimpleNamespace
+
+    from augment.stages.common import transcript_phonemes
 
     if cfg.align.backend not in ("auto", "forced"):
         return
     by_language: dict[str, list] = defaultdict(list)
-    for item in align_items([r for r in records if r.text], cfg.align.language):
-        by_language[item.language].append(item)
+    for r in records:  # the language the aligner uses (augment.stages.align.align_items)
+        if r.text:
+            item = SimpleNamespace(id=r.id, text=r.text, language=r.language or cfg.align.language)
+            by_language[item.language].append(item)
     for lang, items in sorted(by_language.items()):
         try:
             transcript_phonemes(items[0])

@@ -15,7 +15,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+import numpy as np
+
+from augment.dsp.resample import DEFAULT_RESAMPLER
 from augment.errors import StageError
+from augment.io.audio import AudioError, read_mono
+from augment.io.workdir import safe_name
+
+from ..constants import MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS, MIN_PAIRED_SECONDS
 
 log = logging.getLogger("ovaug")
 
@@ -284,3 +291,123 @@ def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
             existing = None  # another schema or unreadable: it is rebuilt anyway
         check_origin(existing, origin, output, overwrite)
     return origin
+
+
+# --- reading the inputs as the build does (the downsample stage and ``ovaug check``) ------------
+
+
+@dataclass(frozen=True)
+class AudioItem:
+    """One utterance to resample: its id and its channels (name -> source path).
+
+    A channel shorter than ``min_seconds`` is an :class:`AudioError` ("0.010 s of audio, at least
+    0.5 s needed for a <kind>"); the callers set it from the ``MIN_*_SECONDS`` constants."""
+
+    id: str
+    channels: tuple[tuple[str, str], ...]
+    rates: tuple[str, ...] = ("16k", "5k")  # which of RATES to write
+    min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
+    kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
+    resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
+    # an outer/in-ear pair checked by augment/dsp/plausibility.py: "error" (an implausible pair is an
+    # AudioError) | "warn" (logged, used anyway) | "" (not a pair: no check)
+    pair_check: str = ""
+    align_lag: str = "off"  # "auto": the in-ear is shifted by the pair's measured lag before use
+
+
+    @property
+    def name(self) -> str:
+        return safe_name(self.id)
+
+def pair_message(item: AudioItem, problems) -> str:
+    """One line naming the pair's files and id, and the evidence of each broken rule."""
+    paths = dict(item.channels)
+    hint = ('; set [corpus] align_lag = "auto" to shift the in-ear by the measured lag'
+            if any("outer by" in p for p in problems) else "")
+    return (f"{paths.get('outer')} + {paths.get('inear')} ({item.id}): implausible outer/in-ear pair: "
+            f"{'; '.join(problems)}{hint} (or [corpus] pair_check = \"warn\" to use it anyway)")
+
+
+def read_item(item: AudioItem) -> tuple[dict[str, np.ndarray], int, dict]:
+    """Read and check the channels of one utterance as the build does: ``(signals, fs, info)``,
+    the channels cut to their common length (for a pair with ``align_lag = "auto"``: aligned).
+
+    Raises :class:`AudioError` naming the file and the cause: every rule of
+    :func:`augment.io.audio.read_mono`, the rate range, ``min_seconds``, channels of different rates
+    or lengths (> 10 ms apart) and, for a pair (``pair_check = "error"``), an implausible pair
+    (:mod:`augment.dsp.plausibility`). ``info``: ``{"pair": statistics, "warnings": [...],
+    "inear_shift_samples": k}`` for a pair, else ``{}``. ``ovaug check`` calls this too, so check
+    and build cannot disagree."""
+    signals, fs0 = {}, None
+    for channel, path in item.channels:
+        x, fs = read_mono(path)
+        if not MIN_FS <= fs <= MAX_FS:
+            raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz")
+        if len(x) < item.min_seconds * fs:
+            raise AudioError(
+                f"{path}: {len(x) / fs:.3f} s of audio, at least {item.min_seconds:g} s needed for a {item.kind}"
+            )
+        if fs0 is not None and fs != fs0:
+            raise AudioError(
+                f"{path}: sampling rate {fs} Hz differs from the {item.channels[0][0]} channel's {fs0} Hz"
+            )
+        fs0 = fs
+        signals[channel] = x
+    lengths = {len(x) for x in signals.values()}
+    if max(lengths) - min(lengths) > MAX_PAIR_LENGTH_DIFF_S * fs0:
+        desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
+        raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
+    n = min(lengths)
+    signals = {c: x[:n] for c, x in signals.items()}
+    info: dict = {}
+    if item.pair_check and {"outer", "inear"} <= set(signals):
+        from augment.dsp.plausibility import aligned_pair, pair_plausibility
+
+        m = pair_plausibility(signals["outer"], signals["inear"], fs0)
+        shift = 0
+        if item.align_lag == "auto" and m.lag_samples:
+            shift = m.lag_samples
+            signals["outer"], signals["inear"] = aligned_pair(signals["outer"], signals["inear"], shift)
+            m = pair_plausibility(signals["outer"], signals["inear"], fs0)
+        info = {"pair": {"lag_ms": round(m.lag_ms, 3), "lag_peak": round(m.lag_peak, 2),
+                         "high_share_drop_db": round(m.high_share_drop_db, 2),
+                         "high_level_diff_db": round(m.high_level_diff_db, 2),
+                         "msc_median": round(m.msc_median, 4), "h_dev_db": round(m.h_dev_db, 2)},
+                "inear_shift_samples": int(shift), "warnings": []}
+        if m.problems:
+            if item.pair_check == "error":
+                raise AudioError(pair_message(item, m.problems))
+            info["warnings"].append(pair_message(item, m.problems))
+    return signals, int(fs0), info
+
+
+def recording_items(records, manifest_dir: Path, resampler: str = "sharp", pair_check: str = "error",
+                    align_lag: str = "off") -> list[AudioItem]:
+    """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
+    copies' low-pass, ``[simulate] resampler``; ``pair_check`` and ``align_lag``: ``[corpus]
+    pair_check`` / ``align_lag``, the plausibility rules of :mod:`augment.dsp.plausibility`)."""
+    from augment.io.manifest.records import resolve
+
+    return [
+        AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
+                         ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
+                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler,
+                  pair_check=pair_check, align_lag=align_lag)
+        for r in records
+    ]
+
+
+def transcript_phonemes(item) -> list[list[str]]:
+    """The transcript of an :class:`augment.stages.align.AlignItem` as phoneme words (espeak-ng G2P
+    in ``item.language``); an unknown language is a :class:`LabelError` naming the utterance (the
+    record's fault, not a fallback). The aligner and ``ovaug check`` both call this."""
+    from augment.align import EspeakError, text_to_phoneme_words
+    from augment.errors import LabelError
+
+    try:
+        return text_to_phoneme_words(item.text, item.language)
+    except EspeakError as e:
+        raise LabelError(
+            f"utterance {item.id}: cannot convert the transcript to phonemes "
+            f"(language {item.language!r}): {e}"
+        ) from None
