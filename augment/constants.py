@@ -69,7 +69,7 @@ PAIR_MIN_HIGH_SHARE_DROP_DB = 3.0  # dB, the in-ear's energy share above 2 kHz (
 PAIR_MAX_HIGH_LEVEL_EXCESS_DB = 6.0  # dB, the in-ear may be at most this much louder than the
 #   outer above 2 kHz (real pairs: at most +3.1 dB, a TAPS throat sensor)
 PAIR_MAX_LAG_MS = 10.0  # ms, |lag| of the in-ear re the outer (GCC-PHAT, 100 Hz-2 kHz) allowed
-#   (real pairs: within 4.9 ms, EBEN's clocks drift by 6.8 ms over 41.7 s; 20 ms delays: >= 15 ms)
+#   (real pairs: within 4.9 ms, EBEN's clocks drift by 6.8 ms over 36 s; 20 ms delays: >= 15 ms)
 PAIR_LAG_SEARCH_MS = 300.0  # ms, lags searched either side
 PAIR_LAG_BAND_HZ = (100.0, 2000.0)  # Hz, band of the lag's cross-correlation
 PAIR_COPY_MIN_MSC = 0.99  # median outer/in-ear coherence (100 Hz-7 kHz) at or above which, with

@@ -14,7 +14,7 @@ copied and delayed variants, ``bench/pair_plausibility.py``):
 * **lag**: the lag of the in-ear re the outer, the peak of the GCC-PHAT cross-correlation over
   100 Hz–2 kHz within ±``PAIR_LAG_SEARCH_MS`` (300 ms), positive when the in-ear is later, must be
   within ±``PAIR_MAX_LAG_MS`` (10 ms). Real pairs: within 4.9 ms (EBEN's two recorders drift
-  apart by 6.8 ms over 41.7 s, so a long take has no single lag); a 20 ms delay measures ≥ 15 ms.
+  apart by 6.8 ms over 36 s, so a long take has no single lag); a 20 ms delay measures ≥ 15 ms.
 * **copy**: a sample-for-sample copy, or a pair whose median magnitude-squared coherence over
   100 Hz–7 kHz is ≥ ``PAIR_COPY_MIN_MSC`` (0.99) with ``|H| = |P_io / P_oo|`` within
   ``PAIR_COPY_MAX_DEV_DB`` (1 dB) of 0 dB in every bin there (real pairs: MSC ≤ 0.96, |H| off
