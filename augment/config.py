@@ -50,6 +50,11 @@ class CorpusConfig:
     # speech files with several channels: true = the downsample stage takes the mean of the
     # channels; false = a speech file that is not mono is an error before any work starts
     downmix: bool = False
+    # implausible outer/in-ear pairs (swapped, copied, lagging; augment/dsp/plausibility.py):
+    # error (stop, or skip with fault_tolerant) | warn (log the evidence and use the pair)
+    pair_check: str = "error"
+    # off | auto: shift each pair's in-ear by its measured lag (GCC-PHAT) before it is used
+    align_lag: str = "off"
 
 
 @dataclass
@@ -383,6 +388,8 @@ def _schema() -> dict:
         ("corpus", "text_encoding"): (_known_encoding, "a text encoding Python knows (e.g. utf-8, latin-1, cp1252) "
                                       "or \"\" for UTF-8"),
         ("corpus", "downmix"): (lambda v: isinstance(v, bool), "true or false"),
+        ("corpus", "pair_check"): _choices("error", "warn"),
+        ("corpus", "align_lag"): _choices("off", "auto"),
         ("align", "backend"): _choices("auto", "forced", "phone_loop", "textgrid", "manifest"),
         ("estimate", "talkers"): _range(0, integer=True),
         ("estimate", "utterances"): _range(0, integer=True),
@@ -413,7 +420,8 @@ def _schema() -> dict:
 #: command-line options that set a key (named in the message when the value came from them)
 _OPTIONS = {("pipeline", "workers"): "--workers", ("pipeline", "seed"): "--seed",
             ("pipeline", "max_failure_rate"): "--max-failure-rate", ("estimate", "talkers"): "--talkers",
-            ("estimate", "utterances"): "--utterances", ("simulate", "alpha"): "--alpha"}
+            ("estimate", "utterances"): "--utterances", ("simulate", "alpha"): "--alpha",
+            ("corpus", "pair_check"): "--pair-check", ("corpus", "align_lag"): "--align-lag"}
 
 
 def shard_bytes_per_sample(segment_seconds: float, fmt: str, n_fields: int = 6) -> int:

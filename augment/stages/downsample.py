@@ -9,19 +9,19 @@ stamp (except ``"scipy-default"``, the filter of the stamps written before it wa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
 from pathlib import Path
 
 import numpy as np
 
-from augment.dsp.resample import DEFAULT_RESAMPLER, resample
+from augment.dsp.resample import resample
 from augment.io.atomic import write_json_atomic
-from augment.io.audio import AudioError, read_mono, write_audio_atomic
+from augment.io.audio import AudioError, write_audio_atomic
 from augment.io.hashing import file_fingerprint, stable_hash
-from augment.io.workdir import audio_paths, safe_name
-from augment.stages.common import Failures, progress_map
+from augment.io.workdir import audio_paths
+from augment.stages.common import AudioItem, Failures, progress_map, read_item, recording_items  # noqa: F401 (re-exported)
 
-from ..constants import AUDIO_FS, MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS, MIN_PAIRED_SECONDS, MODEL_FS
+from ..constants import AUDIO_FS, MAX_FS, MIN_FS, MODEL_FS
 
 STAGE_VERSION = 1
 
@@ -29,25 +29,6 @@ STAGE_VERSION = 1
 RATES = {"16k": AUDIO_FS, "5k": MODEL_FS}
 
 RESAMPLED_PEAK = 0.999  # peak after the common gain of an utterance whose resampling overshoots
-
-@dataclass(frozen=True)
-class AudioItem:
-    """One utterance to resample: its id and its channels (name -> source path).
-
-    A channel shorter than ``min_seconds`` is an :class:`AudioError` ("0.010 s of audio, at least
-    0.5 s needed for a <kind>"); the callers set it from the ``MIN_*_SECONDS`` constants."""
-
-    id: str
-    channels: tuple[tuple[str, str], ...]
-    rates: tuple[str, ...] = ("16k", "5k")  # which of RATES to write
-    min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
-    kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
-    resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
-    downmix: bool = False  # [corpus] downmix: a file with several channels is read as their mean
-
-    @property
-    def name(self) -> str:
-        return safe_name(self.id)
 
 def _stamp(work_dir: Path, item: AudioItem) -> Path:
     return Path(work_dir) / "audio" / "stamps" / f"{item.name}.json"
@@ -58,6 +39,8 @@ def _fingerprint(item: AudioItem) -> str:
         parts.append(item.resampler)
     if item.downmix:  # stamps written before the key existed stay current
         parts.append("downmix")
+    if item.align_lag != "off":  # the stamps before issue 18 had no lag alignment
+        parts.append(("align_lag", item.align_lag))
     return stable_hash(*parts)
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
@@ -75,28 +58,11 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
     )
 
 def resample_item(item: AudioItem, work_dir: Path) -> dict:
-    """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
-    signals, fs0 = {}, None
-    for channel, path in item.channels:
-        x, fs = read_mono(path, downmix=item.downmix)
-        if not MIN_FS <= fs <= MAX_FS:
-            raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz")
-        if len(x) < item.min_seconds * fs:
-            raise AudioError(
-                f"{path}: {len(x) / fs:.3f} s of audio, at least {item.min_seconds:g} s needed for a {item.kind}"
-            )
-        if fs0 is not None and fs != fs0:
-            raise AudioError(
-                f"{path}: sampling rate {fs} Hz differs from the {item.channels[0][0]} channel's {fs0} Hz"
-            )
-        fs0 = fs
-        signals[channel] = x
-    lengths = {len(x) for x in signals.values()}
-    if max(lengths) - min(lengths) > MAX_PAIR_LENGTH_DIFF_S * fs0:
-        desc = ", ".join(f"{c} {len(x) / fs0:.3f} s" for c, x in signals.items())
-        raise AudioError(f"{item.channels[0][1]}: channel lengths differ by more than 10 ms ({desc})")
-    n = min(lengths)
-    out = {(c, r): resample(x[:n], fs0, RATES[r], method=item.resampler) for c, x in signals.items() for r in item.rates}
+    """Read and check (:func:`read_item`) and resample the channels of one utterance; write
+    16 kHz and 5 kHz FLACs."""
+    signals, fs0, checked = read_item(item)
+    n = len(next(iter(signals.values())))
+    out = {(c, r): resample(x, fs0, RATES[r], method=item.resampler) for c, x in signals.items() for r in item.rates}
     # Resampling can overshoot full scale near a loud input's peaks; rather than clip, all
     # channels of the utterance get one common gain (keeps the outer/in-ear relation) - recorded.
     peak = max(float(np.max(np.abs(y))) for y in out.values())
@@ -105,6 +71,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
         write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), gain * y, RATES[rate])
     info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak_resampled": peak, "gain": gain,
             "fingerprint": _fingerprint(item)}
+    info.update(checked)
     write_json_atomic(_stamp(work_dir, item), info)
     return info
 
@@ -127,6 +94,8 @@ def run_downsample(
         else:
             todo.append(item)
     for item, info, err in progress_map(_job, [(i, work_dir) for i in todo], workers, label, unit="files"):
+        for w in (info or {}).get("warnings", ()):
+            logging.getLogger("ovaug").warning("%s", w)
         if err is not None:
             status[item.id] = "failed"
             failures.record(item.id, item.channels[0][1], err)
@@ -164,15 +133,3 @@ def check_headers(items: list[AudioItem], work_dir: Path, what: str) -> None:
         (path, fs), n = odd[0], len(odd)
         raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz "
                          f"({n} of {len(items)} {what}); resample them to 16 kHz first")
-
-def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
-    """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
-    copies' low-pass, ``[simulate] resampler``)."""
-    from augment.io.manifest.records import resolve
-
-    return [
-        AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
-                         ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
-                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler)
-        for r in records
-    ]

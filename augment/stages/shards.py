@@ -294,12 +294,18 @@ def shard_config_hash(cfg: Config) -> str:
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
     ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8). ``[corpus]
     text_encoding`` never changes a sample (the decoded text is the text) and ``downmix = false``
-    is the behaviour before the key existed: both are hashed as if absent (issue #18)."""
+    is the behaviour before the key existed: both are hashed as if absent; ``[corpus] pair_check``
+    and ``align_lag = "off"`` neither (issue 18)."""
     d = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     d["corpus"].pop("text_encoding", None)
     if not d["corpus"].get("downmix", False):
         d["corpus"].pop("downmix", None)
     sim, sp = d["simulate"], d["spatial"]
+    # [corpus] pair_check decides only whether a pair is used (issue 18), align_lag = "off" is the
+    # chain before it: neither is hashed, so shards keep the bytes they had before the keys existed
+    del d["corpus"]["pair_check"]
+    if d["corpus"]["align_lag"] == "off":
+        del d["corpus"]["align_lag"]
     for key, before in (("high_band", False), ("resampler", "scipy-default"), ("coherence_matched", False),
                         ("random_labels", "all")):
         if sim[key] == before:
