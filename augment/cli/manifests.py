@@ -42,12 +42,14 @@ def manifest_validate(file, no_audio) -> None:
 @click.option("--taps", is_flag=True, help="TAPS naming: pXX_uYY_am.wav (outer) / pXX_uYY_tm.wav (in-ear).")
 @click.option("--language", default="de", help="Language of the recordings (espeak-ng code) for G2P.")
 @click.option("--seed", type=int, default=0, help="Seed of the deterministic talker split (when no splits.tsv).")
+@click.option("--force", is_flag=True, help="Replace OUT when it exists and ovaug did not write it (never an input).")
 @friendly
-def manifest_paired(root, out, taps, language, seed) -> None:
+def manifest_paired(root, out, taps, language, seed, force) -> None:
     """Manifest of a folder of paired recordings (layout in manifests/README.md)."""
     from augment.recipes.paired import build_paired_manifest
 
-    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed)
+    n = build_paired_manifest(root, out, pattern="taps" if taps else "folders", language=language, seed=seed,
+                              force=force)
     click.echo(f"{out}: {n} recordings")
 
 
@@ -57,12 +59,13 @@ def manifest_paired(root, out, taps, language, seed) -> None:
 @click.option("--fraction", type=float, default=1.0, help="Reproducible fraction of rows to keep (paper: 0.1).")
 @click.option("--seed", type=int, default=0, help="Seed of the fraction.")
 @click.option("--tsv", default="validated.tsv", help="TSV file inside ROOT.")
+@click.option("--force", is_flag=True, help="Replace OUT when it exists and ovaug did not write it (never an input).")
 @friendly
-def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
+def manifest_commonvoice(root, out, fraction, seed, tsv, force) -> None:
     """Speech manifest of a CommonVoice release folder (validated.tsv + clips/*.mp3)."""
     from augment.recipes.commonvoice import build_commonvoice_manifest
 
-    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv)
+    n = build_commonvoice_manifest(root, out, fraction=fraction, seed=seed, tsv=tsv, force=force)
     click.echo(f"{out}: {n} utterances")
 
 
@@ -78,8 +81,9 @@ def manifest_commonvoice(root, out, fraction, seed, tsv) -> None:
 @click.option("--talker-per-file", is_flag=True,
               help="Treat each file as its own talker (talkers not known); one talker's files may then "
               "land in both train and val.")
+@click.option("--force", is_flag=True, help="Replace OUT when it exists and ovaug did not write it (never an input).")
 @friendly
-def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -> None:
+def manifest_speech(root, out, split, language, talker_regex, talker_per_file, force) -> None:
     """Speech manifest of a folder of audio files (recursive; same-name .txt = transcript).
 
     \b
@@ -96,7 +100,7 @@ def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -
     if talker_regex is not None and talker_per_file:
         raise click.UsageError("--talker-from-name and --talker-per-file exclude each other; choose one")
     n = build_speech_manifest(root, out, split=split, language=language, talker_from_name=talker_regex,
-                              talker_per_file=talker_per_file, report=click.echo)
+                              talker_per_file=talker_per_file, report=click.echo, force=force)
     click.echo(f"{out}: {n} utterances")
 
 
@@ -111,8 +115,9 @@ def manifest_speech(root, out, split, language, talker_regex, talker_per_file) -
               help="Split of cuts without custom['split']. [default: speech train; paired: a deterministic talker split]")
 @click.option("--language", default=None, help="Language of every record. [default: the supervisions', else de]")
 @click.option("--seed", type=int, default=0, help="Seed of the talker split (paired, no split given).")
+@click.option("--force", is_flag=True, help="Replace OUT when it exists and ovaug did not write it (never an input).")
 @friendly
-def manifest_from_lhotse(inputs, out, paired, channels, split, language, seed) -> None:
+def manifest_from_lhotse(inputs, out, paired, channels, split, language, seed, force) -> None:
     """Our manifest (OUT.jsonl) from Lhotse manifests: CutSets, or a RecordingSet with its
     SupervisionSet (several files are joined, e.g. the train, val and test parts).
 
@@ -128,7 +133,8 @@ def manifest_from_lhotse(inputs, out, paired, channels, split, language, seed) -
     except ValueError:
         raise click.BadParameter(f"{channels!r}: expected two channel ids, e.g. 0,1", param_hint="--channels") from None
     kind = None if paired is None else ("paired" if paired else "speech")
-    recs = from_lhotse(inputs, out, kind=kind, split=split, language=language, channels=(outer, inear), seed=seed)
+    recs = from_lhotse(inputs, out, kind=kind, split=split, language=language, channels=(outer, inear), seed=seed,
+                       force=force)
     splits = Counter(r.split for r in recs)
     what = "recordings" if recs and hasattr(recs[0], "sources") else "utterances"
     click.echo(f"{out}: {len(recs)} {what} ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
@@ -151,8 +157,9 @@ def export() -> None:
               "(`ovaug align`), or none; auto = the manifest's where there is one, else the labels.")
 @click.option("--work-dir", type=click.Path(file_okay=False), default=None,
               help="Work folder with the labels. [default: from config]")
+@click.option("--force", is_flag=True, help="Replace Lhotse manifests in --out that ovaug did not write.")
 @friendly
-def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir) -> None:
+def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir, force) -> None:
     """Lhotse RecordingSet / SupervisionSet / CutSet of the paired recordings and the speech corpus.
 
     \b
@@ -179,7 +186,7 @@ def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir) -> None:
             raise click.UsageError("the configuration names no recordings or speech manifest; give --manifest")
     out = out_dir or str(Path("lhotse") / cfg.pipeline.name)
     written = export_lhotse(manifests, out, alignment=alignment, work_dir=work_dir or cfg.pipeline.work_dir,
-                            echo=click.echo)
+                            echo=click.echo, force=force, config=config)
     click.echo(f"{out}: {len(written)} Lhotse manifests written")
 
 

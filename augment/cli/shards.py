@@ -35,23 +35,31 @@ def shards() -> None:
 @click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: flac24]")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None,
               help="Shard root; the set goes to <root>/<technique>[-T<N>-U<M>]/. [default: from config, shards/<name>]")
-@click.option("--force", is_flag=True, help="Overwrite a shard folder (or models, work folder) made from other inputs.")
+@click.option("--force", is_flag=True, help="Overwrite a shard folder (or models, work folder) made from other inputs, "
+              "or replace files there that ovaug did not make (never an input of the run).")
+@click.option("--verify", is_flag=True, help="Re-hash every existing shard against the md5 in its sidecar before "
+              "keeping it, and rebuild those that differ. [default: a shard whose size and mtime are the "
+              "sidecar's is kept without reading it]")
 @friendly
-def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force) -> None:
+def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force, verify) -> None:
     """Simulate, spatialize, mix and write `{split}-%06d.tar` shards plus index and stats.
 
     `--set train` (default: train + val splits) or `--set test` (the test talkers' recorded pairs
     at the fixed test SNRs) picks the set; `--set SECTION.KEY=VALUE` overrides configuration keys.
     Builds (or reuses) the models first. Re-running with unchanged inputs rewrites nothing.
     Outputs are named after the pipeline: shards/<name>/<technique>/ (a recording-effort
-    subset: <technique>-T<N>-U<M>/); a folder made from other inputs is refused unless --force.
+    subset: <technique>-T<N>-U<M>/); a folder made from other inputs, or one without ovaug's
+    .ovaug-origin.json holding a README.md, config.toml or tar, is refused unless --force.
+
+    An existing shard counts as up to date when its sidecar's inputs hash, size and mtime match
+    (cheap: no shard is read); --verify re-hashes each one against the sidecar's md5 as well.
     """
     from augment.stages.pipeline import build_shards
 
     cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances,
                 simulate__alpha=alpha, shards__format=fmt, shards__out_dir=out_dir)
     which = click.get_current_context().meta.get("ovaug_which", "train")
-    rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo, overwrite=force)
+    rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo, overwrite=force, verify=verify)
     counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
     click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date")
     _failure_note(cfg)
@@ -101,8 +109,9 @@ def shards_verify(directory, decode, workers) -> None:
 @click.option("--seed", type=int, default=0, help="Seed of the (reproducible) choice of samples.")
 @click.option("--models", "models_file", type=click.Path(dir_okay=False), default=None,
               help="Model file for the |H| plots. [default: the one the set was made with (.ovaug-origin.json)]")
+@click.option("--force", is_flag=True, help="Replace an index.html in --out that ovaug did not make.")
 @friendly
-def shards_preview(directory, out_dir, samples, seed, models_file) -> None:
+def shards_preview(directory, out_dir, samples, seed, models_file, force) -> None:
     """One self-contained HTML page to listen to and look at a shard set (needs matplotlib).
 
     Per sample: players for the noisy outer, noisy in-ear, clean outer and clean in-ear signals
@@ -112,7 +121,8 @@ def shards_preview(directory, out_dir, samples, seed, models_file) -> None:
     """
     from ..stages.preview import build_preview
 
-    page = build_preview(directory, out_dir, samples=samples, seed=seed, models=models_file, echo=click.echo)
+    page = build_preview(directory, out_dir, samples=samples, seed=seed, models=models_file, echo=click.echo,
+                         force=force)
     click.echo(f"{page}: written")
 
 

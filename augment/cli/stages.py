@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -30,7 +29,8 @@ from .options import (
 @click.option("--seed", type=int, default=0, help="Generator seed.")
 @click.option("--utterances-per-talker", type=click.IntRange(min=1), default=2,
               help="Paired recordings per talker (5 talkers); more for recording-effort studies.")
-@click.option("--force", is_flag=True, help="Regenerate even if a complete corpus is there.")
+@click.option("--force", is_flag=True, help="Regenerate even if a complete corpus is there, also into a folder "
+              "ovaug did not make (replacing its recordings/, speech/, noise/, hrtf/ and manifests).")
 @friendly
 def toy(out: str, seed: int, utterances_per_talker: int, force: bool) -> None:
     """Generate the embedded toy corpus (speech, paired recordings, noise, HRTF sets).
@@ -81,9 +81,12 @@ def downsample() -> None:
     from augment.stages.common import failures_for, load_recordings
     from augment.stages.downsample import recording_items
 
+    from augment.stages.common import claim_work_folder
+
     cfg = _load()
     ensure_toy_corpus(cfg, click.echo)
     records, mdir, _ = load_recordings(cfg)
+    claim_work_folder(cfg)
     st = run_downsample(recording_items(records, mdir, cfg.simulate.resampler), Path(cfg.pipeline.work_dir),
                         failures_for(cfg, "downsample"), workers_for(cfg))
     click.echo(f"downsample: {_summary(st)}")
@@ -108,8 +111,11 @@ def align(ctx, labeller) -> None:
     from augment.stages.align import align_items
     from augment.stages.common import failures_for, inventory_for, load_recordings
 
+    from augment.stages.common import claim_work_folder
+
     cfg = _load(align__backend=labeller)
     records, _, _ = load_recordings(cfg)
+    claim_work_folder(cfg)
     a = cfg.align
     st = run_align(align_items(records, a.language), Path(cfg.pipeline.work_dir), a.backend, a.textgrid_dir,
                    inventory_for(cfg), failures_for(cfg, "align"), workers_for(cfg))
@@ -119,21 +125,23 @@ def align(ctx, labeller) -> None:
 @align.command("accuracy", context_settings=CONTEXT)
 @config_option
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the report as JSON.")
+@click.option("--force", is_flag=True, help="Replace --json-out when it exists and ovaug did not write it.")
 @friendly
-def align_accuracy(json_out) -> None:
+def align_accuracy(json_out, force) -> None:
     """Frame accuracy of the cached labels against the manifest's reference alignment.
 
     The toy corpus's manifest holds the synthesizer's exact phoneme timings, so this measures
     the aligner. Frames are those of the 5 kHz model grid (12.8 ms hop).
     """
-    from ..stages.align import alignment_accuracy
+    from ..stages.align import alignment_accuracy, write_accuracy_json
 
-    rep = alignment_accuracy(_load())
+    cfg = _load()
+    rep = alignment_accuracy(cfg)
     for m, (n, acc) in sorted(rep["methods"].items()):
         click.echo(f"{m:12s} {n:4d} utterances  frame accuracy {100 * acc:5.1f} %")
     click.echo(f"{'all':12s} {len(rep['utterances']):4d} utterances  frame accuracy {100 * rep['overall']:5.1f} %")
     if json_out:
-        Path(json_out).write_text(json.dumps({"overall": rep["overall"], "utterances": rep["utterances"]}, indent=2))
+        write_accuracy_json(cfg, rep, json_out, force)
 
 
 @main.command(context_settings=CONTEXT)
@@ -198,8 +206,9 @@ def models_inspect(file) -> None:
 @click.argument("file", type=click.Path(dir_okay=False))
 @click.option("--talker", default=None, help="Talker to plot beside the average. [default: the first]")
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="PNG path. [default: FILE with .png]")
+@click.option("--force", is_flag=True, help="Replace the PNG when it exists and ovaug did not write it.")
 @friendly
-def models_plot(file, talker, out) -> None:
+def models_plot(file, talker, out, force) -> None:
     """Write a PNG of |H| in dB per label for one talker and for the talker average."""
     from ..io.model_store import load_models
     from augment.stages.plots import plot_models
@@ -209,7 +218,7 @@ def models_plot(file, talker, out) -> None:
         raise click.BadParameter(f"talker {talker!r} is not in {file} (talkers: {', '.join(m.talkers)})",
                                  param_hint="--talker")
     out = out or str(Path(file).with_suffix(".png"))
-    plot_models(m, talker or m.talkers[0], out)
+    plot_models(m, talker or m.talkers[0], out, inputs=[file], force=force)
     click.echo(f"{out}: written")
 
 
@@ -232,14 +241,15 @@ def models_plot(file, talker, out) -> None:
 @click.option("--random-labels", type=click.Choice(["seen", "all"]), default="seen",
               help="random_phoneme: draw from the model talker's labels with frames (seen) or from all "
               "labels (all: the paper).")
+@click.option("--force", is_flag=True, help="Replace OUT_WAV when it exists and ovaug did not write it (never IN_WAV).")
 @friendly
 def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
-             coherence_matched, random_labels) -> None:
+             coherence_matched, random_labels, force) -> None:
     """Simulate the in-ear signal of one outer-microphone file (for trying things by hand)."""
     from ..stages.simulate_file import simulate_file
 
     used = simulate_file(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
-                         coherence_matched, random_labels)
+                         coherence_matched, random_labels, force)
     click.echo(f"{out_wav}: {technique} with the {used} model")
 
 
@@ -259,8 +269,9 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed,
               "coherence-matched model), e.g. guarded+coherence.")
 @click.option("--sweep-talkers", default="", help="Recording-effort sweep: comma-separated numbers of train talkers.")
 @click.option("--sweep-utterances", default="", help="Recording-effort sweep: comma-separated utterances per talker.")
+@click.option("--force", is_flag=True, help="Replace files in --out that ovaug did not write (never an input).")
 @friendly
-def evaluate(mode, held_out, out_dir, alpha, estimators, sweep_talkers, sweep_utterances) -> None:
+def evaluate(mode, held_out, out_dir, alpha, estimators, sweep_talkers, sweep_utterances, force) -> None:
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png (with --sweep-*: effort.json and
@@ -276,10 +287,10 @@ def evaluate(mode, held_out, out_dir, alpha, estimators, sweep_talkers, sweep_ut
             except ValueError:
                 raise click.BadParameter(f"{v!r}: expected comma-separated integers") from None
 
-        run_effort_sweep(cfg, ints(sweep_talkers), ints(sweep_utterances), out_dir, click.echo, ests)
+        run_effort_sweep(cfg, ints(sweep_talkers), ints(sweep_utterances), out_dir, click.echo, ests, force)
         return
     held = tuple(t for t in held_out.split(",") if t)
-    rep = run_evaluation(cfg, mode, held, out_dir, click.echo, ests)
+    rep = run_evaluation(cfg, mode, held, out_dir, click.echo, ests, force)
     from ..stages.evaluate import markdown_table
 
     click.echo(markdown_table(rep))

@@ -56,11 +56,20 @@ def safe_id(s: str, tag: str, sep: str = "_", max_length: int | None = None) -> 
     return (cleaned if max_length is None else cleaned[: max_length - len(suffix)]) + suffix
 
 
-def file_fingerprint(path: str | os.PathLike) -> str:
-    """Cheap identity of a file: resolved path, size and modification time (ns)."""
+def file_fingerprint(path: str | os.PathLike, base: str | os.PathLike | None = None) -> str:
+    """Cheap identity of a file: its path, size and modification time (ns).
+
+    The path is the resolved absolute one, or with ``base`` (a folder that moves with the file:
+    the work folder that records the fingerprint) the resolved path relative to the resolved
+    ``base``, so that moving or copying a whole project (``cp -a``, ``shutil.copytree``: sizes and
+    mtimes kept) keeps every fingerprint. Stamps written before ``base`` existed hold the absolute
+    form; the stages that read them accept both."""
     p = Path(path)
     st = p.stat()
-    return f"{p.resolve()}:{st.st_size}:{st.st_mtime_ns}"
+    where = p.resolve()
+    if base is not None:
+        where = Path(os.path.relpath(where, Path(base).resolve())).as_posix()
+    return f"{where}:{st.st_size}:{st.st_mtime_ns}"
 
 def stable_hash(*parts: object, digest_size: int = 8) -> str:
     """blake2b over the JSON of ``parts`` (hex); stable across processes and runs."""

@@ -46,7 +46,7 @@ from augment.io.manifest.records import (
     Record,
     SpeechRecording,
 )
-from augment.io.manifest.jsonl import read_manifest, write_manifest
+from augment.io.manifest.jsonl import read_manifest, write_manifest_output
 from augment.io.manifest.splits import talker_splits
 
 __all__ = ["LhotseError", "CHANNEL_ROLES", "to_lhotse", "export_lhotse", "records_from_lhotse",
@@ -175,13 +175,25 @@ def to_lhotse(records: Iterable[Record], manifest_dir: str | os.PathLike | None 
             lh.CutSet.from_cuts(cuts))
 
 
+EXPORT_WRITES = ("paired_*.jsonl.gz", "speech_*.jsonl.gz", ".*.tmp*", ".*.jsonl.gz")
+
+
 def export_lhotse(manifests: Sequence[str | os.PathLike], out_dir: str | os.PathLike, alignment: str = "auto",
-                  work_dir: str | os.PathLike | None = None, echo=print) -> list[Path]:
+                  work_dir: str | os.PathLike | None = None, echo=print, force: bool = False,
+                  config: str | os.PathLike | None = None) -> list[Path]:
     """Write ``<out_dir>/<paired|speech>_{recordings,supervisions,cuts}_<split>.jsonl.gz`` for each
-    of our manifests; returns the files written (atomically: temporary name, then rename)."""
+    of our manifests; returns the files written (atomically: temporary name, then rename).
+
+    ``out_dir`` becomes ovaug's (``.ovaug-origin.json``, :func:`augment.io.origin.claim_folder`):
+    one that is the user's with such files in it is refused unless ``force``, one that is or holds
+    an input (the manifests, the folders of their audio, ``config``) always."""
+    from .guard import RunInputs
+    from .origin import claim_folder
+
     _lhotse()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_folder(out, {"pipeline": "lhotse export", "config": str(config or ""), "sources": {}}, force,
+                 RunInputs(files=[config], manifests=manifests), writes=EXPORT_WRITES)
     written: list[Path] = []
     for m in manifests:
         records = list(read_manifest(m))
@@ -364,9 +376,18 @@ def records_from_lhotse(cuts, out_dir: str | os.PathLike, kind: str | None = Non
 
 def from_lhotse(inputs: Sequence[str | os.PathLike], out: str | os.PathLike, kind: str | None = None,
                 split: str | None = None, language: str | None = None, channels: tuple[int, int] = (0, 1),
-                seed: int = 0) -> list[Record]:
-    """Read Lhotse manifests (CutSet, or RecordingSet + SupervisionSet) and write our manifest ``out``."""
+                seed: int = 0, force: bool = False) -> list[Record]:
+    """Read Lhotse manifests (CutSet, or RecordingSet + SupervisionSet) and write our manifest ``out``
+    (never over the inputs or the folders of their audio; over a file of the user's only with ``force``:
+    :func:`augment.io.guard.claim_file`)."""
+    from .guard import RunInputs, claim_file
+    from .manifest.records import resolve
+
+    claim_file(out, RunInputs(files=inputs), force)
     records = records_from_lhotse(_load_cuts(inputs), Path(out).parent, kind, split, language, channels, seed)
+    audio = [resolve(p, Path(out).parent) for r in records
+             for p in (getattr(r, "sources", None) or {"": r.source}).values()]
+    claim_file(out, RunInputs(files=inputs, folders={Path(a).parent for a in audio}), force)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    write_manifest(out, records)
+    write_manifest_output(out, records)
     return records

@@ -173,6 +173,16 @@ def _write_model(g: h5py.Group, models: RTFModelSet, talker: str | None) -> None
             g.create_dataset("incoherent_v_hb", data=inc.v_hb)
 
 
+def is_model_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a model file of ovaug (HDF5 with ``format = "ovaug-rtf-models"``), of any
+    schema version: ovaug's own output, which a rerun may replace (:mod:`augment.io.guard`)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f.attrs.get("format", "")) == FORMAT
+    except (OSError, ValueError):
+        return False
+
+
 def read_attrs(path: str | os.PathLike) -> dict:
     """The root attributes of a model file (JSON fields decoded), after the schema check."""
     path = Path(path)

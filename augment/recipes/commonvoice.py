@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from augment.io.hashing import unit_hash
-from augment.io.manifest.jsonl import write_manifest
+from augment.io.guard import RunInputs, claim_file
+from augment.io.manifest.jsonl import write_manifest_output
 from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,
     SPLITS,
@@ -110,9 +111,13 @@ def _relocated(rec: SpeechRecording, manifest_dir: Path, relative: bool) -> Spee
     return dataclasses.replace(rec, source=_rel(Path(rec.source), manifest_dir, relative))
 
 def build_commonvoice_manifest(
-    root: PathLike, out_path: PathLike, fraction: float = 1.0, seed: int = 0, relative: bool = True, **kwargs: Any
+    root: PathLike, out_path: PathLike, fraction: float = 1.0, seed: int = 0, relative: bool = True,
+    force: bool = False, **kwargs: Any
 ) -> int:
-    """Write :func:`read_commonvoice` (``**kwargs`` passed on) to ``out_path`` atomically; return the count."""
+    """Write :func:`read_commonvoice` (``**kwargs`` passed on) to ``out_path`` atomically; return the count.
+    ``out_path`` is checked first (:func:`augment.io.guard.claim_file`; ``force``: replace a file of the
+    user's that is not in ``root``)."""
+    claim_file(out_path, RunInputs(folders=[root]), force)
     out_dir = Path(out_path).parent
     recs = (_relocated(r, out_dir, relative) for r in read_commonvoice(root, fraction, seed, **kwargs))
-    return write_manifest(out_path, recs)
+    return write_manifest_output(out_path, recs)

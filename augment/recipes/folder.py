@@ -7,7 +7,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Callable
 
-from augment.io.manifest.jsonl import write_manifest
+from augment.io.guard import RunInputs, claim_file
+from augment.io.manifest.jsonl import write_manifest_output
 from augment.io.manifest.records import (
     DEFAULT_LANGUAGE,
     SPEECH_EXTENSIONS,
@@ -131,17 +132,20 @@ def _talker_rule(talker_from_name: str | re.Pattern | None, talker_per_file: boo
     return rx
 
 def build_speech_manifest(
-    root: PathLike, out_path: PathLike, relative: bool = True, **kwargs: Any
+    root: PathLike, out_path: PathLike, relative: bool = True, force: bool = False, **kwargs: Any
 ) -> int:
     """Write :func:`read_speech_folder` (``**kwargs`` passed on) to ``out_path`` atomically; return the count.
 
     Talkers: the first sub-folder below ``root``, or ``talker_from_name`` / ``talker_per_file``
     (see :func:`read_speech_folder`); nothing is written when a file's talker cannot be told.
     Paths are written relative to the manifest's folder (``relative=True``) or absolute.
+    ``out_path`` is checked first (:func:`augment.io.guard.claim_file`; ``force``: replace a file of
+    the user's that is not in ``root``).
     """
+    claim_file(out_path, RunInputs(folders=[root]), force)
     out_dir = Path(out_path).parent
     records = [_relocated(r, out_dir, relative) for r in read_speech_folder(root, **kwargs)]
     if not records:
         exts = ", ".join(kwargs.get("extensions", SPEECH_EXTENSIONS))
         raise ManifestError(f"no audio files ({exts}) found", root)
-    return write_manifest(out_path, records)
+    return write_manifest_output(out_path, records)

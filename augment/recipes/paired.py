@@ -7,7 +7,8 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from augment.io.manifest.jsonl import write_manifest
+from augment.io.guard import RunInputs, claim_file
+from augment.io.manifest.jsonl import write_manifest_output
 from augment.io.manifest.records import (
     AUDIO_EXTENSIONS,
     DEFAULT_LANGUAGE,
@@ -89,8 +90,12 @@ def build_paired_manifest(
     seed: int = 0,
     relative: bool = True,
     check_audio: bool = True,
+    force: bool = False,
 ) -> int:
     """Build an :class:`OwnVoiceRecording` manifest from a folder of paired recordings; return the count.
+
+    ``out_path`` must not be in ``root`` unless it is new or ovaug's manifest, and must not be a
+    file of the user's unless ``force`` (:func:`augment.io.guard.claim_file`); checked first.
 
     Layouts (``pattern``):
 
@@ -112,6 +117,7 @@ def build_paired_manifest(
         raise ValueError(f"pattern must be one of {_PAIRED_PATTERNS}, got {pattern!r}")
     if not root.is_dir():
         raise ManifestError("root folder of paired recordings does not exist", root)
+    claim_file(out_path, RunInputs(folders=[root]), force)
     scan = scan_audio(root, AUDIO_EXTENSIONS)
     _log.info("%s: %s", root, scan.summary())
     pairs = _scan_pairs(root, pattern, scan)
@@ -125,7 +131,7 @@ def build_paired_manifest(
     records = _paired_records(root, out_path.parent, pairs, splits, pattern, language, relative)
     if check_audio:
         validate_recordings(records, out_path.parent)
-    return write_manifest(out_path, records)
+    return write_manifest_output(out_path, records)
 
 def _resolve_splits(root: Path, talkers: list[str], split_map: Mapping[str, str] | None, seed: int) -> dict[str, str]:
     tsv = root / "splits.tsv"

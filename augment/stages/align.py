@@ -50,13 +50,17 @@ class AlignItem:
     language: str
     manifest_phones: tuple | None = None
 
-def _fingerprint(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory) -> str:
+def _fingerprint(item: AlignItem, work_dir: Path, backend: str, textgrid_dir: str, inventory,
+                 relative: bool = True) -> str:
+    """The stamp of a label file's inputs; paths relative to ``work_dir`` (``relative=False``:
+    absolute, the stamps written before issue #18, still accepted by :func:`is_current`)."""
     audio = audio_paths(work_dir, item.id, "outer", "16k")
+    base = work_dir if relative else None
     extra = ""
     if backend == "textgrid":
-        extra = file_fingerprint(Path(textgrid_dir) / f"{item.id}.TextGrid")
+        extra = file_fingerprint(Path(textgrid_dir) / f"{item.id}.TextGrid", base)
     return stable_hash(
-        STAGE_VERSION, file_fingerprint(audio), item.text, item.language, backend, extra,
+        STAGE_VERSION, file_fingerprint(audio, base), item.text, item.language, backend, extra,
         item.manifest_phones if backend == "manifest" else None, list(inventory.symbols),
     )
 
@@ -132,7 +136,8 @@ def is_current(item: AlignItem, work_dir: Path, backend: str, tg_dir: str, inven
         data = json.loads(label_path(work_dir, item.id).read_text())
         if backend == "forced" and data.get("method") != "forced":  # a fallback of older versions
             return False
-        return data.get("fingerprint") == _fingerprint(item, work_dir, backend, tg_dir, inventory)
+        return data.get("fingerprint") in (_fingerprint(item, work_dir, backend, tg_dir, inventory),
+                                           _fingerprint(item, work_dir, backend, tg_dir, inventory, False))
     except (OSError, ValueError):
         return False
 
@@ -170,6 +175,19 @@ def align_items(records, language: str = "de") -> list[AlignItem]:
         out.append(AlignItem(r.id, r.text or None, r.language or language, phones))
     return out
 
+
+def write_accuracy_json(cfg: Config, rep: dict, path, force: bool = False) -> None:
+    """Write the overall and per-utterance accuracy of :func:`alignment_accuracy` to ``path`` (JSON),
+    never over an input of the pipeline, over a file ovaug did not write only with ``force``
+    (:func:`augment.io.guard.claim_file`)."""
+    from ..io.atomic import atomic_open
+    from ..io.guard import claim_file, stamp_file
+    from .common import run_inputs
+
+    claim_file(path, run_inputs(cfg, models=True), force)
+    with atomic_open(path, "w") as fh:
+        json.dump({"overall": rep["overall"], "utterances": rep["utterances"]}, fh, indent=2)
+    stamp_file(path)
 
 def alignment_accuracy(cfg: Config) -> dict:
     """Frame accuracy of the cached labels against the manifest's reference alignment.

@@ -271,16 +271,44 @@ def load_recordings(cfg: Config):
         raise StageError(f"{path}: the manifest has no recordings")
     return records, path.parent, manifest_hash(path)
 
+def run_inputs(cfg: Config, models: bool = False):
+    """Every input file and folder of a pipeline run (:class:`augment.io.guard.RunInputs`): the
+    configuration file, the recordings and speech manifests (and the folders of the audio they
+    list), the noise folder, the HRTF file or folder, the TextGrid folder; with ``models`` the
+    model file too (an input of shard sets and previews, the output of ``ovaug estimate``)."""
+    from ..io.guard import RunInputs
+
+    c = cfg.corpus
+    config = cfg.origin if cfg.origin not in ("defaults", "command line") else None
+    textgrids = cfg.align.textgrid_dir if cfg.align.backend == "textgrid" else None
+    return RunInputs(files=[config, c.hrtf, cfg.estimate.output if models else None],
+                     folders=[c.noise, textgrids], manifests=[c.recordings, c.speech])
+
+
+def claim_work_folder(cfg: Config, overwrite: bool = False) -> None:
+    """Make the configuration's work folder this run's (:func:`augment.io.origin.claim_folder`):
+    refused when it is the user's folder or was made from other recordings, unless ``overwrite``."""
+    from ..io.origin import claim_folder, output_origin
+
+    claim_folder(cfg.pipeline.work_dir, output_origin(cfg, "work"), overwrite, run_inputs(cfg))
+
+
 def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
-    """Refuse to overwrite a model file made from other recordings; return our origin record."""
-    from ..io.model_store import ModelFileError, read_attrs
-    from ..io.origin import check_origin, output_origin
+    """Refuse to write the model file over an input, over a file that is not an ovaug model file
+    (unless ``overwrite``), or over one made from other recordings (unless ``overwrite``);
+    return our origin record (with the sources relative to the file's folder)."""
+    from ..io.guard import may_write
+    from ..io.model_store import ModelFileError, is_model_file, read_attrs
+    from ..io.origin import check_origin, output_origin, with_relative_sources
 
     origin = output_origin(cfg, "models")
-    if output.exists():
-        try:
-            existing = (read_attrs(output).get("config") or {}).get("origin")
-        except (ModelFileError, OSError, AttributeError):
-            existing = None  # another schema or unreadable: it is rebuilt anyway
-        check_origin(existing, origin, output, overwrite)
-    return origin
+    if os.path.lexists(output):
+        ours = is_model_file(output)
+        may_write(output, ours, run_inputs(cfg), overwrite)
+        if ours:
+            try:
+                existing = (read_attrs(output).get("config") or {}).get("origin")
+            except (ModelFileError, OSError, AttributeError):
+                existing = None  # another schema: it is rebuilt anyway
+            check_origin(existing, origin, output, overwrite, output.parent)
+    return with_relative_sources(origin, output.parent)

@@ -51,8 +51,10 @@ class AudioItem:
 def _stamp(work_dir: Path, item: AudioItem) -> Path:
     return Path(work_dir) / "audio" / "stamps" / f"{item.name}.json"
 
-def _fingerprint(item: AudioItem) -> str:
-    parts = [STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates]
+def _fingerprint(item: AudioItem, work_dir: Path | None = None) -> str:
+    """The stamp of an item's inputs; source paths relative to ``work_dir`` (None: absolute, the
+    stamps written before issue #18, still accepted by :func:`is_current`)."""
+    parts = [STAGE_VERSION, [(c, file_fingerprint(p, work_dir)) for c, p in item.channels], item.rates]
     if "5k" in item.rates and item.resampler != "scipy-default":  # the filter of the stamps before #8
         parts.append(item.resampler)
     return stable_hash(*parts)
@@ -64,7 +66,7 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
         import json
 
         data = json.loads(stamp.read_text())
-        ok = data.get("fingerprint") == _fingerprint(item)
+        ok = data.get("fingerprint") in (_fingerprint(item, work_dir), _fingerprint(item))
     except (OSError, ValueError):
         return False
     return ok and all(
@@ -101,7 +103,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
     for (channel, rate), y in out.items():
         write_audio_atomic(audio_paths(work_dir, item.id, channel, rate), gain * y, RATES[rate])
     info = {"id": item.id, "fs_in": fs0, "num_samples_in": n, "peak_resampled": peak, "gain": gain,
-            "fingerprint": _fingerprint(item)}
+            "fingerprint": _fingerprint(item, work_dir)}
     write_json_atomic(_stamp(work_dir, item), info)
     return info
 

@@ -88,17 +88,21 @@ def _job(args):
         return item_id, None, e
 
 
-def inputs_hash(work_dir: Path, subset: dict[str, list[str]], manifest_hash: str, cfg_part: dict, inventory) -> str:
-    """Identity of everything the model file depends on."""
+def inputs_hash(work_dir: Path, subset: dict[str, list[str]], manifest_hash: str, cfg_part: dict, inventory,
+                relative: bool = True) -> str:
+    """Identity of everything the model file depends on; the work files' paths relative to
+    ``work_dir`` (``relative=False``: absolute, the files written before issue #18, still
+    accepted by :func:`run_estimate`)."""
+    base = work_dir if relative else None
     parts = []
     for t in sorted(subset):
         for u in subset[t]:
             parts.append(
-                (u, file_fingerprint(audio_paths(work_dir, u, "outer", "5k")),
-                 file_fingerprint(audio_paths(work_dir, u, "inear", "5k")),
-                 file_fingerprint(label_path(work_dir, u)),
-                 file_fingerprint(audio_paths(work_dir, u, "outer", "16k")),
-                 file_fingerprint(audio_paths(work_dir, u, "inear", "16k")))
+                (u, file_fingerprint(audio_paths(work_dir, u, "outer", "5k"), base),
+                 file_fingerprint(audio_paths(work_dir, u, "inear", "5k"), base),
+                 file_fingerprint(label_path(work_dir, u), base),
+                 file_fingerprint(audio_paths(work_dir, u, "outer", "16k"), base),
+                 file_fingerprint(audio_paths(work_dir, u, "inear", "16k"), base))
             )
     return stable_hash(manifest_hash, cfg_part, list(inventory.symbols), parts)
 
@@ -127,7 +131,8 @@ def run_estimate(
     ihash = inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory)
     if output.exists() and not force:
         try:
-            if read_attrs(output).get("inputs_hash") == ihash:
+            stored = read_attrs(output).get("inputs_hash")
+            if stored == ihash or stored == inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory, False):
                 return output, False
         except ModelFileError:
             pass  # another schema or corrupt: rebuild

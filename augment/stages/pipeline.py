@@ -11,7 +11,7 @@ from pathlib import Path
 from augment.dsp.fidelity import BAND_HZ, FULL_BAND_HZ
 from augment.dsp.simulate import LABEL_TECHNIQUES
 from augment.errors import StageError
-from augment.io.atomic import write_json_atomic
+from augment.io.atomic import atomic_open, write_json_atomic
 from augment.io.hashing import file_fingerprint, stable_hash
 from augment.io.workdir import audio_paths
 from augment.stages.align import align_items, run_align
@@ -58,17 +58,29 @@ from .estimate import run_estimate
 log = logging.getLogger("ovaug")
 
 TOY_LOCK_WAIT_S = 900.0  # how long a run waits for another one generating the same toy corpus
+#: what toy generation writes or removes in its folder (augment.recipes.toy.generate_toy_corpus)
+TOY_WRITES = ("recordings", "speech", "noise", "hrtf", "recordings.jsonl", "speech.jsonl", "ground_truth.json",
+              "DONE", ".*.tmp")
+#: what a shard build writes or removes in a set's folder (write_set, _remove_stale, the card)
+SHARD_WRITES = ("README.md", "config.toml", "*.tar", ".*.json", ".*.tmp*", "*-shardindex.json", "*-stats.json",
+                "*.tar.json")
+#: what an evaluation writes in its folder (run_evaluation, run_effort_sweep)
+EVALUATE_WRITES = ("fidelity.json", "fidelity.md", "fidelity.png", "models.h5", "effort.json", "effort.png",
+                   "models-T*-U*.h5", ".*.tmp", ".*.h5")
 
 def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool = False, echo=print,
-                        wait_s: float | None = None) -> bool:
+                        wait_s: float | None = None, overwrite: bool = False) -> bool:
     """Generate the toy corpus in ``out`` under the folder's lock, unless it is ready (and not
     ``force``); returns whether this process generated it.
 
     Of concurrent runs exactly one generates; the others wait for its lock (up to ``wait_s``,
     default :data:`TOY_LOCK_WAIT_S`; then a :class:`LockError` names the holder) and then find the
     corpus ready. A run killed mid-generation leaves a stale lock and no ``DONE``: the next run
-    takes the lock over and generates again."""
+    takes the lock over and generates again (the folder's ``.ovaug-origin.json``, written first,
+    says it is ovaug's). A folder that is not ovaug's (no record, no ``DONE``) with anything of a
+    toy corpus in it is refused unless ``force`` (:mod:`augment.io.guard`)."""
     from augment.io.lock import OutputLock
+    from augment.io.origin import claim_folder
     from augment.recipes.toy import generate_toy_corpus, toy_corpus_ready
 
     if not force and toy_corpus_ready(out, seed, utterances_per_talker):
@@ -78,17 +90,20 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
     with lock:
         if not force and toy_corpus_ready(out, seed, utterances_per_talker):
             return False  # the run we waited for made it
+        claim_folder(out, {"pipeline": "toy", "config": "", "sources": {}}, force or overwrite, writes=TOY_WRITES,
+                     legacy_owned=(Path(out) / "DONE").is_file())
         echo(f"generating the toy corpus in {out} …")
         generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
         return True
 
-def ensure_toy_corpus(cfg: Config, echo=print) -> None:
+def ensure_toy_corpus(cfg: Config, echo=print, overwrite: bool = False) -> None:
     """Generate the embedded toy corpus if the configuration uses it and it is missing (under the
-    toy folder's lock: see :func:`generate_toy_locked`)."""
+    toy folder's lock: see :func:`generate_toy_locked`; ``overwrite``: into a folder that is not
+    ovaug's)."""
     c = cfg.corpus
     if not c.toy:
         return
-    generate_toy_locked(c.toy_dir, cfg.pipeline.seed, int(c.toy_utterances), echo=echo)
+    generate_toy_locked(c.toy_dir, cfg.pipeline.seed, int(c.toy_utterances), echo=echo, overwrite=overwrite)
 
 def estimator_of(cfg: Config) -> dict:
     """The configured RTF estimator and its parameters."""
@@ -123,13 +138,13 @@ def build_models(cfg: Config, echo=print, force: bool = False, overwrite: bool =
     re-estimates even when the model file is up to date."""
     from augment.io.lock import OutputLock
 
-    from ..io.origin import claim_folder, output_origin
+    from augment.stages.common import claim_work_folder
 
-    ensure_toy_corpus(cfg, echo)
+    ensure_toy_corpus(cfg, echo, overwrite)
     work = Path(cfg.pipeline.work_dir)
     recordings = load_recordings(cfg)  # a missing or malformed manifest is named before any folder is made
     with OutputLock(work, "ovaug models build"):
-        claim_folder(work, output_origin(cfg, "work"), overwrite)
+        claim_work_folder(cfg, overwrite)
         return _build_models(cfg, work, recordings, force, overwrite)
 
 def _build_models(cfg: Config, work: Path, recordings, force: bool, overwrite: bool = False) -> ModelsReport:
@@ -274,7 +289,7 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         fmt=cfg.shards.format, work_dir=p.work_dir, speech_work_dir=str(Path(p.work_dir) / "speech"),
         models_path=str(models_path), model_talkers=tuple(models.talkers), labels=tuple(models.labels),
         noise_list=str(noise_list), n_noise=len(noise),
-        noise_hash=stable_hash([(n[0], file_fingerprint(n[1])) for n in noise]), hrtf=cfg.corpus.hrtf, outer_receiver=str(sp.outer_receiver),
+        noise_hash=stable_hash([(n[0], file_fingerprint(n[1], p.work_dir)) for n in noise]), hrtf=cfg.corpus.hrtf, outer_receiver=str(sp.outer_receiver),
         inear_receiver=str(sp.inear_receiver),
         config_hash=shard_config_hash(cfg), high_band=bool(cfg.simulate.high_band),
         resampler=str(cfg.simulate.resampler), derived_inear=str(sp.derived_inear),
@@ -290,7 +305,9 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
     # a recording-effort subset of the models gets its own folder; recorded sets use no models
     out_dir = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
-    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
+    # the noise hash of the sidecars written before issue #18 (absolute paths): still current
+    legacy_noise = stable_hash([(n[0], file_fingerprint(n[1])) for n in noise])
+    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""), legacy_noise)
 
 def regenerate_sample(cfg: Config, key: str, technique: str | None = None, test_set: bool = False):
     """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
@@ -303,32 +320,53 @@ def regenerate_sample(cfg: Config, key: str, technique: str | None = None, test_
     raise StageError(f"no sample with key {key!r} in this set")
 
 def build_shards(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,
-                 overwrite: bool = False) -> ShardsReport:
+                 overwrite: bool = False, verify: bool = False) -> ShardsReport:
     """Build one set of shards (see module docstring); a second run on the same output folder
     at the same time is refused (:class:`augment.io.lock.OutputLock`), and so is a folder
-    made from other inputs, unless ``overwrite`` (:mod:`augment.io.origin`)."""
+    made from other inputs or one that is not ovaug's with files a build writes (README.md,
+    config.toml, tars, …), unless ``overwrite`` (:mod:`augment.io.origin`), and one that is or
+    holds an input, always. ``verify``: re-hash every existing shard against its sidecar's md5
+    before keeping it (:func:`augment.stages.shards.write_set`)."""
     from augment.io.lock import OutputLock
+    from augment.stages.common import run_inputs
 
     from ..io.origin import claim_folder, output_origin
 
     plan = plan_set(cfg, technique, test_set, echo, overwrite)
     with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
-        claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite)
-        return write_set(cfg, plan)
+        claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
+                     writes=SHARD_WRITES)
+        return write_set(cfg, plan, verify)
+
+
+def claim_evaluation_folder(cfg: Config, out: Path, force: bool = False) -> None:
+    """Make ``out`` an evaluation folder of this run, or refuse (:func:`augment.io.origin.claim_folder`):
+    a folder of the user's with files an evaluation writes is refused unless ``force``; one that
+    ovaug wrote before records were written there is recognized by its parent's record (the
+    default ``<work_dir>/evaluate-*`` lies in the work folder)."""
+    from augment.stages.common import run_inputs
+
+    from ..io.origin import MARKER, claim_folder, output_origin
+
+    claim_folder(out, output_origin(cfg, "models"), force, run_inputs(cfg), writes=EVALUATE_WRITES,
+                 legacy_owned=(out.parent / MARKER).is_file())
 
 
 def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] = (), out_dir: str | None = None,
-                   echo=print, estimators: tuple[str, ...] = ()) -> dict:
+                   echo=print, estimators: tuple[str, ...] = (), force: bool = False) -> dict:
     """Estimate on one part, simulate and compare on the other; write JSON, markdown and PNG."""
     from ..io.model_store import load_models
 
+    out = Path(out_dir or Path(cfg.pipeline.work_dir) / f"evaluate-{mode}")
+    if out_dir:
+        claim_evaluation_folder(cfg, out, force)  # before any work: a folder of the user's is named at once
     rep = build_models(cfg, echo)  # downsample + align every recording (estimation of the
     # configured model file is a side effect and is reused when up to date)
     records, _, mhash = load_recordings(cfg)
     records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
     by_talker, test = split_records(records, mode, held_out)
     work = Path(cfg.pipeline.work_dir)
-    out = Path(out_dir or work / f"evaluate-{mode}")
+    claim_evaluation_folder(cfg, out, force)
     inv = inventory_for(cfg)
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
                             seed=int(cfg.pipeline.seed), manifest_hash=mhash, config={"evaluate": mode})
@@ -356,7 +394,8 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
     }
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "fidelity.json", report)
-    (out / "fidelity.md").write_text(markdown_table(report))
+    with atomic_open(out / "fidelity.md", "w") as fh:
+        fh.write(markdown_table(report))
     try:
         from augment.stages.plots import plot_fidelity
 
@@ -369,18 +408,21 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
 EFFORT_ROWS = ("speech_independent_averaged", "speech_dependent_averaged", "speech_dependent_individual")
 
 def run_effort_sweep(cfg: Config, talkers: tuple[int, ...], utterances: tuple[int, ...], out_dir: str | None = None,
-                     echo=print, estimators: tuple[str, ...] = ()) -> dict:
+                     echo=print, estimators: tuple[str, ...] = (), force: bool = False) -> dict:
     """Fidelity against recording effort (talker split): models from N of the train talkers
     (all their utterances) and from M utterances of every train talker, drawn reproducibly
     from the seed as in ``ovaug estimate --talkers/--utterances``."""
     from ..io.model_store import load_models
 
+    out = Path(out_dir or Path(cfg.pipeline.work_dir) / "evaluate-effort")
+    if out_dir:
+        claim_evaluation_folder(cfg, out, force)
     rep = build_models(cfg, echo)
     records, _, mhash = load_recordings(cfg)
     records = [r for r in records if rep.align.get(r.id) not in ("failed", None)]
     by_talker, test = split_records(records, "talker")
     work = Path(cfg.pipeline.work_dir)
-    out = Path(out_dir or work / "evaluate-effort")
+    claim_evaluation_folder(cfg, out, force)
     inv = inventory_for(cfg)
     points = [("talkers", n, n, 0) for n in talkers] + [("utterances", m, 0, m) for m in utterances]
     results = []

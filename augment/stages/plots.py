@@ -25,9 +25,15 @@ def pyplot(what: str = "plotting"):
     return plt
 
 
-def plot_models(models: RTFModelSet, talker: str, out: str) -> None:
+def plot_models(models: RTFModelSet, talker: str, out: str, inputs=(), force: bool = False) -> None:
     """|H| in dB per label (one thin line each, fallback labels dashed) plus the SI RTF (thick),
-    for ``talker`` (left) and the talker average (right)."""
+    for ``talker`` (left) and the talker average (right), written to the PNG ``out``: never one of
+    the files ``inputs``, over a file ovaug did not write only with ``force``
+    (:func:`augment.io.guard.claim_file`)."""
+    from ..io.atomic import atomic_open
+    from ..io.guard import RunInputs, claim_file, stamp_file
+
+    claim_file(out, RunInputs(files=inputs), force)
     plt = pyplot()
     fs, n = models.meta.get("fs", 5000), models.meta.get("frame_length", 128)
     f = np.fft.rfftfreq(n, 1 / fs)
@@ -46,8 +52,10 @@ def plot_models(models: RTFModelSet, talker: str, out: str) -> None:
     axes[0].set_ylabel("|H| / dB (in-ear re outer)")
     axes[0].set_ylim(-60, 30)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    with atomic_open(out, "wb") as fh:
+        fig.savefig(fh, dpi=110, format="png")
     plt.close(fig)
+    stamp_file(out)
 
 
 def plot_fidelity(work, rec, models, inventory, alpha, seed, out, mode) -> None:

@@ -347,10 +347,30 @@ def _origin(directory: Path) -> dict:
         return {}
 
 
-def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=None, echo=print) -> Path:
+SIGNATURE = '<p class="note">written by ovaug shards preview</p>'
+
+
+def _page_is_ours(page: Path) -> bool:
+    """A page written before preview folders got ovaug's record: it ends with :data:`SIGNATURE`."""
+    try:
+        with open(page, "rb") as f:
+            f.seek(max(0, page.stat().st_size - 200))
+            return SIGNATURE.encode() in f.read()
+    except OSError:
+        return False
+
+
+def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=None, echo=print,
+                  force: bool = False) -> Path:
     """Write ``<out>/index.html`` (default ``<directory>/preview/``) for the shard set in
-    ``directory``; returns its path."""
+    ``directory``; returns its path.
+
+    The page's folder becomes ovaug's (``.ovaug-origin.json``); an ``index.html`` there that ovaug
+    did not write is refused unless ``force``, and the shard set itself (its tars and index) is
+    never written over (:func:`augment.io.origin.claim_folder`)."""
     from ..io.atomic import atomic_open
+    from ..io.guard import RunInputs
+    from ..io.origin import claim_folder, origin_source
 
     directory = Path(directory)
     if not directory.is_dir():
@@ -358,12 +378,17 @@ def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=N
     if samples < 1:
         raise PreviewError(f"--samples must be at least 1, got {samples}")
     out_dir = Path(out) if out else directory / "preview"
+    set_files = [*directory.glob("*.tar"), *directory.glob("*-shardindex.json"), directory / "README.md",
+                 directory / "config.toml"]
+    claim_folder(out_dir, {"pipeline": "preview", "config": "", "sources": {}}, force,
+                 RunInputs(files=set_files), writes=("index.html", ".*.tmp"),
+                 legacy_owned=_page_is_ours(out_dir / "index.html"))
     everything = read_set(directory)
     chosen = _choose(everything, samples, seed)
     echo(f"{directory}: {len(everything)} samples; previewing {len(chosen)}")
     origin = _origin(directory)
-    models_path = Path(models) if models else (Path(origin["sources"]["models"]) if
-                                               (origin.get("sources") or {}).get("models") else None)
+    recorded = origin_source(origin, "models", directory)  # resolved where the set was moved to
+    models_path = Path(models) if models else (Path(recorded) if recorded else None)
     talkers = list(dict.fromkeys(str(s.meta["talker"]) for s in chosen if s.meta.get("talker")))
     figs, models_note = _models_figures(models_path, talkers)
 
@@ -392,7 +417,7 @@ def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=N
         "<h2>Samples</h2><p class=\"note\">Audio as stored in the shards (not normalized), 16-bit WAV; "
         "spectrograms share one colour scale per sample (80 dB range).</p>",
         *(_sample_html(s) for s in chosen),
-        '<p class="note">written by ovaug shards preview</p></body></html>',
+        SIGNATURE + "</body></html>",
     ]
     page = out_dir / "index.html"
     try:

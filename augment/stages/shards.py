@@ -234,8 +234,12 @@ def shard_job(args):
     write_json_atomic(sidecar_path(out_dir, name), info)
     return name, info, failures, stats
 
-def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
-    from augment.io.shards.index import sidecar_path
+def _shard_current(out_dir: Path, name: str, ihashes: tuple[str, ...], verify: bool = False) -> dict | None:
+    """The sidecar of shard ``name`` when the shard is current: made from these inputs (one of
+    ``ihashes``) and, as far as :func:`augment.io.shards.index.sidecar_vouches` checks (size and
+    mtime; the md5 where the mtime moved, or for every shard with ``verify``), unchanged since.
+    A shard kept on its md5 whose mtime moved gets its sidecar's mtime refreshed."""
+    from augment.io.shards.index import sidecar_path, sidecar_vouches
 
     side = sidecar_path(out_dir, name)
     try:
@@ -243,11 +247,14 @@ def _shard_current(out_dir: Path, name: str, ihash: str) -> dict | None:
     except (OSError, ValueError):
         return None
     tar = out_dir / name
-    if info.get("inputs_hash") != ihash or not tar.exists():
+    if not isinstance(info, dict) or info.get("inputs_hash") not in ihashes or not tar.exists():
         return None
-    st = tar.stat()  # a shard changed after it was written (or copied over) is made again
-    if st.st_size != info.get("nbytes") or st.st_mtime_ns != info.get("mtime_ns"):
+    if not sidecar_vouches(tar, info, rehash=verify):  # changed after it was written (or copied over)
         return None
+    mtime = tar.stat().st_mtime_ns
+    if info.get("mtime_ns") != mtime:
+        info["mtime_ns"] = mtime
+        write_json_atomic(side, info)
     return info
 
 @dataclass
@@ -268,6 +275,7 @@ class ShardPlan:
     out_dir: Path
     technique: str
     models_hash: str
+    legacy_noise_hash: str = ""  # the noise hash with absolute paths (sidecars before issue #18)
 
 def shard_config_hash(cfg: Config) -> str:
     """The configuration hash stored in every sample: the sections that shape a sample.
@@ -288,8 +296,13 @@ def shard_config_hash(cfg: Config) -> str:
         d["spatial"] = {k: v for k, v in sp.items() if old.get(k) != v}
     return digest_hex(json.dumps(d, sort_keys=True, separators=(",", ":")), 8)
 
-def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
-    """Write the planned shards that are not up to date, then the index and stats (under the lock)."""
+def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsReport:
+    """Write the planned shards that are not up to date, then the index and stats (under the lock).
+
+    Up to date: the sidecar's inputs hash is this plan's (or the one of the same plan from before
+    issue #18, whose noise hash held absolute paths) and the shard's size and mtime are the
+    sidecar's (the default, cheap); with ``verify`` each existing shard is also re-hashed and
+    rewritten when its md5 is not the sidecar's."""
     from augment.io.shards.index import write_shard_index, write_split_stats
     from augment.stages.common import failures_for
 
@@ -305,7 +318,9 @@ def write_set(cfg: Config, plan: ShardPlan) -> ShardsReport:
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
             ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs,
                                 SAMPLE_META_VERSION)
-            info = _shard_current(out_dir, name, ihash)
+            before = stable_hash(__version__, asdict(ctx) | {"models_path": "", "noise_hash": plan.legacy_noise_hash},
+                                 plan.models_hash, srcs, SAMPLE_META_VERSION)
+            info = _shard_current(out_dir, name, (ihash, before), verify)
             if info is not None:
                 cached[name] = info
             else:

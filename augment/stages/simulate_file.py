@@ -28,9 +28,15 @@ class SimulateError(OvaugError, ValueError):
 
 def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | None = None,
                   alpha: float | None = None, text: str | None = None, seed: int = 0, high_band: bool = True,
-                  resampler: str = "sharp", coherence_matched: bool = True, random_labels: str = "seen") -> str:
+                  resampler: str = "sharp", coherence_matched: bool = True, random_labels: str = "seen",
+                  force: bool = False) -> str:
     """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns the model used
-    (a talker, or ``AVERAGE``). ``random_phoneme`` draws from ``rng_for(seed, file name)``."""
+    (a talker, or ``AVERAGE``). ``random_phoneme`` draws from ``rng_for(seed, file name)``.
+    ``out_wav`` is never ``in_wav`` or the model file, and replaces a file ovaug did not write
+    only with ``force`` (:func:`augment.io.guard.claim_file`)."""
+    from ..io.guard import RunInputs, claim_file, stamp_file
+
+    claim_file(out_wav, RunInputs(files=[in_wav, models_file]), force)
     x, fs = read_mono(in_wav)
     x16 = resample(x, fs, AUDIO_FS)
     m = load_models(models_file)
@@ -55,4 +61,5 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
     )
     write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
                        subtype="FLOAT" if str(out_wav).lower().endswith(".wav") else "PCM_24")
+    stamp_file(out_wav)
     return talker or AVERAGE

@@ -100,6 +100,16 @@ def write_manifest(path: PathLike, records: Iterable[Record], check_unique: bool
                 sink.close()
     return count
 
+def write_manifest_output(path: PathLike, records: Iterable[Record], check_unique: bool = True) -> int:
+    """:func:`write_manifest` for a manifest the user named as a command's output, recording that
+    ovaug wrote it (:func:`augment.io.guard.stamp_file`), so that a rerun may replace it; the
+    caller asked :func:`augment.io.guard.claim_file` first. Returns the count."""
+    from augment.io.guard import stamp_file
+
+    n = write_manifest(path, records, check_unique)
+    stamp_file(path)
+    return n
+
 def manifest_hash(path: PathLike) -> str:
     """blake2b of the manifest file's bytes (:func:`augment.io.hashing.file_digest`)."""
     return file_digest(path)

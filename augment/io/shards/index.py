@@ -32,6 +32,34 @@ def sidecar_path(out_dir: PathLike, shard: str) -> Path:
     """``out_dir/.{shard}.json``: the pipeline's record of one shard (count, md5, inputs hash)."""
     return Path(out_dir) / f".{shard}.json"
 
+def sidecar_vouches(tar: PathLike, info: Mapping[str, Any], rehash: bool = False, md5: str | None = None) -> bool:
+    """Whether a rebuild keeps ``tar`` as its sidecar ``info`` describes it (the inputs hash aside):
+    the one rule of :func:`augment.stages.shards.write_set` and of the messages of
+    :func:`augment.io.shards.verify.verify_shards`.
+
+    The size must equal ``nbytes``. By default (cheap) equal size and mtime (``mtime_ns``) are
+    enough; a shard whose mtime differs (copied without keeping times) is re-hashed and kept when
+    its md5 equals the sidecar's, so a changed byte under a restored mtime passes. With
+    ``rehash`` (``ovaug shards build --verify``) every shard is re-hashed, and only the md5
+    decides. ``md5``: the shard's md5 when the caller has it already."""
+    p = Path(tar)
+    try:
+        st = p.stat()
+    except OSError:
+        return False
+    if st.st_size != info.get("nbytes"):
+        return False
+    if not rehash and st.st_mtime_ns == info.get("mtime_ns"):
+        return True
+    if md5 is None:
+        from augment.io.shards.check import _file_md5
+
+        try:
+            md5 = _file_md5(p)
+        except OSError:
+            return False
+    return md5 == info.get("md5")
+
 def shard_index_paths(out_dir: PathLike) -> dict[str, Path]:
     """``{split: index path}`` of every shard index in ``out_dir``; a folder written before the
     index was hidden has ``{split}-shardindex.json`` instead (the hidden one wins if both exist)."""

@@ -32,7 +32,8 @@ Checks, per index (split):
   ``segment.length`` and (FLAC) ``sampling_rate`` where present, 24-bit PCM for ``flac24``.
 
 Warnings (not problems; readers do not use these files): ``.<shard>.json`` sidecars that disagree
-with the shard (a rebuild would then keep a broken shard), ``.{split}-stats.json`` counts that
+with the shard, saying whether a rebuild keeps the shard (by default a rebuild trusts equal size
+and mtime; ``ovaug shards build --verify`` re-hashes) or replaces it, ``.{split}-stats.json`` counts that
 disagree with the index, leftover temporary files of interrupted writes, a held ``.ovaug.lock``
 (a build may be writing the folder while it is checked)."""
 
@@ -46,7 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from augment.io.shards.check import ShardCheck, check_shard
-from augment.io.shards.index import INDEX_SUFFIX, shard_index_paths, sidecar_path, split_stats_path
+from augment.io.shards.index import INDEX_SUFFIX, shard_index_paths, sidecar_path, sidecar_vouches, split_stats_path
 from augment.io.shards.write import _INDEX_KIND
 
 @dataclass
@@ -118,10 +119,18 @@ def _sidecar_warnings(folder: Path, res: ShardCheck, warnings: list[str]) -> Non
                               "unreadable sidecar")
     if info is None:
         return
-    hint = "; a rebuild would keep this shard: delete the sidecar to force a rewrite"
+    tar = folder / res.name
+    # what a rebuild from the same configuration does, by the rule it applies (sidecar_vouches)
+    if sidecar_vouches(tar, info, md5=res.md5):
+        hint = ("; a rebuild would keep this shard (its size and mtime are the sidecar's): "
+                "`ovaug shards build --verify` re-hashes and replaces it")
+    else:
+        hint = "; a rebuild would replace this shard (its size, mtime or md5 differ from the sidecar's)"
     if res.md5 is not None and info.get("md5") not in (None, res.md5):
         warnings.append(f"{side.name}: sidecar md5 {info['md5']} != shard md5 {res.md5}{hint}")
     elif isinstance(info.get("keys"), list) and info["keys"] != res.keys:
+        if sidecar_vouches(tar, info, rehash=True, md5=res.md5):
+            hint = "; a rebuild would keep this shard, also with --verify: delete the sidecar to force a rewrite"
         warnings.append(f"{side.name}: sidecar keys differ from the shard's keys{hint}")
 
 def verify_shards(directory: str | os.PathLike, decode: bool = False, workers: int = 1) -> VerifyReport:

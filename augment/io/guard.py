@@ -1,0 +1,205 @@
+"""May ovaug write PATH? The one decision every writer asks before it creates or replaces a file.
+
+:func:`may_write` decides, for one path, from the run's inputs (:class:`RunInputs`), whether the
+path is ovaug's own (``owned``, decided by the caller from the output's provenance) and
+``force`` (issue #18):
+
+1. An input of the run is never an output, not even with ``--force``: a path that resolves
+   (symlinks followed) to an input file or folder of the run is refused, and so is an existing
+   path inside an input folder that ovaug did not make (the user's data) and a folder to be
+   written that holds an input.
+2. A path that does not exist may be written.
+3. An existing path that ovaug made may be replaced (a rerun).
+4. Any other existing path is the user's: refused with one line naming it, unless ``--force``.
+
+How an output is recognized as ovaug's:
+
+- a folder ovaug writes (work folder, shard set, Lhotse export, preview page, evaluation folder)
+  carries ``.ovaug-origin.json`` (:mod:`augment.io.origin`); it owns the files ovaug writes
+  there. In a folder without it, every file ovaug would write or remove is the user's
+  (:func:`augment.io.origin.claim_folder`). A toy corpus folder is also ovaug's with its
+  ``DONE`` record;
+- a model file is HDF5 with the root attribute ``format = "ovaug-rtf-models"``;
+- any other single file (a manifest, a simulated WAV, a plot, an accuracy report) has a hidden
+  sidecar ``.<name>.ovaug-origin.json`` with the blake2b of the bytes ovaug wrote
+  (:func:`stamp_file`); a file changed since (edited by hand) is the user's again.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+from .. import __version__
+from ..errors import OutputExistsError
+from .hashing import file_digest
+
+log = logging.getLogger("ovaug")
+
+PathLike = str | os.PathLike
+
+__all__ = ["RunInputs", "claim_file", "file_sidecar", "may_write", "owned_file", "refuse_input", "stamp_file"]
+
+
+def _real(path: PathLike) -> str:
+    return os.path.realpath(os.fspath(path))
+
+
+def _inside(path: str, folder: str) -> bool:
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+class RunInputs:
+    """The input files and folders of one run, compared by their resolved paths.
+
+    ``files``: files the run reads (a configuration, a SOFA file, a Lhotse manifest);
+    ``folders``: folders it reads (recordings, noise, HRTF folders); ``manifests``: our JSONL
+    manifests, inputs themselves, whose listed audio files' folders are input folders too (read
+    only when a check needs them, so a run that writes nothing existing reads no manifest twice).
+    Paths that do not exist are left out.
+    """
+
+    def __init__(self, files: Iterable[PathLike | None] = (), folders: Iterable[PathLike | None] = (),
+                 manifests: Iterable[PathLike | None] = ()):
+        self._files = [Path(f) for f in files if f]
+        self._folders = [Path(d) for d in folders if d]
+        self._manifests = [Path(m) for m in manifests if m]
+        self._resolved: tuple[dict[str, str], dict[str, str]] | None = None
+
+    def _index(self) -> tuple[dict[str, str], dict[str, str]]:
+        """``({real file path: name}, {real folder path: name})``."""
+        if self._resolved is not None:
+            return self._resolved
+        files: dict[str, str] = {}
+        folders: dict[str, str] = {}
+        for p in [*self._files, *self._folders, *self._manifests]:
+            if p.is_dir():
+                folders.setdefault(_real(p), str(p))
+            elif p.exists():
+                files.setdefault(_real(p), str(p))
+        for m in self._manifests:
+            for parent, audio in _listed_audio_folders(m).items():
+                folders.setdefault(_real(parent), f"{parent} (the folder of {audio}, listed in {m})")
+        self._resolved = (files, folders)
+        return self._resolved
+
+    def input_named(self, path: PathLike) -> str | None:
+        """The input ``path`` is (the same file or folder once symlinks are resolved), else None."""
+        if not os.path.lexists(path):
+            return None
+        files, folders = self._index()
+        real = _real(path)
+        return files.get(real) or folders.get(real)
+
+    def folder_around(self, path: PathLike) -> str | None:
+        """The input folder an existing ``path`` lies in, else None."""
+        if not os.path.lexists(path):
+            return None
+        real = _real(path)
+        for folder, name in self._index()[1].items():
+            if real != folder and _inside(real, folder):
+                return name
+        return None
+
+    def input_within(self, folder: PathLike) -> str | None:
+        """An input that lies in ``folder`` (so writing the folder could replace it), else None."""
+        real = _real(folder)
+        files, folders = self._index()
+        for p, name in {**files, **folders}.items():
+            if _inside(p, real):
+                return name
+        return None
+
+
+def _listed_audio_folders(manifest: Path) -> dict[Path, str]:
+    """``{folder: one audio file in it}`` of the audio files a manifest lists (resolved against
+    the manifest's folder); an unreadable manifest lists nothing here (the stage names it)."""
+    from ..errors import OvaugError
+    from .manifest.jsonl import read_manifest
+    from .manifest.records import resolve
+
+    out: dict[Path, str] = {}
+    try:
+        for rec in read_manifest(manifest):
+            paths = getattr(rec, "sources", None) or {"": getattr(rec, "source", "")}
+            for p in paths.values():
+                if p:
+                    f = resolve(p, manifest.parent)
+                    out.setdefault(Path(f).parent, str(f))
+    except (OvaugError, OSError, ValueError):
+        pass
+    return out
+
+
+NO_INPUTS = RunInputs()
+
+
+def may_write(path: PathLike, owned: bool, inputs: RunInputs | None = None, force: bool = False,
+              also: int = 0) -> None:
+    """Refuse (:class:`OutputExistsError`, one line naming ``path``) to write ``path`` unless it
+    may be written: see the module docstring for the rules. ``owned``: whether the existing path
+    is ovaug's (the caller knows the output's provenance). ``also``: how many more of the user's
+    files the same write would replace (named in the message as a count). With ``force``, a
+    user's file that is not an input is replaced with a warning."""
+    refuse_input(path, owned, inputs)
+    if not os.path.lexists(path) or owned:
+        return
+    more = f" (and {also} more of your files there)" if also else ""
+    if not force:
+        raise OutputExistsError(f"{path}: exists and was not made by ovaug{more}; pass --force to replace it, "
+                                "or choose another output")
+    log.warning("replacing (--force) %s%s, which ovaug did not make", path, more)
+
+
+def refuse_input(path: PathLike, owned: bool = False, inputs: RunInputs | None = None) -> None:
+    """Rule 1 of the module docstring alone: refuse ``path`` when it is an input of the run, or an
+    existing path in an input folder that is not ovaug's (``owned``), whatever ``--force`` says."""
+    inputs = inputs or NO_INPUTS
+    name = inputs.input_named(path)
+    if name is not None:
+        raise OutputExistsError(f"{path}: is an input of this run ({name}); ovaug never writes over its "
+                                "inputs, not even with --force: choose another output")
+    around = None if owned else inputs.folder_around(path)
+    if around is not None:
+        raise OutputExistsError(f"{path}: exists in the input folder {around} and was not made by ovaug; "
+                                "ovaug never writes over files there, not even with --force: choose another output")
+
+
+def file_sidecar(path: PathLike) -> Path:
+    """``<folder>/.<name>.ovaug-origin.json``: ovaug's record of a single file it wrote."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.ovaug-origin.json")
+
+
+def owned_file(path: PathLike) -> bool:
+    """Whether ``path`` is a file ovaug wrote and nobody changed since: its sidecar's blake2b
+    equals the file's (sizes first, so a changed length costs no hashing)."""
+    p = Path(path)
+    try:
+        rec = json.loads(file_sidecar(p).read_text(encoding="utf-8"))
+        if not isinstance(rec, dict) or rec.get("size") != p.stat().st_size:
+            return False
+        return rec.get("blake2b") == file_digest(p)
+    except (OSError, ValueError):
+        return False
+
+
+def claim_file(path: PathLike, inputs: RunInputs | None = None, force: bool = False) -> None:
+    """:func:`may_write` for a single-file output recognized by its sidecar (:func:`owned_file`)."""
+    may_write(path, owned_file(path), inputs, force)
+
+
+def stamp_file(path: PathLike) -> None:
+    """Record that ovaug wrote ``path`` (its sidecar, :func:`file_sidecar`), after the write."""
+    from ..errors import output_error
+    from .atomic import write_json_atomic
+
+    p = Path(path)
+    try:
+        rec = {"written_by": f"ovaug {__version__}", "size": p.stat().st_size, "blake2b": file_digest(p)}
+    except OSError as e:
+        raise output_error(e, p) from None
+    write_json_atomic(file_sidecar(p), rec)
