@@ -190,8 +190,10 @@ def export_lhotse(manifests: Sequence[str | os.PathLike], out_dir: str | os.Path
     from .guard import RunInputs
     from .origin import claim_folder
 
-    _lhotse()
     out = Path(out_dir)
+    claim_folder(out, {"pipeline": "lhotse export", "config": str(config or ""), "sources": {}}, force,
+                 RunInputs(files=[config], manifests=manifests), writes=EXPORT_WRITES, check_only=True)
+    _lhotse()
     claim_folder(out, {"pipeline": "lhotse export", "config": str(config or ""), "sources": {}}, force,
                  RunInputs(files=[config], manifests=manifests), writes=EXPORT_WRITES)
     written: list[Path] = []

@@ -128,7 +128,7 @@ def _writes(name: str, patterns: Iterable[str]) -> bool:
 
 
 def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, inputs: RunInputs | None = None,
-                 writes: Iterable[str] = ("*",), legacy_owned: bool = False) -> None:
+                 writes: Iterable[str] = ("*",), legacy_owned: bool = False, check_only: bool = False) -> None:
     """Make ``folder`` this run's output, or refuse (one line) before anything in it is written:
 
     - the folder must not be, nor hold, an input of the run (:class:`augment.io.guard.RunInputs`),
@@ -139,7 +139,8 @@ def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, i
       refused unless ``force`` (:func:`augment.io.guard.may_write`);
     - a record naming other sources is refused unless ``force`` (:func:`check_origin`).
 
-    Then ours is written (with :func:`with_relative_sources`)."""
+    Then ours is written (with :func:`with_relative_sources`), unless ``check_only`` (a check
+    before long work, repeated under the folder's lock when the writing starts)."""
     folder = Path(folder)
     inputs = inputs or RunInputs()
     name = inputs.input_named(folder)
@@ -158,7 +159,7 @@ def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, i
             may_write(theirs[0], False, inputs, force, also=len(theirs) - 1)
     check_origin(existing, origin, f"{folder}/", force, folder)
     ours = with_relative_sources(origin, folder)
-    if existing == ours:
+    if check_only or existing == ours:
         return
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -76,11 +76,11 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
     Of concurrent runs exactly one generates; the others wait for its lock (up to ``wait_s``,
     default :data:`TOY_LOCK_WAIT_S`; then a :class:`LockError` names the holder) and then find the
     corpus ready. A run killed mid-generation leaves a stale lock and no ``DONE``: the next run
-    takes the lock over and generates again (the folder's ``.ovaug-origin.json``, written first,
-    says it is ovaug's). A folder that is not ovaug's (no record, no ``DONE``) with anything of a
+    takes the lock over and generates again (the folder's ``.ovaug-origin.json``, written first and
+    removed once ``DONE`` is there, says it is ovaug's). A folder that is not ovaug's (no record, no ``DONE``) with anything of a
     toy corpus in it is refused unless ``force`` (:mod:`augment.io.guard`)."""
     from augment.io.lock import OutputLock
-    from augment.io.origin import claim_folder
+    from augment.io.origin import MARKER, claim_folder
     from augment.recipes.toy import generate_toy_corpus, toy_corpus_ready
 
     if not force and toy_corpus_ready(out, seed, utterances_per_talker):
@@ -94,6 +94,7 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
                      legacy_owned=(Path(out) / "DONE").is_file())
         echo(f"generating the toy corpus in {out} …")
         generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
+        (Path(out) / MARKER).unlink(missing_ok=True)  # DONE says it is ovaug's now (the corpus stays byte-identical)
         return True
 
 def ensure_toy_corpus(cfg: Config, echo=print, overwrite: bool = False) -> None:
@@ -143,6 +144,7 @@ def build_models(cfg: Config, echo=print, force: bool = False, overwrite: bool =
     ensure_toy_corpus(cfg, echo, overwrite)
     work = Path(cfg.pipeline.work_dir)
     recordings = load_recordings(cfg)  # a missing or malformed manifest is named before any folder is made
+    claim_model_file(cfg, Path(cfg.estimate.output), overwrite)  # a file of the user's: named before any work
     with OutputLock(work, "ovaug models build"):
         claim_work_folder(cfg, overwrite)
         return _build_models(cfg, work, recordings, force, overwrite)
@@ -303,11 +305,18 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     sh = cfg.shards
     shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
-    # a recording-effort subset of the models gets its own folder; recorded sets use no models
-    out_dir = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
+    out_dir = set_folder(cfg, technique, test_set)
     # the noise hash of the sidecars written before issue #18 (absolute paths): still current
     legacy_noise = stable_hash([(n[0], file_fingerprint(n[1])) for n in noise])
     return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""), legacy_noise)
+
+def set_folder(cfg: Config, technique: str, test_set: bool = False) -> Path:
+    """The folder of a shard set: ``<out_dir>/<technique>``, ``<out_dir>/test`` for the test set; a
+    recording-effort subset of the models gets its own (``<technique>-T<N>-U<M>``), recorded sets
+    use no models."""
+    if test_set:
+        return Path(cfg.shards.out_dir) / "test"
+    return Path(cfg.shards.out_dir) / (technique + ("" if technique == "recorded" else subset_suffix(cfg)))
 
 def regenerate_sample(cfg: Config, key: str, technique: str | None = None, test_set: bool = False):
     """Render the sample ``key`` of a set again from the configuration alone: ``(signals, meta)``.
@@ -332,6 +341,10 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
 
     from ..io.origin import claim_folder, output_origin
 
+    t = "recorded" if test_set else (technique or cfg.simulate.technique)
+    # the user's files are named before any model is built; again under the lock before writing
+    claim_folder(set_folder(cfg, t, test_set), output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
+                 writes=SHARD_WRITES, check_only=True)
     plan = plan_set(cfg, technique, test_set, echo, overwrite)
     with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
         claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),

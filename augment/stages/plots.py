@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from augment.dsp.models import RTFModelSet
@@ -33,7 +35,9 @@ def plot_models(models: RTFModelSet, talker: str, out: str, inputs=(), force: bo
     from ..io.atomic import atomic_open
     from ..io.guard import RunInputs, claim_file, stamp_file
 
-    claim_file(out, RunInputs(files=inputs), force)
+    to_file = isinstance(out, (str, os.PathLike))  # else a binary stream (the preview's figures)
+    if to_file:
+        claim_file(out, RunInputs(files=inputs), force)
     plt = pyplot()
     fs, n = models.meta.get("fs", 5000), models.meta.get("frame_length", 128)
     f = np.fft.rfftfreq(n, 1 / fs)
@@ -52,6 +56,10 @@ def plot_models(models: RTFModelSet, talker: str, out: str, inputs=(), force: bo
     axes[0].set_ylabel("|H| / dB (in-ear re outer)")
     axes[0].set_ylim(-60, 30)
     fig.tight_layout()
+    if not to_file:
+        fig.savefig(out, dpi=110, format="png")
+        plt.close(fig)
+        return
     with atomic_open(out, "wb") as fh:
         fig.savefig(fh, dpi=110, format="png")
     plt.close(fig)
