@@ -198,7 +198,8 @@ def test_toy_preview_export_and_simulate_outputs_of_the_user(toy_models, toy_roo
     assert state(page_dir / "index.html") == before
     # … and never into the shard set's own folder
     refused(run(["shards", "preview", shard_set / "lowpass", "--out", shard_set / "lowpass", "--force"]),
-            shard_set / "lowpass", "holds the input")
+            shard_set / "lowpass", "is an input of this run")
+    assert json.loads((shard_set / "lowpass" / ".ovaug-origin.json").read_text())["pipeline"] == "gt"
     # a Lhotse export over the user's file
     out = tmp_path / "lh"
     out.mkdir()

@@ -104,12 +104,16 @@ class RunInputs:
                 return name
         return None
 
-    def input_within(self, folder: PathLike) -> str | None:
-        """An input that lies in ``folder`` (so writing the folder could replace it), else None."""
+    def input_within(self, folder: PathLike, touched=None) -> str | None:
+        """An input that lies in ``folder`` (so writing the folder could replace it), else None;
+        ``touched(entry name)``: only inputs below the folder's entries a writer touches count."""
         real = _real(folder)
         files, folders = self._index()
         for p, name in {**files, **folders}.items():
-            if _inside(p, real):
+            if not _inside(p, real):
+                continue
+            top = os.path.relpath(p, real).split(os.sep)[0]
+            if touched is None or top == "." or touched(top):
                 return name
         return None
 
@@ -176,8 +180,12 @@ def file_sidecar(path: PathLike) -> Path:
 
 def owned_file(path: PathLike) -> bool:
     """Whether ``path`` is a file ovaug wrote and nobody changed since: its sidecar's blake2b
-    equals the file's (sizes first, so a changed length costs no hashing)."""
+    equals the file's (sizes first, so a changed length costs no hashing); or a file in a folder
+    that carries ovaug's ``.ovaug-origin.json`` (``work/taps/recordings.jsonl`` of ``make
+    evaluate-taps``, written before single files got sidecars); a sidecar is ovaug's itself."""
     p = Path(path)
+    if p.name.endswith(".ovaug-origin.json") or (p.parent / ".ovaug-origin.json").is_file():
+        return True
     try:
         rec = json.loads(file_sidecar(p).read_text(encoding="utf-8"))
         if not isinstance(rec, dict) or rec.get("size") != p.stat().st_size:

@@ -35,7 +35,7 @@ from collections.abc import Iterable
 
 from ..errors import OutputExistsError, output_error
 from .atomic import atomic_open
-from .guard import RunInputs, may_write, refuse_input
+from .guard import RunInputs, may_write, owned_file, refuse_input
 
 log = logging.getLogger("ovaug")
 
@@ -146,13 +146,15 @@ def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, i
     name = inputs.input_named(folder)
     if name is not None:
         may_write(folder, False, inputs, force)  # raises: an input is never an output
-    held = inputs.input_within(folder) if folder.exists() else None
+    writes = tuple(writes)
+    held = inputs.input_within(folder, lambda n: _writes(n, writes)) if folder.exists() else None
     if held is not None:
         raise OutputExistsError(f"{folder}/: holds the input {held} of this run; ovaug never writes an output "
                                 "folder around its inputs, not even with --force: choose another output")
     existing = read_folder_origin(folder)
     if existing is None and not legacy_owned and folder.is_dir():
-        theirs = sorted(p for p in folder.iterdir() if p.name not in (MARKER, LOCK) and _writes(p.name, writes))
+        theirs = sorted(p for p in folder.iterdir() if p.name not in (MARKER, LOCK) and _writes(p.name, writes)
+                        and not (p.is_file() and owned_file(p)))  # a manifest ovaug wrote there is not the user's
         for p in theirs:
             refuse_input(p, False, inputs)  # an input, or a file in an input folder: even with force
         if theirs:

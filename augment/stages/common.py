@@ -290,7 +290,12 @@ def claim_work_folder(cfg: Config, overwrite: bool = False) -> None:
     refused when it is the user's folder or was made from other recordings, unless ``overwrite``."""
     from ..io.origin import claim_folder, output_origin
 
-    claim_folder(cfg.pipeline.work_dir, output_origin(cfg, "work"), overwrite, run_inputs(cfg))
+    claim_folder(cfg.pipeline.work_dir, output_origin(cfg, "work"), overwrite, run_inputs(cfg), writes=WORK_WRITES)
+
+
+#: what the stages write in a work folder (resampled audio and stamps, labels, the speech and noise
+#: corpora's, the failure log, evaluations, temporary files of atomic writes)
+WORK_WRITES = ("audio", "labels", "speech", "noise", "failures.jsonl", "evaluate-*", ".*.tmp")
 
 
 def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:

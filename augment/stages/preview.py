@@ -381,7 +381,7 @@ def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=N
     set_files = [*directory.glob("*.tar"), *directory.glob("*-shardindex.json"), directory / "README.md",
                  directory / "config.toml"]
     claim_folder(out_dir, {"pipeline": "preview", "config": "", "sources": {}}, force,
-                 RunInputs(files=set_files), writes=("index.html", ".*.tmp"),
+                 RunInputs(files=set_files, folders=[directory]), writes=("index.html", ".*.tmp"),
                  legacy_owned=_page_is_ours(out_dir / "index.html"))
     everything = read_set(directory)
     chosen = _choose(everything, samples, seed)
