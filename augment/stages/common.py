@@ -202,13 +202,47 @@ def _quiet_early_exit() -> None:
     hook._ovaug = True
     threading.excepthook = hook
 
+def cpu_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one, else
+    ``os.cpu_count()``; at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+_worker_notices: set[tuple[int, int]] = set()  # (requested, started) pairs noticed in this process
+
+def worker_processes(requested: int, jobs: int, label: str = "", cores: int | None = None) -> int:
+    """How many loky processes a stage with ``jobs`` jobs starts for ``--workers requested``:
+    ``min(requested, cores, jobs)`` (``requested`` = -1: all cores), at least 1.
+
+    More processes than cores only add memory (each worker imports numpy/scipy, ~100 MB) and
+    contention, more than jobs leave processes idle; results never depend on the number. When a
+    positive request is cut, one notice line on the progress log (``-q`` silences it) says so,
+    once per process for each (requested, started) pair."""
+    cores = cpu_cores() if cores is None else max(1, int(cores))
+    want = cores if requested < 0 else max(1, int(requested))
+    n = max(1, min(want, cores, max(jobs, 1)))
+    if jobs > 0 and requested > n and (requested, n) not in _worker_notices:
+        _worker_notices.add((requested, n))
+        why = []
+        if requested > cores:
+            why.append(f"{cores} CPU core{'s' if cores != 1 else ''}")
+        if requested > jobs:
+            why.append(f"{jobs} job{'s' if jobs != 1 else ''}")
+        logging.getLogger("ovaug.progress").info(
+            "%s--workers %d: starting %d worker process%s (%s)", f"{label}: " if label else "",
+            requested, n, "" if n == 1 else "es", ", ".join(why))
+    return n
+
 def progress_map(
     fn: Callable, items: list, workers: "int | Workers" = 1, label: str = "", show: bool | None = None,
     unit: str = "items", weights: list[int] | None = None,
 ) -> Iterator:
     """``fn(item)`` for every item, in order, with progress on stderr (:mod:`.progress`).
 
-    ``workers`` > 1 (or -1) runs the items in joblib's loky processes, a :class:`Workers` with
+    ``workers`` > 1 (or -1) runs the items in joblib's loky processes (at most one per CPU core
+    and per item: :func:`worker_processes`), a :class:`Workers` with
     ``backend="dask"`` on a Dask cluster (progress as results complete); results come in input
     order, so outputs never depend on the number of workers or the backend. Progress counts
     ``weights[i]`` ``unit`` per item (e.g. the samples of a shard), 1 each by default; ``show``
@@ -224,13 +258,14 @@ def progress_map(
         if w.backend == "dask" and items:
             yield from _dask_results(fn, items, w, lambda i: prog.update(weights[i]))
             return
-        if w.n == 1 or len(items) <= 1:
+        n = worker_processes(w.n, len(items), label)
+        if n <= 1:
             results: Iterable = map(fn, items)
         else:
             from joblib import delayed
 
             _quiet_early_exit()
-            results = _loky_parallel(w.n)(delayed(fn)(i) for i in items)
+            results = _loky_parallel(n)(delayed(fn)(i) for i in items)
         for i, r in enumerate(results):
             prog.update(weights[i])
             yield r
