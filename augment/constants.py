@@ -25,6 +25,14 @@ MIN_SPEECH_SECONDS = 0.5  # s, shortest single-channel speech utterance
 MIN_NOISE_SECONDS = 1.0  # s, shortest noise recording
 SILENCE_PEAK_DBFS = -80.0  # dBFS, an input whose peak (or, after removing its mean, whose
 #   peak deviation) is below this is silent (or constant / DC only) and is rejected
+# Long inputs (issue 18): a paired recording or speech file longer than MAX_UTTERANCE_SECONDS
+# is split into utterances of MAX_UTTERANCE_SECONDS / 2 ... MAX_UTTERANCE_SECONDS, each cut at
+# the quietest point of the (outer) signal: the centre of the UTTERANCE_QUIET_SECONDS window of
+# UTTERANCE_FRAME_SECONDS frames with the lowest mean energy (augment/dsp/utterances.py). Every
+# stage then holds at most one such utterance; shorter files are taken whole, as before.
+MAX_UTTERANCE_SECONDS = 60.0  # s, longest input taken as one utterance (and longest piece of a split)
+UTTERANCE_FRAME_SECONDS = 0.01  # s, energy frames of the split rule (cuts fall on their boundaries)
+UTTERANCE_QUIET_SECONDS = 0.2  # s, window whose mean frame energy must be lowest at a cut (a pause)
 
 # --- Mixing (paper Sec. V-B) ---------------------------------------------------------------
 SEGMENT_SECONDS = 3.0  # s, training segment length (paper)

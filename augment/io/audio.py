@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import soundfile as sf
@@ -19,8 +20,13 @@ CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an inp
 class AudioError(OvaugError, ValueError):
     """An audio file that cannot be used; the message names the file and the cause."""
 
-def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np.ndarray, int]:
+def read_mono(path: str | os.PathLike, expect_fs: int | None = None,
+              start: int | None = None, stop: int | None = None) -> tuple[np.ndarray, int]:
     """Read a mono audio file as float64 with checks that name the file and the cause.
+
+    ``start`` / ``stop`` (samples) read only that part of the file (``soundfile`` seeks: the rest
+    is never decoded into memory); the checks then apply to the part, and messages name it
+    (``file [start, stop)``).
 
     Raises:
         AudioError: missing, unreadable or truncated file (also a WAV whose ``data`` chunk
@@ -33,43 +39,121 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None) -> tuple[np
         raise AudioError(f"{p}: audio file not found")
     if p.suffix.lower() == ".wav":
         _check_wav_data_size(p)
+    crop = start is not None or stop is not None
     try:
         with sf.SoundFile(p) as f:
             declared, fs = f.frames, f.samplerate
-            x = f.read(dtype="float64", always_2d=True)
+            if crop:
+                a, b = int(start or 0), int(declared if stop is None else stop)
+                if not 0 <= a < b <= declared:
+                    raise AudioError(f"{p}: samples [{a}, {b}) are not inside the file's {declared}")
+                f.seek(a)
+                x = f.read(b - a, dtype="float64", always_2d=True)
+            else:
+                x = f.read(dtype="float64", always_2d=True)
+    except AudioError:
+        raise
     except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
         raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
-    if 0 < declared and len(x) < declared:
-        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {len(x)} could be read")
+    want = (b - a) if crop else declared
+    if 0 < want and len(x) < want:
+        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, "
+                         f"{len(x) + (a if crop else 0)} could be read")
     if x.shape[1] != 1:
         raise AudioError(f"{p}: expected mono audio, found {x.shape[1]} channels")
     x = x[:, 0]
     if expect_fs is not None and fs != expect_fs:
         raise AudioError(f"{p}: sampling rate {fs} Hz, expected {expect_fs} Hz")
+    check_signal(x, f"{p} [{a}, {b})" if crop else str(p))
+    return x, int(fs)
+
+def check_signal(x: np.ndarray, where: str) -> None:
+    """The content checks of :func:`read_mono` on samples ``x`` (shape (N,)); ``where`` names
+    them in the message. Raises :class:`AudioError`."""
     if x.size == 0:
-        raise AudioError(f"{p}: audio file is empty")
+        raise AudioError(f"{where}: audio file is empty")
     if not np.all(np.isfinite(x)):
-        raise AudioError(f"{p}: audio contains NaN or Inf samples")
+        raise AudioError(f"{where}: audio contains NaN or Inf samples")
     if not np.any(x):
-        raise AudioError(f"{p}: audio is all zeros")
+        raise AudioError(f"{where}: audio is all zeros")
     floor = 10.0 ** (SILENCE_PEAK_DBFS / 20)
     peak = float(np.max(np.abs(x)))
     if peak < floor:
         raise AudioError(
-            f"{p}: silent input: peak {20 * np.log10(peak):.1f} dBFS, below the {SILENCE_PEAK_DBFS:g} dBFS minimum"
+            f"{where}: silent input: peak {20 * np.log10(peak):.1f} dBFS, below the {SILENCE_PEAK_DBFS:g} dBFS minimum"
         )
     if float(np.max(np.abs(x - np.mean(x)))) < floor:
         raise AudioError(
-            f"{p}: constant (DC-only) signal: every sample is {np.mean(x):.4f} "
+            f"{where}: constant (DC-only) signal: every sample is {np.mean(x):.4f} "
             f"(variation below {SILENCE_PEAK_DBFS:g} dBFS)"
         )
     clipped = np.count_nonzero(np.abs(x) >= CLIP_LEVEL)
     if clipped > CLIP_MAX_FRACTION * len(x) and clipped >= 3:
         raise AudioError(
-            f"{p}: clipped input: {clipped} samples ({100 * clipped / len(x):.2f} %) at full scale "
+            f"{where}: clipped input: {clipped} samples ({100 * clipped / len(x):.2f} %) at full scale "
             f"(more than {100 * CLIP_MAX_FRACTION:g} % allowed)"
         )
-    return x, int(fs)
+
+SCAN_BLOCK_FRAMES = 1000  # energy frames per block of scan_mono (10 s of audio at 10 ms frames)
+
+def scan_mono(path: str | os.PathLike, on_block: Callable[[np.ndarray, int], None],
+              frame_s: float = 0.01) -> tuple[int, int]:
+    """Read a mono file block by block, never more than :data:`SCAN_BLOCK_FRAMES` frames of
+    ``frame_len = round(frame_s * fs)`` samples in memory: ``on_block(samples, frame_len)`` for each
+    block (float64, shape (n,); every block but the last holds whole frames). Returns ``(fs Hz,
+    samples)``.
+
+    The whole file passes the checks of :func:`read_mono` (same messages): missing, unreadable,
+    truncated, not mono, empty, NaN/Inf, all zeros, silent, constant, clipped.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise AudioError(f"{p}: audio file not found")
+    if p.suffix.lower() == ".wav":
+        _check_wav_data_size(p)
+    floor = 10.0 ** (SILENCE_PEAK_DBFS / 20)
+    n, total, lo, hi, peak, clipped = 0, 0.0, np.inf, -np.inf, 0.0, 0
+    try:
+        with sf.SoundFile(p) as f:
+            declared, fs = f.frames, int(f.samplerate)
+            if f.channels != 1:
+                raise AudioError(f"{p}: expected mono audio, found {f.channels} channels")
+            flen = max(1, int(round(frame_s * fs)))
+            for block in f.blocks(blocksize=flen * SCAN_BLOCK_FRAMES, dtype="float64", always_2d=True):
+                x = block[:, 0]
+                if not np.all(np.isfinite(x)):
+                    raise AudioError(f"{p}: audio contains NaN or Inf samples")
+                on_block(x, flen)
+                n += len(x)
+                total += float(np.sum(x))
+                lo, hi = min(lo, float(x.min())), max(hi, float(x.max()))
+                peak = max(peak, float(np.max(np.abs(x))))
+                clipped += int(np.count_nonzero(np.abs(x) >= CLIP_LEVEL))
+    except AudioError:
+        raise
+    except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
+        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+    if 0 < declared and n < declared:
+        raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {n} could be read")
+    if n == 0:
+        raise AudioError(f"{p}: audio file is empty")
+    if peak == 0.0:
+        raise AudioError(f"{p}: audio is all zeros")
+    if peak < floor:
+        raise AudioError(
+            f"{p}: silent input: peak {20 * np.log10(peak):.1f} dBFS, below the {SILENCE_PEAK_DBFS:g} dBFS minimum"
+        )
+    mean = total / n
+    if max(hi - mean, mean - lo) < floor:
+        raise AudioError(
+            f"{p}: constant (DC-only) signal: every sample is {mean:.4f} (variation below {SILENCE_PEAK_DBFS:g} dBFS)"
+        )
+    if clipped > CLIP_MAX_FRACTION * n and clipped >= 3:
+        raise AudioError(
+            f"{p}: clipped input: {clipped} samples ({100 * clipped / n:.2f} %) at full scale "
+            f"(more than {100 * CLIP_MAX_FRACTION:g} % allowed)"
+        )
+    return fs, n
 
 def _check_wav_data_size(p: Path) -> None:
     """AudioError if the RIFF ``data`` chunk of WAV ``p`` declares more bytes than the file holds.

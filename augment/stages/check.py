@@ -306,6 +306,19 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
     from augment.io.hashing import rng_for
     from augment.stages.shard_plan import hrtf_file_for, load_device, scan_noise
 
+    def head(path):  # at most one utterance's worth of a long file (augment/stages/long_inputs.py)
+        import soundfile as sf
+
+        from ..constants import MAX_UTTERANCE_SECONDS
+
+        try:
+            info = sf.info(str(path))
+        except Exception:
+            return read_mono(path)  # names the problem
+        if info.frames <= MAX_UTTERANCE_SECONDS * info.samplerate:
+            return read_mono(path)
+        return read_mono(path, start=0, stop=int(MAX_UTTERANCE_SECONDS * info.samplerate))
+
     try:
         noise_file = scan_noise(cfg.corpus.noise, (cfg.pipeline.work_dir, cfg.shards.out_dir)).files[0]
         nz, fs = read_mono(noise_file)
@@ -317,13 +330,13 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
             t0 = time.perf_counter()
             if kind == "recorded":
                 paths = r.paths()
-                xo, fo = read_mono(paths["outer"])
-                xi, fi = read_mono(paths["inear"])
+                xo, fo = head(paths["outer"])
+                xi, fi = head(paths["inear"])
                 speech, inear = resample(xo, fo, AUDIO_FS), resample(xi, fi, AUDIO_FS)
                 n = min(len(speech), len(inear))
                 speech, inear, technique = speech[:n], inear[:n], "recorded"
             else:
-                x, f = read_mono(resolve(r.source, r.origin.dir) if r.origin else r.path())
+                x, f = head(resolve(r.source, r.origin.dir) if r.origin else r.path())
                 speech, inear = resample(x, f, AUDIO_FS), None
             talker = r.speaker if kind == "recorded" else model_talker
             device = load_device(str(hrtf_file_for(cfg.corpus.hrtf, talker)), str(sp.outer_receiver),

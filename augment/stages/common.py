@@ -304,6 +304,10 @@ def load_recordings(cfg: Config):
     records = validate_recordings(read_manifest(path), path.parent, check_audio=False)
     if not records:
         raise StageError(f"{path}: the manifest has no recordings")
+    from .long_inputs import split_long_records
+
+    records = split_long_records(records, lambda r: [r.path("outer", path.parent), r.path("inear", path.parent)],
+                                 failures_for(cfg, "downsample"))
     return records, path.parent, manifest_hash(path)
 
 def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:

@@ -43,6 +43,7 @@ class AudioItem:
     min_seconds: float = 0.0  # s, shortest usable input (0: no minimum)
     kind: str = "recording"  # what the item is, for messages ("speech utterance", ...)
     resampler: str = DEFAULT_RESAMPLER  # low-pass of the 5 kHz copies (augment/dsp/resample.py)
+    crop: tuple[int, int] | None = None  # samples [start, stop) of the sources: a piece of a long file
 
     @property
     def name(self) -> str:
@@ -55,6 +56,8 @@ def _fingerprint(item: AudioItem) -> str:
     parts = [STAGE_VERSION, [(c, file_fingerprint(p)) for c, p in item.channels], item.rates]
     if "5k" in item.rates and item.resampler != "scipy-default":  # the filter of the stamps before #8
         parts.append(item.resampler)
+    if item.crop is not None:  # a piece of a long file (augment/stages/long_inputs.py)
+        parts.append(list(item.crop))
     return stable_hash(*parts)
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:
@@ -75,7 +78,7 @@ def resample_item(item: AudioItem, work_dir: Path) -> dict:
     """Read, check and resample the channels of one utterance; write 16 kHz and 5 kHz FLACs."""
     signals, fs0 = {}, None
     for channel, path in item.channels:
-        x, fs = read_mono(path)
+        x, fs = read_mono(path) if item.crop is None else read_mono(path, start=item.crop[0], stop=item.crop[1])
         if not MIN_FS <= fs <= MAX_FS:
             raise AudioError(f"{path}: sampling rate {fs} Hz outside the supported {MIN_FS}–{MAX_FS} Hz")
         if len(x) < item.min_seconds * fs:
@@ -135,12 +138,14 @@ def run_downsample(
 
 def recording_items(records, manifest_dir: Path, resampler: str = "sharp") -> list[AudioItem]:
     """Downsample items of the paired recordings (16 kHz and 5 kHz; ``resampler``: the 5 kHz
-    copies' low-pass, ``[simulate] resampler``)."""
+    copies' low-pass, ``[simulate] resampler``); a piece of a long recording reads its samples only."""
     from augment.io.manifest.records import resolve
+
+    from .long_inputs import crop_of
 
     return [
         AudioItem(r.id, (("outer", str(resolve(r.sources["outer"], manifest_dir))),
                          ("inear", str(resolve(r.sources["inear"], manifest_dir)))),
-                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler)
+                  min_seconds=MIN_PAIRED_SECONDS, kind="paired recording", resampler=resampler, crop=crop_of(r))
         for r in records
     ]

@@ -200,9 +200,12 @@ def prepare_speech(cfg: Config, workers, need_labels: bool):
     records = list(read_manifest(path))
     if not records:
         raise StageError(f"{path}: the speech manifest is empty")
+    from augment.stages.long_inputs import crop_of, split_long_records
+
+    records = split_long_records(records, lambda r: [resolve(r.source, path.parent)], failures_for(cfg, "downsample"))
     work = Path(cfg.pipeline.work_dir) / "speech"
     items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
-                       MIN_SPEECH_SECONDS, "speech utterance") for r in records]
+                       MIN_SPEECH_SECONDS, "speech utterance", crop=crop_of(r)) for r in records]
     st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
     ok = [r for r in records if st.get(r.id) != "failed"]
     if need_labels:
