@@ -86,6 +86,7 @@ shards-real: $(OVAUG)
 bench: $(OVAUG)
 	$(BIN)/python bench/bench.py --out bench/results.json
 	$(BIN)/python bench/memory_flat.py --out bench/memory.json
+	$(BIN)/python bench/long_inputs.py --out bench/long_inputs.json
 
 # Reference trainer (trainer/, README "Train a model on the shards"). install-train adds the
 # 'train' extra (torch, pesq, pystoi, tqdm); torch itself only if it is missing (TORCH= picks the

@@ -290,6 +290,69 @@ def task_dsp(args: dict) -> dict:
     return res
 
 
+
+# --- long recordings (issue 18; bench/long_inputs.py) -------------------------------------------
+
+
+def _long_result(m, audio_s: float) -> dict:
+    shutdown_workers()
+    return {"wall_s": m.wall, "cpu_s": m.cpu, "audio_s": audio_s, "rt": audio_s / m.wall if m.wall else None,
+            "peak_rss_main_mb": peak_rss_self_mb(), "peak_rss_workers_mb": peak_rss_children_mb(),
+            "foreign_share": m.foreign_share}
+
+
+def task_long_models(args: dict) -> dict:
+    """``build_models`` on the long pair (downsample, align with the manifest's ground truth, estimate)."""
+    from augment.stages.pipeline import build_models
+
+    cfg = load_cfg(args)
+    with Measure() as m:
+        build_models(cfg, echo=QUIET)
+    out = _long_result(m, float(args["seconds"]))
+    from augment.stages.common import load_recordings
+
+    out["utterances"] = len(load_recordings(cfg)[0])
+    return out
+
+
+def task_long_shards(args: dict) -> dict:
+    """``build_shards`` (random_phoneme) with the long speech file: its downsampling, alignment
+    (manifest) and the samples; the models are up to date."""
+    from augment.stages.pipeline import build_shards
+
+    cfg = load_cfg(args)
+    with Measure() as m:
+        rep = build_shards(cfg, "random_phoneme", echo=QUIET)
+    out = _long_result(m, float(args["seconds"]))
+    out["samples"] = rep.samples
+    return out
+
+
+def task_long_align(args: dict) -> dict:
+    """Phone-loop alignment (PocketSphinx, what a piece without transcript gets) of the long pair's
+    first pieces, covering ``align_seconds`` s, into a fresh label folder."""
+    from augment.align.inventory import GERMAN_INVENTORY
+    from augment.stages.align import align_items, run_align
+    from augment.stages.common import Failures, load_recordings
+
+    cfg = load_cfg(args)
+    records, _, _ = load_recordings(cfg)
+    chosen, total = [], 0.0
+    for r in records:
+        if total >= float(args["align_seconds"]):
+            break
+        chosen.append(r)
+        total += r.duration
+    work = Path(cfg.pipeline.work_dir)
+    shutil.rmtree(work / "labels", ignore_errors=True)
+    with Measure() as m:
+        run_align(align_items(chosen), work, "phone_loop", None, GERMAN_INVENTORY, Failures("align"),
+                  int(cfg.pipeline.workers), "align")
+    out = _long_result(m, total)
+    out["utterances"] = len(chosen)
+    return out
+
+
 TASKS = {
     "models": task_models,
     "align": task_align,
@@ -297,4 +360,7 @@ TASKS = {
     "prep_speech": task_prep_speech,
     "shards": task_shards,
     "dsp": task_dsp,
+    "long_models": task_long_models,
+    "long_shards": task_long_shards,
+    "long_align": task_long_align,
 }
