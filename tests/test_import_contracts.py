@@ -14,7 +14,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "augment"
 LEAVES = {"augment.constants", "augment.errors"}
 # stage helpers: shared by stages, chain nothing (the dataset card is written by the shards stage)
-STAGE_HELPERS = {"common", "progress", "plots", "shard_plan", "card"}
+STAGE_HELPERS = {"common", "progress", "plots", "shard_plan", "card", "long_inputs"}  # long_inputs: how records load
 CHAINS = {"pipeline"}  # the one stage module that runs other stages
 
 
