@@ -43,6 +43,8 @@ def _fingerprint(item: AudioItem, work_dir: Path | None = None) -> str:
         parts.append("downmix")
     if item.align_lag != "off":  # the stamps before issue 18 had no lag alignment
         parts.append(("align_lag", item.align_lag))
+    if item.crop is not None:  # a piece of a long file (augment/stages/long_inputs.py)
+        parts.append(list(item.crop))
     return stable_hash(*parts)
 
 def is_current(work_dir: Path, item: AudioItem) -> bool:

@@ -219,9 +219,13 @@ def speech_items(cfg: Config):
     records = list(read_manifest(path, encoding=cfg.corpus.text_encoding or None))
     if not records:
         raise StageError(f"{path}: the speech manifest is empty")
+    from augment.stages.long_inputs import crop_of, split_long_records
+
+    records = split_long_records(records, lambda r: [resolve(r.source, path.parent)], failures_for(cfg, "downsample"))
     work = Path(cfg.pipeline.work_dir) / "speech"
     items = [AudioItem(r.id, (("outer", str(resolve(r.source, path.parent))),), ("16k",),
-                       MIN_SPEECH_SECONDS, "speech utterance", downmix=bool(cfg.corpus.downmix)) for r in records]
+                       MIN_SPEECH_SECONDS, "speech utterance", downmix=bool(cfg.corpus.downmix),
+                       crop=crop_of(r)) for r in records]
     return records, items, work
 
 def prepare_speech(cfg: Config, workers, need_labels: bool):
