@@ -87,3 +87,91 @@ def test_evaluate_compares_estimators_and_sweeps_effort(toy_models, tmp_path):
     assert (sw / "effort.png").is_file()
     r = CliRunner().invoke(main, ["evaluate", "--config", str(cfg), "--estimators", "magic"])
     assert r.exit_code == 1 and "unknown estimator" in r.output
+
+
+@pytest.mark.parametrize("estimator", ["guarded", "shrinkage"])
+def test_talker_average_prior_derives_and_saves_without_recursion(estimator, tmp_path):
+    """prior = "talker_average" for individual models: deriving a talker's model needs the talker
+    average's RTFs, whose residuals need every talker's model; that recursed (issue #20)."""
+    sums = {t: _sums(0.5, seed=i) for i, t in enumerate(("a", "b", "c"))}
+    sums["b"].frames[2] = 0  # label 2 unseen by talker b: it takes the average's RTF (the prior)
+    sums["b"].cross[2] = 0
+    sums["b"].auto[2] = 0
+    sums["b"].inear_auto[2] = 0
+    ms = RTFModelSet(("sil", "a", "b", "c", "d"), sums).with_estimator(estimator, prior="talker_average")
+    back = load_models(save_models(tmp_path / "m.h5", ms))  # derives every talker and the average
+    avg = ms.model(None)
+    assert np.allclose(back.sd("b"), ms.sd("b"))
+    if estimator == "guarded":
+        assert np.allclose(ms.sd("b")[2], avg.sd[2]), "an unseen label must take the guarded average's RTF"
+    else:
+        pooled = ms.pooled()
+        assert np.allclose(ms.sd("b")[2], speech_dependent_rtf(pooled.cross, pooled.auto, pooled.frames)[0][2])
+    si_prior = RTFModelSet(("sil", "a", "b", "c", "d"), sums).with_estimator(estimator, prior="speech_independent")
+    assert not np.allclose(si_prior.sd("b")[2], ms.sd("b")[2]), "the prior setting must matter"
+
+
+def test_models_build_with_talker_average_prior(toy_models, toy_root, tmp_path):
+    """`ovaug models build` with [estimate] prior = "talker_average" and the guarded estimator
+    (the default) writes a model file instead of a RecursionError."""
+    from conftest import write_config
+
+    cfg = write_config(tmp_path / "prior.toml", toy_root, "auto",
+                       estimate={"prior": "talker_average", "output": str(tmp_path / "prior.h5")})
+    r = CliRunner().invoke(main, ["-q", "models", "build", "--config", str(cfg)])
+    assert r.exit_code == 0, r.output
+    m = load_models(tmp_path / "prior.h5")
+    assert m.estimator == {"name": "guarded", "prior": "talker_average"}
+    assert np.all(np.isfinite(m.sd(m.talkers[0])))
+
+
+def _synthetic_pair(seed: int, n: int = 16000 * 8):
+    """A 16 kHz outer signal (white noise with a syllable-rate envelope) and an in-ear signal:
+    a fixed low-pass-ish transfer of it plus an independent part with 3 times its power, scaled
+    with the same envelope (outer↔in-ear MSC 0.25): what the coherence-matched model assumes."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 16000
+    env = 0.2 + np.abs(np.sin(2 * np.pi * 3.0 * t + rng.uniform(0, np.pi)))
+    xo = rng.standard_normal(n) * env
+    coherent = lfilter([0.5, 0.3, 0.1], [1.0, -0.6], xo)
+    noise = lfilter([0.5, 0.3, 0.1], [1.0, -0.6], rng.standard_normal(n)) * env * np.sqrt(3.0)
+    return xo, coherent + noise
+
+
+def _sums_of_pair(xo, xi):
+    from augment.constants import AUDIO_FS, MODEL_FS
+    from augment.dsp.high_band import high_band_spectra
+    from augment.dsp.resample import resample
+    from augment.dsp.stft import wola_analysis
+
+    Yo, Yi = wola_analysis(resample(xo, AUDIO_FS, MODEL_FS)), wola_analysis(resample(xi, AUDIO_FS, MODEL_FS))
+    labels = np.arange(Yo.shape[1]) % 2  # two labels, both well seen
+    return accumulate_spectra(Yo, Yi, labels, 2), high_band_spectra(xo, xi)
+
+
+@pytest.mark.parametrize("estimator", ["power-matched", "least-squares"])
+def test_power_matched_with_coherence_keeps_the_held_out_level(estimator):
+    """power-matched already matches the in-ear power; the coherence-matched part must not add
+    the residual on top (issue #20: +1.3 dB broadband, +7 dB at 125 Hz). Model from one synthetic
+    pair, simulated on a held-out one: every octave 125 Hz–8 kHz within ±1.5 dB of the recording."""
+    from augment.dsp.fidelity import octave_level_errors
+    from augment.dsp.simulate import simulate_inear
+
+    s, hb = _sums_of_pair(*_synthetic_pair(1))
+    ms = RTFModelSet(("sil", "a"), {"t": s}, hb_sums={"t": hb})
+    if estimator != "least-squares":
+        ms = ms.with_estimator(estimator)
+    m = ms.model("t")
+    xo, xi = _synthetic_pair(2)
+    from augment.dsp.simulate import model_length
+    from augment.dsp.stft import n_frames
+
+    labels = np.arange(n_frames(model_length(len(xo)))) % 2
+    for technique in ("speech_independent_individual", "speech_dependent_individual"):
+        y, _ = simulate_inear(xo, technique, m.si, m.sd, labels, 0.0,
+                              np.random.default_rng(0), hb_rtf=m.hb, incoherent=m.incoherent())
+        err = octave_level_errors(xi, y, xo)
+        bad = {c: round(e, 2) for c, e in err.items() if c >= 125 and abs(e) > 1.5}
+        assert not bad, f"{estimator} + coherence, {technique}: octave level errors beyond ±1.5 dB: {bad}"

@@ -119,6 +119,22 @@ def residual_power(cross: np.ndarray, auto: np.ndarray, inear_auto: np.ndarray, 
     return np.maximum(r, 0.0)
 
 
+def level_residual(auto: np.ndarray, inear_auto: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """In-ear power a transfer's *level* leaves unexplained: ``max(Σ|Yi|² − |H|² Σ|Yo|², 0)``.
+
+    For the least-squares ``H = C / A`` this is :func:`residual_power` (``I − |C|²/A``); for the
+    power-matched transfer (``|H|² = I / A``) it is 0: that transfer already carries the in-ear
+    power, so nothing incoherent is to be added on top (issue #20; beyond the paper).
+
+    Args:
+        auto, inear_auto: sums, shape (..., K). H: transfer, broadcastable to them.
+    Returns:
+        shape (..., K), >= 0.
+    """
+    r = np.asarray(inear_auto, float) - np.abs(np.asarray(H, complex)) ** 2 * np.asarray(auto, float)
+    return np.maximum(r, 0.0)
+
+
 def guarded_rtf(
     cross: np.ndarray,
     auto: np.ndarray,

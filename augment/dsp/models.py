@@ -172,38 +172,58 @@ class RTFModelSet:
 
     def _derive(self, talker: str | None) -> RTFModel:
         from .estimators import power_matched_rtf, power_matched_si, shrinkage_rtf
-        from .guard import GuardParams, guarded_rtf
 
         s = self.sums_of(talker)
         sd, fb = speech_dependent_rtf(s.cross, s.auto, s.frames)
         si = speech_independent_rtf(s.cross, s.auto)
         est = self.estimator
         guard = None
+        average_prior = est.get("prior", "speech_independent") == "talker_average" and talker not in (None, AVERAGE)
         if est["name"] == "guarded":
-            prior = si
-            if est.get("prior", "speech_independent") == "talker_average" and talker not in (None, AVERAGE):
-                prior = self.model(None).sd  # the guarded talker average of each label
-            # support needs the label in >= 2 utterances of one talker (augment.dsp.guard): for the
-            # pooled model the most any single talker has, not the sum over talkers
-            n_utt = np.max([self.sums[t].utterance_counts for t in self.talkers], axis=0) \
-                if talker in (None, AVERAGE) else s.utterance_counts
-            guard = guarded_rtf(s.cross, s.auto, s.inear_auto, s.frames, si, prior, GuardParams.from_params(est), n_utt)
+            guard = self._guarded(talker, average_prior)
             sd = guard.H
         elif est["name"] == "shrinkage":
             n = float(est.get("n_prior_frames", 20.0))
-            if est.get("prior", "speech_independent") == "talker_average" and talker not in (None, AVERAGE):
-                prior = self.model_ls(None).sd
-            else:
-                prior = si
+            # the talker-averaged least-squares RTFs of eq. (8), from the pooled sums alone (not
+            # through model(None), whose residuals need every talker's model: that recursed)
+            prior = self._pooled_ls_sd() if average_prior else si
             sd = shrinkage_rtf(s.cross, s.auto, s.frames, prior, n)
         elif est["name"] == "power-matched":
             sd = power_matched_rtf(s.cross, s.auto, s.inear_auto, s.frames)
             si = power_matched_si(s.cross, s.auto, s.inear_auto)
         return self._with_residuals(talker, s, RTFModel(si, sd, fb, s.frames.copy(), guard=guard))
 
-    def _with_residuals(self, talker: str | None, s: SpectraSums, m: RTFModel) -> RTFModel:
-        """``m`` with its high band and the residual powers of its transfers (from the sums)."""
-        from .guard import residual_power
+    def _pooled_ls_sd(self) -> np.ndarray:
+        """Least-squares speech-dependent RTFs of the pooled sums, eq. (8), shape (P, K)."""
+        s = self.pooled()
+        return speech_dependent_rtf(s.cross, s.auto, s.frames)[0]
+
+    def _guarded(self, talker: str | None, average_prior: bool = False):
+        """The guarded SD RTFs of ``talker`` or of the average (``None``), :class:`~augment.dsp.guard.GuardResult`.
+
+        ``average_prior``: an individual model's prior is the guarded talker average of each label
+        (``prior = "talker_average"``), computed here from the pooled sums alone; the average's own
+        prior is its SI RTF. Needs no residuals, so no other talker's model (no recursion)."""
+        from .guard import GuardParams, guarded_rtf
+
+        s = self.sums_of(talker)
+        si = speech_independent_rtf(s.cross, s.auto)
+        prior = self._guarded(None).H if average_prior and talker not in (None, AVERAGE) else si
+        # support needs the label in >= 2 utterances of one talker (augment.dsp.guard): for the
+        # pooled model the most any single talker has, not the sum over talkers
+        n_utt = np.max([self.sums[t].utterance_counts for t in self.talkers], axis=0) \
+            if talker in (None, AVERAGE) else s.utterance_counts
+        return guarded_rtf(s.cross, s.auto, s.inear_auto, s.frames, si, prior, GuardParams.from_params(self.estimator), n_utt)
+
+    def _with_residuals(self, talker: str | None, s: SpectraSums, m: RTFModel, ls: bool = False) -> RTFModel:
+        """``m`` with its high band and the residual powers of its transfers (from the sums);
+        ``ls``: ``m`` holds the least-squares RTFs (:meth:`model_ls`) whatever the estimator.
+
+        The residual is the in-ear power the transfers leave unexplained: ``Σ |Yi − H Yo|²``
+        (:func:`~augment.dsp.guard.residual_power`), or for the power-matched estimator, whose
+        level is the in-ear level already, what that level leaves
+        (:func:`~augment.dsp.guard.level_residual`, 0 for a label with its own estimate)."""
+        from .guard import level_residual, residual_power
 
         hb = self.high_band(talker)
         m.hb = None if hb is None else hb[0]
@@ -213,16 +233,23 @@ class RTFModelSet:
             # unexplained. The residual of the pooled transfer would also count the differences
             # between the talkers' transfers as incoherent power, which no recorded pair has
             # (toy, talker split: SI averaged LSD 11.95 dB with it; README "Coherence-matched model").
-            own = [self.model(t) for t in self.talkers]
+            own = [self.model_ls(t) if ls else self.model(t) for t in self.talkers]
             m.residual = np.sum([o.residual for o in own], axis=0)
             m.si_residual = np.sum([o.si_residual for o in own], axis=0)
             if hb is not None:
                 m.hb_residual = np.sum([o.hb_residual for o in own], axis=0)
                 m.hb_energy = float(sum(o.hb_energy for o in own))
             return m
-        m.residual = residual_power(s.cross, s.auto, s.inear_auto, m.sd) * (s.frames > 0)[:, None]
         pooled = s.pooled_over_labels()
-        m.si_residual = residual_power(pooled.cross[0], pooled.auto[0], pooled.inear_auto[0], m.si)
+        if self.estimator["name"] == "power-matched" and not ls:
+            # the power-matched transfers carry the in-ear power already: the coherence-matched
+            # part adds only what their level leaves (0 where a label has its own estimate), not
+            # the error residual on top (that was +1.3 dB broadband, +7 dB at 125 Hz; issue #20)
+            m.residual = level_residual(s.auto, s.inear_auto, m.sd) * (s.frames > 0)[:, None]
+            m.si_residual = level_residual(pooled.auto[0], pooled.inear_auto[0], m.si)
+        else:
+            m.residual = residual_power(s.cross, s.auto, s.inear_auto, m.sd) * (s.frames > 0)[:, None]
+            m.si_residual = residual_power(pooled.cross[0], pooled.auto[0], pooled.inear_auto[0], m.si)
         if hb is not None:
             h = self.hb_sums_of(talker)
             m.hb_residual = residual_power(h.cross, h.auto, h.inear_auto, hb[0])
@@ -242,7 +269,8 @@ class RTFModelSet:
         """The paper's least-squares RTFs, whatever the configured estimator."""
         s = self.sums_of(talker)
         sd, fb = speech_dependent_rtf(s.cross, s.auto, s.frames)
-        return self._with_residuals(talker, s, RTFModel(speech_independent_rtf(s.cross, s.auto), sd, fb, s.frames.copy()))
+        return self._with_residuals(talker, s, RTFModel(speech_independent_rtf(s.cross, s.auto), sd, fb, s.frames.copy()),
+                                    ls=True)
 
     def si(self, talker: str | None) -> np.ndarray:
         """Speech-independent RTF, eq. (5) for a talker, eq. (6) for ``None``; shape (K,)."""
