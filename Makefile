@@ -51,11 +51,14 @@ shards: $(OVAUG)
 	$(OVAUG) shards build $(OPTS) $(EFFORT) $(if $(TECHNIQUE),--technique $(TECHNIQUE)) --set $(SET)
 
 # Fidelity of the simulation on the toy corpus and on the real TAPS pairs in ../shared/data
-# Rows: the paper's least squares; [X]: estimator X; [X+coherence]: with the coherence-matched model.
-# The *-paper runs: the paper's chain (pipelines/paper.toml's [simulate] keys; no high band, the
+# Rows without a bracket: least squares with the configuration's [simulate] settings (the table's
+# note says which); [X]: estimator X; [X+coherence]: with the coherence-matched model.
+# The *-paper runs: the paper's whole chain (pipelines/paper.toml's [simulate] and [estimate] keys,
+# augment.constants.PAPER_CHAIN: least squares, no high band, no coherence-matched part, the
 # resampler before issue #8, random_phoneme over all labels), in their own work folders.
 EVAL_ESTIMATORS ?= guarded,guarded+coherence,least-squares+coherence,power-matched
-PAPER_SETS := --set simulate.high_band=false --set simulate.resampler=scipy-default --set simulate.random_labels=all
+PAPER_SETS := --set simulate.high_band=false --set simulate.resampler=scipy-default --set simulate.random_labels=all \
+              --set simulate.coherence_matched=false --set estimate.estimator=least-squares
 evaluate: $(OVAUG)
 	$(OVAUG) evaluate $(OPTS) --split talker --estimators $(EVAL_ESTIMATORS)
 	$(OVAUG) evaluate $(OPTS) --split utterance --estimators $(EVAL_ESTIMATORS)

@@ -58,3 +58,13 @@ MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer and in-ear lengths of a pair may diff
 # --- Shards ----------------------------------------------------------------------------------
 #: the audio fields a shard sample can store, in their canonical order ([shards] fields picks)
 AUDIO_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
+
+#: The paper's whole chain (issue #20): the [simulate] / [estimate] keys of pipelines/paper.toml
+#: (every addition beyond the paper off). "The paper's chain" means all of them, wherever the
+#: words are used (ovaug evaluate's report, the Makefile's PAPER_SETS, tests/test_model_settings.py).
+PAPER_CHAIN = {
+    "simulate": {"high_band": False, "resampler": "scipy-default", "random_labels": "all", "coherence_matched": False},
+    "estimate": {"estimator": "least-squares"},
+}
+#: [simulate] keys a model file records and `ovaug simulate` / `ovaug evaluate` take from it
+MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels", "alpha")

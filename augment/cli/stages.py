@@ -219,28 +219,41 @@ def models_plot(file, talker, out) -> None:
 @click.option("--models", "models_file", type=click.Path(dir_okay=False), required=True, help="Model file (HDF5).")
 @click.option("--technique", type=click.Choice(TECHNIQUES), default="speech_dependent_individual")
 @click.option("--talker", default=None, help="Model talker a for individual techniques. [default: the first]")
-@click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: 0.5]")
+@click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: the model file's]")
 @click.option("--text", default=None, help="Transcript, for forced alignment (else the phone loop).")
 @click.option("--seed", type=int, default=0, help="Seed for random_phoneme.")
-@click.option("--high-band/--no-high-band", default=True,
-              help="Add the model's high-band transfer above 2.1-2.4 kHz (--no-high-band: the paper's chain).")
-@click.option("--resampler", type=click.Choice(["sharp", "scipy-default"]), default="sharp", show_default=True,
-              help="The 16 <-> 5 kHz low-pass: sharp (flat to 2.3 kHz) or scipy-default (the filter before issue #8).")
-@click.option("--coherence-matched/--no-coherence-matched", default=True,
-              help="Add the incoherent in-ear part the transfers leave out (augment/dsp/coherence.py; "
-              "--no-coherence-matched: the paper's transfers only).")
-@click.option("--random-labels", type=click.Choice(["seen", "all"]), default="seen",
+@click.option("--high-band/--no-high-band", default=None,
+              help="Add the model's high-band transfer above 2.1-2.4 kHz, or not (--no-high-band: nothing above "
+              "the 5 kHz model band). [default: the model file's]")
+@click.option("--resampler", type=click.Choice(["sharp", "scipy-default"]), default=None,
+              help="The 16 <-> 5 kHz low-pass: sharp (flat to 2.3 kHz) or scipy-default (the filter before "
+              "issue #8). It also made the recordings' 5 kHz copies the models come from. [default: the model file's]")
+@click.option("--coherence-matched/--no-coherence-matched", default=None,
+              help="Add the incoherent in-ear part the transfers leave out (augment/dsp/coherence.py), or not. "
+              "[default: the model file's]")
+@click.option("--random-labels", type=click.Choice(["seen", "all"]), default=None,
               help="random_phoneme: draw from the model talker's labels with frames (seen) or from all "
-              "labels (all: the paper).")
+              "labels (all: the paper). [default: the model file's]")
+@click.option("--estimator", type=click.Choice(["least-squares", "shrinkage", "power-matched", "guarded"]),
+              default=None, help="Derive the RTFs from the file's sums with this estimator. [default: the model file's]")
 @friendly
 def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
-             coherence_matched, random_labels) -> None:
-    """Simulate the in-ear signal of one outer-microphone file (for trying things by hand)."""
+             coherence_matched, random_labels, estimator) -> None:
+    """Simulate the in-ear signal of one outer-microphone file (for trying things by hand).
+
+    Every setting not given is the one the model file was built with ([simulate] resampler,
+    high_band, coherence_matched, random_labels, alpha and [estimate] estimator; a file from before
+    issue #20 records none, then the defaults apply). The paper's whole chain is a model file built
+    with pipelines/paper.toml's keys, or --estimator least-squares --no-high-band --resampler
+    scipy-default --random-labels all --no-coherence-matched (its RTFs still come from 5 kHz copies
+    made with the file's resampler). The settings used are printed.
+    """
     from ..stages.simulate_file import simulate_file
 
-    used = simulate_file(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
-                         coherence_matched, random_labels)
-    click.echo(f"{out_wav}: {technique} with the {used} model")
+    used, st, source = simulate_file(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band,
+                                     resampler, coherence_matched, random_labels, estimator)
+    what = ", ".join(f"{k} {json.dumps(st[k])} ({source[k]})" for k in st)
+    click.echo(f"{out_wav}: {technique} with the {used} model; {what}")
 
 
 @main.command(context_settings=CONTEXT)
@@ -254,7 +267,7 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed,
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config]")
 @click.option("--estimators", default="least-squares",
               help="Comma-separated estimators to add as rows of every model technique: "
-              "least-squares (the paper's eqs 5-8: the rows without a bracket), guarded (the default "
+              "least-squares (eqs 5-8: the rows without a bracket), guarded (the default "
               "estimator), shrinkage, power-matched; each optionally with '+coherence' (the "
               "coherence-matched model), e.g. guarded+coherence.")
 @click.option("--sweep-talkers", default="", help="Recording-effort sweep: comma-separated numbers of train talkers.")
@@ -264,7 +277,13 @@ def evaluate(mode, held_out, out_dir, alpha, estimators, sweep_talkers, sweep_ut
     """Fidelity of the simulation against recorded in-ear signals: LSD, octave-band level
     errors and coherence for every technique, the low-pass baseline and the unprocessed outer
     signal. Writes fidelity.json, fidelity.md and fidelity.png (with --sweep-*: effort.json and
-    effort.png, LSD against the number of talkers / utterances used for the models)."""
+    effort.png, LSD against the number of talkers / utterances used for the models).
+
+    The models are estimated here and the simulation takes its settings from their model file,
+    which records the configuration's [simulate] resampler, high_band, random_labels and alpha
+    (override them with --set simulate.KEY=VALUE). Rows without a bracket are least squares with
+    no coherence-matched part; they are the paper's whole chain only with pipelines/paper.toml's
+    keys (no high band, resampler scipy-default, random_labels all), and the table says which."""
     from augment.stages.pipeline import run_effort_sweep, run_evaluation
 
     cfg = _load(simulate__alpha=alpha)

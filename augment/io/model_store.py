@@ -106,7 +106,7 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
             for key in ("manifest_hash", "inputs_hash"):
                 f.attrs[key] = str(meta.pop(key, ""))
             f.attrs["seed"] = int(meta.pop("seed", 0))
-            for key in ("config", "selection", "label_method"):
+            for key in ("config", "selection", "label_method", "simulate"):
                 f.attrs[key] = json.dumps(meta.pop(key, {}), sort_keys=True)
             f.attrs["extra"] = json.dumps(meta, sort_keys=True, default=str)
             f.attrs["high_band"] = bool(models.has_high_band)
@@ -185,7 +185,7 @@ def _attrs(f: h5py.File) -> dict:
     for k, v in f.attrs.items():
         if isinstance(v, np.generic):
             v = v.item()
-        if k in ("config", "selection", "label_method", "extra", "estimator_params"):
+        if k in ("config", "selection", "label_method", "extra", "estimator_params", "simulate"):
             v = json.loads(v)
         elif isinstance(v, np.ndarray):
             v = v.tolist()
@@ -304,6 +304,9 @@ def describe_models(path) -> list[str]:
     band = (freqs >= 100) & (freqs <= 2000)
     if meta["estimator"] == "guarded":
         out.append(f"guard: {meta.get('guard_rule', '')}")
+    sim = meta.get("simulate") or {}
+    out.append("built for [simulate] " + (", ".join(f"{k} = {json.dumps(v)}" for k, v in sorted(sim.items()))
+                                          if sim else "(not recorded: a file from before issue #20)"))
     for t in m.talkers + [None]:
         mod = m.model(t)
         g = 20 * np.log10(np.abs(mod.si[band]) + 1e-12)

@@ -284,3 +284,48 @@ def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
             existing = None  # another schema or unreadable: it is rebuilt anyway
         check_origin(existing, origin, output, overwrite)
     return origin
+
+
+# --- the settings a model file was built for (issue #20) ------------------------------------
+
+def model_time_settings(cfg: Config) -> dict:
+    """The [simulate] settings a model file is built for (:data:`augment.constants.MODEL_TIME_KEYS`):
+    the resampler also made the recordings' 5 kHz copies the RTFs come from."""
+    from augment.constants import MODEL_TIME_KEYS
+
+    sim = cfg.simulate
+    return {k: (float(getattr(sim, k)) if k == "alpha" else getattr(sim, k)) for k in MODEL_TIME_KEYS}
+
+
+def settings_of_models(models, overrides: dict | None = None) -> tuple[dict, dict]:
+    """``(settings, source)``: every :data:`~augment.constants.MODEL_TIME_KEYS` setting for
+    simulating with ``models``, and where each came from: ``"option"`` (``overrides[key]`` not
+    None), ``"model file"`` (its ``simulate`` attribute), or ``"default"`` (a file written before
+    issue #20 records none: the [simulate] defaults). ``settings["estimator"]`` is the file's
+    estimator name (or the override's)."""
+    from augment.config import SimulateConfig
+    from augment.constants import MODEL_TIME_KEYS
+
+    overrides = overrides or {}
+    recorded = dict(models.meta.get("simulate") or {})
+    defaults = SimulateConfig()
+    settings, source = {}, {}
+    for key in MODEL_TIME_KEYS + ("estimator",):
+        if overrides.get(key) is not None:
+            settings[key], source[key] = overrides[key], "option"
+        elif key == "estimator":
+            settings[key], source[key] = models.estimator["name"], "model file"
+        elif key in recorded:
+            settings[key], source[key] = recorded[key], "model file"
+        else:
+            settings[key], source[key] = getattr(defaults, key), "default"
+    return settings, source
+
+
+def is_paper_chain(settings: dict) -> bool:
+    """Whether ``settings`` (keys of [simulate] and ``estimator``) are the paper's whole chain,
+    :data:`augment.constants.PAPER_CHAIN`."""
+    from augment.constants import PAPER_CHAIN
+
+    want = dict(PAPER_CHAIN["simulate"], **PAPER_CHAIN["estimate"])
+    return all(settings.get(k) == v for k, v in want.items())

@@ -118,12 +118,19 @@ def run_estimate(
     workers: int = 1,
     force: bool = False,
     estimator: dict | None = None,
+    simulate: dict | None = None,
 ) -> tuple[Path, bool]:
     """Estimate and store the model set. Returns ``(path, rebuilt)``; ``rebuilt`` is False
-    when the existing file was made from exactly these inputs (nothing to do)."""
+    when the existing file was made from exactly these inputs (nothing to do). ``simulate``:
+    the [simulate] settings the models are built for (resampler of the 5 kHz copies, high band,
+    coherence-matched part, label draw, alpha; :data:`augment.constants.MODEL_TIME_KEYS`),
+    stored in the file's ``simulate`` attribute and part of its inputs hash, so that
+    ``ovaug simulate`` and ``ovaug evaluate`` take them from the file (issue #20)."""
     subset = select_subset(by_talker, n_talkers, n_utterances, seed)
     estimator = dict(estimator or {"name": "least-squares"})
     cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed, "estimator": estimator}
+    if simulate is not None:
+        cfg_part["simulate"] = dict(simulate)
     ihash = inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory)
     if output.exists() and not force:
         try:
@@ -157,6 +164,8 @@ def run_estimate(
         "selection": {"talkers": n_talkers, "utterances": n_utterances, "seed": seed,
                       "chosen": {t: list(u) for t, u in subset.items()}},
     }
+    if simulate is not None:
+        meta["simulate"] = dict(simulate)
     models = RTFModelSet(tuple(inventory.symbols), sums, dict(used), meta, hb_sums)
     if estimator["name"] != "least-squares":
         models = models.with_estimator(estimator["name"], **{k: v for k, v in estimator.items() if k != "name"})

@@ -10,15 +10,21 @@ Paired recordings are split into an estimation part and a held-out part:
 
 For every held-out utterance the in-ear channel is simulated from its recorded outer channel with
 each technique, the low-pass baseline, and the unprocessed outer signal, and compared with the
-recorded in-ear channel (:mod:`augment.dsp.fidelity`). With ``[simulate] high_band`` on, the model
-techniques include the high band (:mod:`augment.dsp.high_band`) and each is also evaluated without
-it, as ``"<technique> [no high band]"`` (the paper's chain).
+recorded in-ear channel (:mod:`augment.dsp.fidelity`). The settings of the simulation (resampler,
+high band, label draw, alpha; :data:`augment.constants.MODEL_TIME_KEYS`) are those the evaluation's
+model file was built with (:func:`augment.stages.common.settings_of_models`; the configuration's
+[simulate] keys, which also made the recordings' 5 kHz copies). With the high band on, the model
+techniques include it (:mod:`augment.dsp.high_band`) and each is also evaluated without it, as
+``"<technique> [no high band]"`` (only the high band off: the rest of the chain stays).
 
-Rows without a bracket use the paper's least-squares estimate (eqs. (5)–(8)); ``--estimators``
-adds every model technique again as ``"<technique> [<estimator>]"``, and ``"<estimator>+coherence"``
-with the coherence-matched model (:mod:`augment.dsp.coherence`). ``random_phoneme`` draws as
-``[simulate] random_labels`` says; with ``"seen"`` the paper's draw over all labels is the row
-``"random_phoneme [all labels]"``. The row ``recorded`` is the recorded in-ear signal itself: its
+Rows without a bracket use the least-squares estimate (eqs. (5)–(8)) and no coherence-matched part
+with those settings: they are the paper's whole chain (:data:`augment.constants.PAPER_CHAIN`) only
+when the settings are (no high band, resampler scipy-default, random_labels all: pipelines/paper.toml,
+``make evaluate``'s third run); the report's ``chain`` says which, and the table's note says so
+(issue #20). ``--estimators`` adds every model technique again as ``"<technique> [<estimator>]"``,
+and ``"<estimator>+coherence"`` with the coherence-matched model (:mod:`augment.dsp.coherence`).
+``random_phoneme`` draws as ``random_labels`` says; with ``"seen"`` the paper's draw over all labels
+is the row ``"random_phoneme [all labels]"``. The row ``recorded`` is the recorded in-ear signal itself: its
 ``msc_outer`` figures are the outer↔in-ear coherence the simulations should have.
 
 Diagnostics (issue #8; measured, not tuned on):
@@ -55,7 +61,7 @@ from augment.errors import StageError
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for
 from augment.io.workdir import audio_paths, frame_labels
-from augment.stages.common import progress_map, workers_for
+from augment.stages.common import is_paper_chain, progress_map, settings_of_models, workers_for
 
 from ..constants import AUDIO_FS
 
@@ -203,15 +209,36 @@ def estimator_variants(models, estimators: tuple[str, ...], cfg: Config) -> tupl
 
 def evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True,
                     shuffled=True) -> tuple[dict, dict]:
-    """Every row for every held-out utterance of ``test`` (in parallel), and their means."""
-    alpha = float(cfg.simulate.alpha)
+    """Every row for every held-out utterance of ``test`` (in parallel), and their means; the
+    simulation's settings are the model file's (:func:`chain_settings`)."""
+    st = chain_settings(models)
+    alpha, hb = float(st["alpha"]), bool(st["high_band"])
     seed = int(cfg.pipeline.seed)
-    hb = bool(cfg.simulate.high_band)
     jobs = [(work, r, models, inv, mode, alpha, seed, variants, hb, compare_high_band,
-             str(cfg.simulate.resampler), str(cfg.simulate.random_labels), shuffled) for r in test]
+             str(st["resampler"]), str(st["random_labels"]), shuffled) for r in test]
     per_utt = {r.id: res for r, res in zip(test, progress_map(_job, jobs, workers_for(cfg), "evaluate", unit="utterances"))}
     rows = list(next(iter(per_utt.values())))
     return {row: _mean([per_utt[u][row] for u in per_utt]) for row in rows}, per_utt
+
+
+def chain_settings(models) -> dict:
+    """The settings of the rows without a bracket: the model file's [simulate] settings
+    (:func:`augment.stages.common.settings_of_models`), least squares, no coherence-matched part,
+    and ``paper_chain``: whether that is the paper's whole chain (:data:`augment.constants.PAPER_CHAIN`)."""
+    st, source = settings_of_models(models)
+    st = dict(st, estimator="least-squares", coherence_matched=False)
+    return dict(st, paper_chain=is_paper_chain(st), source={k: v for k, v in source.items()
+                                                             if k not in ("estimator", "coherence_matched")})
+
+
+def chain_note(chain: dict) -> str:
+    """One sentence: what the rows without a bracket are (for the table and the CLI)."""
+    what = (f"least squares, no coherence-matched part, high band {'on' if chain.get('high_band') else 'off'}, "
+            f"resampler {chain.get('resampler', 'sharp')}, random_phoneme draws {chain.get('random_labels', 'all')} labels")
+    if chain.get("paper_chain"):
+        return f"Rows without a bracket: {what}: the paper's whole chain."
+    return (f"Rows without a bracket: {what} (the model file's settings): not the paper's chain, which is "
+            "pipelines/paper.toml's [simulate]/[estimate] keys (make evaluate's run with --config pipelines/paper.toml).")
 
 
 def talker_stats(per_utt: dict, speaker_of: dict) -> dict:
@@ -254,12 +281,12 @@ def estimation_cv(cfg, work, models, records, inv, variants) -> dict | None:
     coh = [(name, m) for name, m, c in variants if c]
     if len(models.talkers) < 3 or not coh:
         return None
-    alpha = float(cfg.simulate.alpha)
+    st = chain_settings(models)
+    alpha, hb = float(st["alpha"]), bool(st["high_band"])
     seed = int(cfg.pipeline.seed)
-    hb = bool(cfg.simulate.high_band)
     jobs = [(work, r, _without(models, r.speaker), inv, "talker", alpha, seed,
              tuple((name, _without(m, r.speaker), True) for name, m in coh), hb, False,
-             str(cfg.simulate.resampler), str(cfg.simulate.random_labels), False, False) for r in records]
+             str(st["resampler"]), str(st["random_labels"]), False, False) for r in records]
     per_utt = {r.id: res for r, res in zip(records, progress_map(_job, jobs, workers_for(cfg), "cross-validate",
                                                                  unit="utterances"))}
     stats = talker_stats(per_utt, {r.id: r.speaker for r in records})
@@ -299,10 +326,10 @@ def markdown_table(report: dict) -> str:
     note = (f"\n{report['split']} split: models from {', '.join(report['estimation_talkers'])}; "
             f"{len(report['held_out'])} held-out utterances; LSD over {BAND_HZ[0]:g}–{BAND_HZ[1]:g} Hz, "
             f"LSD full over {FULL_BAND_HZ[0]:g}–{FULL_BAND_HZ[1]:g} Hz; octave columns: level error (simulated re "
-            f"recorded) per octave band (8 kHz: 5.66–8 kHz); MSC sim–rec: simulated vs recorded in-ear; high band "
-            f"{'on' if report.get('high_band') else 'off'}; resampler {report.get('resampler', 'sharp')}; "
-            f"random_phoneme draws {report.get('random_labels', 'all')} labels. Rows without a bracket: the "
-            f"paper's least squares; [X+coherence]: estimator X with the coherence-matched model.\n")
+            f"recorded) per octave band (8 kHz: 5.66–8 kHz); MSC sim–rec: simulated vs recorded in-ear. "
+            f"{chain_note(report.get('chain') or {k: report.get(k) for k in ('high_band', 'resampler', 'random_labels')})} "
+            f"[X]: estimator X, [X+coherence]: with the coherence-matched model; [no high band]: the same rows "
+            f"without the high band only.\n")
     note2 = ("\nOuter↔in-ear MSC (the coherence a trainer sees between its two inputs), over the model band "
              "and per octave band; the row `recorded` is the recorded pairs' own; last column: the largest "
              "deviation from it in the bands 63 Hz–2 kHz.\n")

@@ -16,6 +16,7 @@ from augment.io.hashing import file_fingerprint, stable_hash
 from augment.io.workdir import audio_paths
 from augment.stages.align import align_items, run_align
 from augment.stages.common import (
+    model_time_settings,
     claim_model_file,
     failures_for,
     inventory_for,
@@ -24,6 +25,7 @@ from augment.stages.common import (
 )
 from augment.stages.downsample import AudioItem, recording_items, run_downsample
 from augment.stages.evaluate import (
+    chain_settings,
     estimation_cv,
     evaluate_models,
     talker_stats,
@@ -161,7 +163,7 @@ def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwri
         dict(by_talker), work, inventory_for(cfg), Path(e.output), failures_for(cfg, "estimate"),
         n_talkers=int(e.talkers), n_utterances=int(e.utterances), seed=int(cfg.pipeline.seed),
         manifest_hash=mhash, config={"hash": config_hash(cfg), "align": vars(a).copy(), "estimate": vars(e).copy(), "origin": origin},
-        workers=workers_for(cfg), force=force, estimator=estimator_of(cfg),
+        workers=workers_for(cfg), force=force, estimator=estimator_of(cfg), simulate=model_time_settings(cfg),
     )
 
 def estimate_models(cfg: Config, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
@@ -331,9 +333,11 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
     out = Path(out_dir or work / f"evaluate-{mode}")
     inv = inventory_for(cfg)
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
-                            seed=int(cfg.pipeline.seed), manifest_hash=mhash, config={"evaluate": mode})
+                            seed=int(cfg.pipeline.seed), manifest_hash=mhash, config={"evaluate": mode},
+                            simulate=model_time_settings(cfg))
     models = load_models(mpath)
     variants = estimator_variants(models, estimators, cfg)
+    chain = chain_settings(models)
     summary, per_utt = evaluate_models(cfg, work, models, test, inv, mode, variants)
     cv = None
     if mode == "talker":
@@ -343,10 +347,11 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
         "split": mode,
         "estimation_talkers": {t: u for t, u in sorted(by_talker.items())},
         "held_out": sorted(per_utt),
-        "alpha": float(cfg.simulate.alpha),
-        "high_band": bool(cfg.simulate.high_band),
-        "resampler": str(cfg.simulate.resampler),
-        "random_labels": str(cfg.simulate.random_labels),
+        "alpha": float(chain["alpha"]),
+        "high_band": bool(chain["high_band"]),
+        "resampler": str(chain["resampler"]),
+        "random_labels": str(chain["random_labels"]),
+        "chain": chain,  # the rows without a bracket (augment.stages.evaluate.chain_settings)
         "band_hz": list(BAND_HZ),
         "full_band_hz": list(FULL_BAND_HZ),
         "summary": summary,
@@ -360,7 +365,7 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
     try:
         from augment.stages.plots import plot_fidelity
 
-        plot_fidelity(work, test[0], models, inv, float(cfg.simulate.alpha), int(cfg.pipeline.seed),
+        plot_fidelity(work, test[0], models, inv, float(chain["alpha"]), int(cfg.pipeline.seed),
                       out / "fidelity.png", mode)
     except RuntimeError as e:  # matplotlib missing
         echo(f"no PNG: {e}")
@@ -387,7 +392,7 @@ def run_effort_sweep(cfg: Config, talkers: tuple[int, ...], utterances: tuple[in
     for axis, value, nt, nu in points:
         mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
                                 n_talkers=nt, n_utterances=nu, seed=int(cfg.pipeline.seed),
-                                manifest_hash=mhash, config={"evaluate": "effort"})
+                                manifest_hash=mhash, config={"evaluate": "effort"}, simulate=model_time_settings(cfg))
         models = load_models(mpath)
         summary, _ = evaluate_models(cfg, work, models, test, inv, "talker", estimator_variants(models, estimators, cfg),
                                       compare_high_band=False, shuffled=False)

@@ -27,17 +27,32 @@ class SimulateError(OvaugError, ValueError):
 
 
 def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | None = None,
-                  alpha: float | None = None, text: str | None = None, seed: int = 0, high_band: bool = True,
-                  resampler: str = "sharp", coherence_matched: bool = True, random_labels: str = "seen") -> str:
-    """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns the model used
-    (a talker, or ``AVERAGE``). ``random_phoneme`` draws from ``rng_for(seed, file name)``."""
+                  alpha: float | None = None, text: str | None = None, seed: int = 0, high_band: bool | None = None,
+                  resampler: str | None = None, coherence_matched: bool | None = None,
+                  random_labels: str | None = None, estimator: str | None = None) -> tuple[str, dict, dict]:
+    """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns ``(model used (a
+    talker, or AVERAGE), settings, source)``. Every setting left None is the model file's
+    (:func:`augment.stages.common.settings_of_models`: resampler, high band, coherence-matched part,
+    label draw, alpha, estimator; issue #20). ``random_phoneme`` draws from ``rng_for(seed, file name)``."""
+    from ..dsp.estimators import ESTIMATORS
+    from .common import settings_of_models
+
     x, fs = read_mono(in_wav)
     x16 = resample(x, fs, AUDIO_FS)
     m = load_models(models_file)
+    st, source = settings_of_models(m, {"alpha": alpha, "high_band": high_band, "resampler": resampler,
+                                        "coherence_matched": coherence_matched, "random_labels": random_labels,
+                                        "estimator": estimator})
+    if st["estimator"] != m.estimator["name"]:
+        if st["estimator"] not in ESTIMATORS:
+            raise SimulateError(f"--estimator: {st['estimator']!r} is not one of {', '.join(ESTIMATORS)}")
+        m = m.with_estimator(st["estimator"])
     if talker is not None and talker not in m.talkers:
         raise SimulateError(f"--talker: {talker!r} is not in {models_file} (talkers: {', '.join(m.talkers)})")
     talker = (talker or m.talkers[0]) if technique in INDIVIDUAL_TECHNIQUES else None
     mod = m.model(talker) if technique != "lowpass" else None
+    if st["high_band"] and mod is not None and mod.hb is None:
+        raise SimulateError(f"{models_file}: the model file has no high-band transfer; pass --no-high-band")
     labels = None
     if technique in LABEL_TECHNIQUES:
         words = text_to_phoneme_words(text) if text else None
@@ -48,11 +63,11 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
         labels = segments_to_frame_labels(segs, model_length(len(x16)), Inventory(tuple(m.labels)))
     y, _ = simulate_inear(
         x16, technique, mod.si if mod else None, mod.sd if mod else None, labels,
-        SMOOTHING_ALPHA if alpha is None else alpha, rng_for(seed, Path(in_wav).name),
-        hb_rtf=mod.hb if (high_band and mod is not None) else None, resampler=resampler,
-        label_pool=random_label_pool(mod.frames, mod.fallback) if (mod is not None and random_labels == "seen") else None,
-        incoherent=mod.incoherent() if (coherence_matched and mod is not None) else None,
+        SMOOTHING_ALPHA if st["alpha"] is None else float(st["alpha"]), rng_for(seed, Path(in_wav).name),
+        hb_rtf=mod.hb if (st["high_band"] and mod is not None) else None, resampler=str(st["resampler"]),
+        label_pool=random_label_pool(mod.frames, mod.fallback) if (mod is not None and st["random_labels"] == "seen") else None,
+        incoherent=mod.incoherent() if (st["coherence_matched"] and mod is not None) else None,
     )
     write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
                        subtype="FLOAT" if str(out_wav).lower().endswith(".wav") else "PCM_24")
-    return talker or AVERAGE
+    return talker or AVERAGE, st, source
