@@ -68,3 +68,7 @@ PAPER_CHAIN = {
 }
 #: [simulate] keys a model file records and `ovaug simulate` / `ovaug evaluate` take from it
 MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels", "alpha")
+
+# High band (augment/dsp/high_band.py): in-ear transients are left out of its sums (issue #20)
+TRANSIENT_BAND_HZ = 4000.0  # Hz, in-ear / outer power of a 16 kHz frame above this frequency is tested
+TRANSIENT_DB = 20.0  # dB over the utterance's median frame, in-ear power and in-ear/outer ratio both

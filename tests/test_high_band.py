@@ -306,3 +306,50 @@ def test_high_band_off_gives_the_paper_shards_and_on_adds_only_the_high_band(toy
         assert _band_power_db(y_on, 2828, 5657) - _band_power_db(y_off, 2828, 5657) > 10
     _shards(cfg_on, toy_root / "shards" / "hbon_again")
     assert md5s(toy_root / "shards" / "hbon_again" / "speech_dependent_averaged") == md5s(out_on)
+
+
+def _pair_with_floor(seed: int, clicks: int = 0, n: int = 16000 * 6):
+    """Outer: white noise with a syllable-rate envelope; in-ear: a low-pass of it (own voice, little
+    above 4 kHz) plus a stationary sensor floor, and ``clicks`` in-ear-only bursts (EBEN-like)."""
+    from scipy.signal import butter, sosfilt
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 16000
+    xo = rng.standard_normal(n) * (0.1 + np.abs(np.sin(2 * np.pi * 2.5 * t)))
+    xi = sosfilt(butter(4, 1500, fs=16000, output="sos"), xo) + 1e-3 * rng.standard_normal(n)
+    for c in rng.choice(np.arange(20, n // 512 - 20), clicks, replace=False):
+        xi[c * 512: c * 512 + 64] += 0.3 * rng.standard_normal(64)  # 4 ms burst, ~30 dB over the floor
+    return xo, xi
+
+
+def test_in_ear_transients_stay_out_of_the_high_band_level():
+    """Issue #20: a few in-ear clicks (nothing in the outer signal) in the estimation pair made
+    the high band's incoherent part too loud on every other recording (EBEN: +8 dB at 4–8 kHz).
+    Left out of the sums, the held-out 4–8 kHz level is within ±3 dB; the frames left out are
+    the clicks, not own voice or pauses."""
+    from augment.dsp.fidelity import FRAME as FR, HOP as HP, active_frames
+    from augment.dsp.high_band import HB_FRAME, HB_HOP, high_band_spectra, in_ear_transients
+    from augment.dsp.models import RTFModelSet
+    from augment.dsp.rtf import accumulate_spectra
+    from augment.dsp.resample import resample
+    from augment.dsp.simulate import simulate_inear
+    from augment.dsp.stft import wola_analysis
+
+    xo, xi = _pair_with_floor(1, clicks=4)
+    Yo, Yi = wola_analysis(xo, HB_FRAME, HB_HOP), wola_analysis(xi, HB_FRAME, HB_HOP)
+    tr = in_ear_transients(Yo, Yi)
+    assert 4 <= tr.sum() <= 8, f"{tr.sum()} frames taken for 4 clicks"
+    clean = _pair_with_floor(2)
+    assert not in_ear_transients(*(wola_analysis(v, HB_FRAME, HB_HOP) for v in clean)).any(), \
+        "own voice and pauses must not count as transients"
+    Y5o, Y5i = wola_analysis(resample(xo, 16000, 5000)), wola_analysis(resample(xi, 16000, 5000))
+    s = accumulate_spectra(Y5o, Y5i, np.zeros(Y5o.shape[1], np.int64), 1)
+    m = RTFModelSet(("sil",), {"t": s}, hb_sums={"t": high_band_spectra(xo, xi)}).model("t")
+    y, _ = simulate_inear(clean[0], "speech_independent_individual", m.si, m.sd, None, 0.5,
+                          np.random.default_rng(0), hb_rtf=m.hb, incoherent=m.incoherent())
+    R, S = wola_analysis(clean[1], FR, HP), wola_analysis(y, FR, HP)
+    act = active_frames(clean[0])
+    f = np.fft.rfftfreq(FR, 1 / 16000)
+    b = (f >= 4000) & (f < 8000)
+    err = 10 * np.log10(np.sum(np.abs(S[b][:, act]) ** 2) / np.sum(np.abs(R[b][:, act]) ** 2))
+    assert abs(err) <= 3.0, f"held-out 4–8 kHz level {err:+.1f} dB re the recording (the clicks' residual?)"

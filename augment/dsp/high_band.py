@@ -51,7 +51,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from augment.constants import AUDIO_FS
+from augment.constants import AUDIO_FS, TRANSIENT_BAND_HZ, TRANSIENT_DB
 from .stft import wola_analysis, wola_synthesis
 
 HB_FS = AUDIO_FS  # Hz (16 kHz), rate of the high-band transfer and of the signals it is applied to
@@ -99,20 +99,51 @@ class HighBandSums:
                             self.inear_auto + other.inear_auto, int(self.frames) + int(other.frames))
 
 
+def in_ear_transients(Yo: np.ndarray, Yi: np.ndarray, band_hz: float = TRANSIENT_BAND_HZ,
+                      threshold_db: float = TRANSIENT_DB) -> np.ndarray:
+    """Frames with an in-ear event the outer signal does not carry (clicks, handling, body noise;
+    issue #20): the in-ear power above ``band_hz`` is more than ``threshold_db`` over the
+    utterance's median frame *and* so is its ratio to the outer power there.
+
+    On the EBEN in-ear pair recorded in quiet, 3 of its 180 frames (0.7 % of all frames; none
+    on the long one, none on TAPS) are 25–30 dB above the in-ear floor above 4 kHz with nothing in
+    the outer signal; in the high band's residual they made the incoherent part 5 dB too loud on
+    the other recordings. Own voice (both channels louder) and pauses (both quieter) are kept.
+
+    Args:
+        Yo, Yi: outer and in-ear STFTs on the high-band grid, shape (HB_BINS, L).
+    Returns:
+        shape (L,) bool, True = transient (left out of the sums).
+    """
+    f = np.fft.rfftfreq(2 * (Yo.shape[0] - 1), 1.0 / HB_FS)
+    b = f >= band_hz
+    if Yo.shape[1] == 0 or not b.any():
+        return np.zeros(Yo.shape[1], bool)
+    p_in = np.sum(np.abs(Yi[b]) ** 2, axis=0)
+    p_out = np.sum(np.abs(Yo[b]) ** 2, axis=0)
+    tiny = np.finfo(float).tiny
+    ratio = p_in / np.maximum(p_out, tiny)
+    k = 10.0 ** (threshold_db / 10.0)
+    return (p_in > k * max(float(np.median(p_in)), tiny)) & (ratio > k * max(float(np.median(ratio)), tiny))
+
+
 def high_band_spectra(outer: np.ndarray, inear: np.ndarray) -> HighBandSums:
     """Cross- and auto-spectra of one 16 kHz utterance pair on the high-band grid (the sums of
-    eq. (5) on the 16 kHz grid; beyond the paper).
+    eq. (5) on the 16 kHz grid; beyond the paper), over its frames without an in-ear transient
+    (:func:`in_ear_transients`).
 
     Args:
         outer, inear: the recorded outer and in-ear signals at HB_FS, shape (N,) each.
     Returns:
-        :class:`HighBandSums` over all frames, arrays of shape (HB_BINS,).
+        :class:`HighBandSums` over the frames kept, arrays of shape (HB_BINS,).
     """
     outer, inear = np.asarray(outer, float), np.asarray(inear, float)
     if outer.shape != inear.shape or outer.ndim != 1:
         raise ValueError(f"outer and in-ear signals must be 1-D and of one length, got {outer.shape} and {inear.shape}")
     Yo = wola_analysis(outer, HB_FRAME, HB_HOP)
     Yi = wola_analysis(inear, HB_FRAME, HB_HOP)
+    keep = ~in_ear_transients(Yo, Yi)
+    Yo, Yi = Yo[:, keep], Yi[:, keep]
     return HighBandSums(np.sum(Yi * np.conj(Yo), axis=1), np.sum(np.abs(Yo) ** 2, axis=1),
                         np.sum(np.abs(Yi) ** 2, axis=1), int(Yo.shape[1]))
 

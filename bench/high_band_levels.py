@@ -1,0 +1,134 @@
+"""Level error of the simulated in-ear own voice above the model band on real pairs (issue #20).
+
+For every held-out recording the in-ear signal is simulated from its recorded outer channel with
+the speech-independent technique of a model estimated on other recordings (the default chain:
+guarded low band, high band, coherence-matched part), and compared with the recorded in-ear
+channel: ``10 log10`` of the simulated over the recorded energy in 2.5–4 kHz and 4–8 kHz on the
+speech-active frames (:func:`augment.dsp.fidelity.active_frames`), and, for reference, the same
+with the coherent part only (no coherence-matched part).
+
+Sets (``../shared/data/paired_body``): EBEN (one talker, 48 kHz, ``ref_*`` outer, ``inear_*``
+in-ear): the model from ``*_long`` applied to ``*_silence`` and ``*_85dB``, and leave one out
+over the three; TAPS (7 talkers, ``*_am`` outer, ``*_tm`` throat sensor): each talker simulated
+with the talker-averaged model of the other six. Labels are not needed (SI technique).
+
+    .venv/bin/python bench/high_band_levels.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from augment.constants import AUDIO_FS, MODEL_FS
+from augment.dsp.fidelity import FRAME, HOP, active_frames
+from augment.dsp.high_band import high_band_spectra
+from augment.dsp.models import AVERAGE, RTFModelSet
+from augment.dsp.resample import resample
+from augment.dsp.rtf import accumulate_spectra
+from augment.dsp.simulate import simulate_inear
+from augment.dsp.stft import wola_analysis
+from augment.io.audio import read_mono
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "paired_body"
+BANDS_HZ = ((2500.0, 4000.0), (4000.0, 8000.0))
+
+
+def load_pair(outer: Path, inear: Path):
+    xo, fo = read_mono(outer)
+    xi, fi = read_mono(inear)
+    xo16, xi16 = resample(xo, fo, AUDIO_FS), resample(xi, fi, AUDIO_FS)
+    xo5, xi5 = resample(xo, fo, MODEL_FS), resample(xi, fi, MODEL_FS)
+    n16, n5 = min(len(xo16), len(xi16)), min(len(xo5), len(xi5))
+    return xo16[:n16], xi16[:n16], xo5[:n5], xi5[:n5]
+
+
+def talker_sums(pairs):
+    """(SpectraSums with one label, HighBandSums) summed over ``pairs``."""
+    s = hb = None
+    for xo16, xi16, xo5, xi5 in pairs:
+        Yo, Yi = wola_analysis(xo5), wola_analysis(xi5)
+        a = accumulate_spectra(Yo, Yi, np.zeros(Yo.shape[1], np.int64), 1)
+        h = high_band_spectra(xo16, xi16)
+        s, hb = (a, h) if s is None else (s + a, hb + h)
+    return s, hb
+
+
+def band_errors(rec, sim, outer) -> list[float]:
+    R, S = wola_analysis(rec, FRAME, HOP), wola_analysis(sim, FRAME, HOP)
+    act = active_frames(outer)
+    f = np.fft.rfftfreq(FRAME, 1.0 / AUDIO_FS)
+    out = []
+    for lo, hi in BANDS_HZ:
+        b = (f >= lo) & (f < hi)
+        out.append(float(10 * np.log10(np.sum(np.abs(S[b][:, act]) ** 2) / np.sum(np.abs(R[b][:, act]) ** 2))))
+    return out
+
+
+def errors(models: RTFModelSet, talker, pair, seed: int = 0) -> dict:
+    xo16, xi16, _, _ = pair
+    m = models.model(talker)
+    res = {}
+    for name, inc in (("default", m.incoherent()), ("coherent only", None)):
+        y, _ = simulate_inear(xo16, "speech_independent_individual", m.si, m.sd, None, 0.5,
+                              np.random.default_rng(seed), hb_rtf=m.hb, incoherent=inc)
+        res[name] = band_errors(xi16, y, xo16)
+    return res
+
+
+def eben() -> dict:
+    root = DATA / "eben"
+    pairs = {n: load_pair(root / f"ref_{n}.wav", root / f"inear_{n}.wav") for n in ("long", "silence", "85dB")}
+    out = {}
+    for train, tests in (("long", ("silence", "85dB")), ("silence", ("long", "85dB")), ("85dB", ("long", "silence"))):
+        s, hb = talker_sums([pairs[train]])
+        models = RTFModelSet(("sil",), {"eben": s}, {"eben": [train]}, {"estimator": "guarded"}, {"eben": hb})
+        for t in tests:
+            out[f"EBEN {train} -> {t}"] = errors(models, "eben", pairs[t])
+    # leave one out: models from the other two recordings
+    for t in pairs:
+        s, hb = talker_sums([p for n, p in pairs.items() if n != t])
+        models = RTFModelSet(("sil",), {"eben": s}, {"eben": []}, {"estimator": "guarded"}, {"eben": hb})
+        out[f"EBEN others -> {t}"] = errors(models, "eben", pairs[t])
+    return out
+
+
+def taps() -> dict:
+    root = DATA / "taps"
+    talkers = sorted(p.name.split("_")[0] for p in root.glob("*_am.wav"))
+    pairs = {t: load_pair(next(root.glob(f"{t}_*_am.wav")), next(root.glob(f"{t}_*_tm.wav"))) for t in talkers}
+    sums = {t: talker_sums([pairs[t]]) for t in talkers}
+    out = {}
+    for t in talkers:
+        others = [o for o in talkers if o != t]
+        models = RTFModelSet(("sil",), {o: sums[o][0] for o in others}, {o: [] for o in others},
+                             {"estimator": "guarded"}, {o: sums[o][1] for o in others})
+        out[f"TAPS {t} (average of the others)"] = errors(models, AVERAGE, pairs[t])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    if not DATA.is_dir():
+        print(f"{DATA}: not present", file=sys.stderr)
+        return 1
+    res = {**eben(), **taps()}
+    print("| held-out | 2.5–4 kHz | 4–8 kHz | coherent only 2.5–4 | 4–8 |\n|---|---:|---:|---:|---:|")
+    for k, v in res.items():
+        d, c = v["default"], v["coherent only"]
+        print(f"| {k} | {d[0]:+.1f} | {d[1]:+.1f} | {c[0]:+.1f} | {c[1]:+.1f} |")
+    tp = np.array([v["default"] for k, v in res.items() if k.startswith("TAPS")])
+    print(f"TAPS mean: {tp.mean(0)[0]:+.2f} / {tp.mean(0)[1]:+.2f} dB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
