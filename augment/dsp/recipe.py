@@ -16,7 +16,7 @@ same inputs and seed give the same sample whatever process renders it:
 Only the crop is simulated (:func:`augment.dsp.simulate.simulate_inear_segment`, the same samples as
 simulating the whole utterance). With the model's high-band transfer (``rtfs.hb``, beyond the
 paper: :mod:`augment.dsp.high_band`) the recipe gets ``high_band`` = ``{"applied": true,
-"crossover_hz": [low, high]}``; without it the key is absent and the sample is the paper's chain. The high band draws nothing from ``rng``. With the
+"crossover_hz": [low, high]}``; without it the key is absent and nothing is added above the model band (as in the paper). The high band draws nothing from ``rng``. With the
 coherence-matched model (``rtfs.incoherent``, beyond the paper: :mod:`augment.dsp.coherence`) the
 incoherent component's coefficients (5 kHz grid, then the 16 kHz grid with the high band; drawn
 for the crop's window only, from generators seeded by a child generator's seed, ``rng.spawn(1)``,
@@ -229,7 +229,7 @@ def render_sample(
     }
     if from_file:  # the file offset of every copy (point: its one crop); absent with circular shifts
         recipe["spatial"]["offsets_samples"] = [int(o) for o in offsets] if offsets else [int(noise_start)]
-    if hb_rtf is not None:  # absent = not applied (the paper's chain; shards as before #13)
+    if hb_rtf is not None:  # absent = not applied (as in the paper; shards as before #13)
         recipe["high_band"] = {"applied": True, "crossover_hz": [CROSSOVER_LOW_HZ, CROSSOVER_HIGH_HZ]}
     if inc is not None:  # absent = not applied (shards as before issue #8)
         recipe["coherence_matched"] = {"applied": True}

@@ -28,12 +28,12 @@ paper's draw, ``[simulate] random_labels = "all"``).
 Coherence-matched model (beyond the paper; :mod:`augment.dsp.coherence`): given an
 :class:`~augment.dsp.coherence.IncoherentDraw`, an incoherent component scaled frame by frame with the
 outer energy is added to ``H~ So`` before synthesis (and to the high band); without one the
-output is the paper's chain, bit for bit.
+output is the transfers' alone (as in the paper), bit for bit.
 
 High band (beyond the paper; :mod:`augment.dsp.high_band`): given a high-band transfer ``hb_rtf``,
 the 16 kHz output of the chain above is joined with the outer signal through that transfer above
 a crossover at 2.1–2.4 kHz (:func:`augment.dsp.high_band.join_high_band`); without it (``None``,
-``[simulate] high_band = false``) the output is the paper's, bit for bit.
+``[simulate] high_band = false``) nothing is added above the model band (as in the paper), bit for bit.
 
 Cost (the shard stage renders one sample per utterance and keeps a 3 s crop of it):
 :func:`simulate_inear_segment` computes only the part of the chain a crop depends on: the
@@ -248,7 +248,7 @@ def simulate_inear(
         si_rtf, sd_rtfs: the chosen model's RTFs, shapes (K,) and (P, K).
         labels: frame labels on the 5 kHz model grid, shape (n_frames(N5),).
         hb_rtf: high-band transfer of the same model on the 16 kHz grid, shape (HB_BINS,)
-            (beyond the paper; needs ``fs`` = 16 kHz); None: the paper's chain only.
+            (beyond the paper; needs ``fs`` = 16 kHz); None: nothing above the model band (as in the paper).
         resampler: the fs <-> 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`).
         label_pool: labels ``random_phoneme`` draws from (:func:`random_label_pool`); None = all P.
         incoherent: the model's :class:`~augment.dsp.coherence.IncoherentModel` for the
@@ -289,7 +289,7 @@ def _check_high_band(technique: str, hb_rtf, fs: int) -> None:
 
 
 def _low_band_range(x: np.ndarray, H: np.ndarray, s0: int, s1: int, fs: int, resampler: str, inc) -> np.ndarray:
-    """Samples ``[s0, s1)`` of the paper's chain (5 kHz model, no high band) for the whole
+    """Samples ``[s0, s1)`` of the 5 kHz model path (no high band) for the whole
     utterance ``x``, computing only what they depend on, each sample bit for bit the whole
     chain's (:func:`simulate_inear` gives ``_low_band_range(x, H, 0, N)``):
 
@@ -329,7 +329,7 @@ def _low_band_range(x: np.ndarray, H: np.ndarray, s0: int, s1: int, fs: int, res
 
 
 def _low_band_whole(x: np.ndarray, H: np.ndarray, fs: int, resampler: str, inc) -> np.ndarray:
-    """The paper's chain for the whole utterance with ``resample_poly`` (rates without the block
+    """The 5 kHz model path for the whole utterance with ``resample_poly`` (rates without the block
     evaluation); shape (N,)."""
     x5 = resample(x, fs, MODEL_FS, method=resampler)
     y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
@@ -367,7 +367,7 @@ def simulate_inear_segment(
         H: RTFs of every frame of the whole utterance, shape (n_frames(model_length(N)), K)
             (:func:`frame_rtfs`), or one RTF, shape (K,).
         start, seg_len: the segment, in samples at ``fs``.
-        hb_rtf: high-band transfer, shape (HB_BINS,), or None (the paper's chain).
+        hb_rtf: high-band transfer, shape (HB_BINS,), or None (nothing above the model band, as in the paper).
         resampler: the fs <-> 5 kHz low-pass (:data:`augment.dsp.resample.RESAMPLERS`).
         inc: the whole utterance's :class:`~augment.dsp.coherence.IncoherentDraw` (coherence-matched
             model), whose coefficients are drawn here for the window's frames only; None: none.

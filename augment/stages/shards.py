@@ -272,7 +272,7 @@ class ShardPlan:
 def shard_config_hash(cfg: Config) -> str:
     """The configuration hash stored in every sample: the sections that shape a sample.
 
-    ``[simulate] high_band = false`` (the paper's chain) is hashed as if the key did not exist, so
+    ``[simulate] high_band = false`` (as in the paper) is hashed as if the key did not exist, so
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
     ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8)."""
