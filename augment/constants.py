@@ -82,3 +82,17 @@ PAIR_LAG_SEARCH_MS = 300.0  # ms, lags searched either side
 PAIR_LAG_BAND_HZ = (100.0, 2000.0)  # Hz, band of the lag's cross-correlation
 PAIR_COPY_MIN_MSC = 0.99  # median outer/in-ear coherence (100 Hz-7 kHz) at or above which, with
 PAIR_COPY_MAX_DEV_DB = 1.0  # dB, |H| within this of 0 dB everywhere, the in-ear is a copy of the outer
+
+#: The paper's whole chain (issue #20): the [simulate] / [estimate] keys of pipelines/paper.toml
+#: (every addition beyond the paper off). "The paper's chain" means all of them, wherever the
+#: words are used (ovaug evaluate's report, the Makefile's PAPER_SETS, tests/test_model_settings.py).
+PAPER_CHAIN = {
+    "simulate": {"high_band": False, "resampler": "scipy-default", "random_labels": "all", "coherence_matched": False},
+    "estimate": {"estimator": "least-squares"},
+}
+#: [simulate] keys a model file records and `ovaug simulate` / `ovaug evaluate` take from it
+MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels", "alpha")
+
+# High band (augment/dsp/high_band.py): in-ear transients are left out of its sums (issue #20)
+TRANSIENT_BAND_HZ = 4000.0  # Hz, in-ear / outer power of a 16 kHz frame above this frequency is tested
+TRANSIENT_DB = 20.0  # dB over the utterance's median frame, in-ear power and in-ear/outer ratio both
