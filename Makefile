@@ -90,6 +90,7 @@ bench: $(OVAUG)
 	$(BIN)/python bench/bench.py --out bench/results.json
 	$(BIN)/python bench/memory_flat.py --out bench/memory.json
 	$(BIN)/python bench/long_inputs.py --out bench/long_inputs.json
+	$(BIN)/python bench/online_throughput.py --out bench/online.json
 
 # Reference trainer (trainer/, README "Train a model on the shards"). install-train adds the
 # 'train' extra (torch, pesq, pystoi, tqdm); torch itself only if it is missing (TORCH= picks the

@@ -127,6 +127,15 @@ def _writes(name: str, patterns: Iterable[str]) -> bool:
     return any(fnmatchcase(name, pat) for pat in patterns)
 
 
+def _own_config(folder: Path, held: str) -> bool:
+    """Whether the input ``held`` is the ``config.toml`` ovaug wrote into its own ``folder`` (a set
+    rebuilt with ``--config <set>/config.toml``: loaded before anything is written, and written
+    again atomically with the same resolved configuration)."""
+    p = Path(held)
+    return (p.name == "config.toml" and read_folder_origin(folder) is not None
+            and p.resolve().parent == folder.resolve())
+
+
 def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, inputs: RunInputs | None = None,
                  writes: Iterable[str] = ("*",), legacy_owned: bool = False, check_only: bool = False) -> None:
     """Make ``folder`` this run's output, or refuse (one line) before anything in it is written:
@@ -148,6 +157,8 @@ def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, i
         may_write(folder, False, inputs, force)  # raises: an input is never an output
     writes = tuple(writes)
     held = inputs.input_within(folder, lambda n: _writes(n, writes)) if folder.exists() else None
+    if held is not None and _own_config(folder, held):
+        held = None  # rebuilding a set from the config.toml ovaug wrote beside it (read before any write)
     if held is not None:
         raise OutputExistsError(f"{folder}/: holds the input {held} of this run; ovaug never writes an output "
                                 "folder around its inputs, not even with --force: choose another output")
