@@ -92,3 +92,16 @@ def read_back_with(script: str, paths) -> list:
                        cwd="/", check=True)
     assert "imported ovaug: False" in r.stderr
     return json.loads(r.stdout)
+
+
+def drop_unhashed_corpus_keys(d: dict) -> dict:
+    """``d`` (a config dict) without the [corpus] keys of issue 18 that shard_config_hash leaves out
+    at their defaults (augment/stages/shards.py): text_encoding, pair_check, downmix = false,
+    align_lag = "off"."""
+    for k in ("text_encoding", "pair_check"):
+        del d["corpus"][k]
+    if not d["corpus"]["downmix"]:
+        del d["corpus"]["downmix"]
+    if d["corpus"]["align_lag"] == "off":
+        del d["corpus"]["align_lag"]
+    return d

@@ -26,7 +26,7 @@ from augment.dsp.resample import resample
 from augment.dsp.simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_segment
 from augment.dsp.stft import n_frames
 
-from conftest import md5s, write_config
+from conftest import drop_unhashed_corpus_keys, md5s, write_config
 
 
 def _apply(x, H_of_f, delay_s=0.0):
@@ -272,11 +272,7 @@ def test_high_band_off_gives_the_paper_shards_and_on_adds_only_the_high_band(toy
     cfg = load_config(cfg_off)
     paper = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del paper["simulate"]["high_band"]  # hashed as if the key did not exist
-    # and the [corpus] keys of issue 18 at their defaults (augment/stages/shards.py shard_config_hash)
-    for k in ("text_encoding", "pair_check", "downmix"):
-        del paper["corpus"][k]
-    if paper["corpus"]["align_lag"] == "off":
-        del paper["corpus"]["align_lag"]
+    drop_unhashed_corpus_keys(paper)  # and the [corpus] keys of issue 18 at their defaults
     assert {m["config_hash"] for m, _ in off.values()} == {
         digest_hex(json.dumps(paper, sort_keys=True, separators=(",", ":")), 8)}
     assert not any("high_band" in m for m, _ in off.values())

@@ -352,7 +352,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     from augment.io.hashing import digest_hex
     from augment.stages.pipeline import regenerate_sample
 
-    from conftest import write_config
+    from conftest import drop_unhashed_corpus_keys, write_config
 
     sets = {}
     for name, on in (("cohoff", False), ("cohon", True)):
@@ -365,6 +365,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     cfg = load_config(sets["cohoff"][0])
     before = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del before["simulate"]["coherence_matched"]  # hashed as if the key did not exist
+    drop_unhashed_corpus_keys(before)
     assert {m["config_hash"] for m, _ in off.values()} == {
         digest_hex(json.dumps(before, sort_keys=True, separators=(",", ":")), 8)}
     assert not any("coherence_matched" in m for m, _ in off.values())
