@@ -39,7 +39,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from augment.reader import collate, normalize_sample, per_rank_length
+from augment.reader import EpochState, collate, normalize_sample, per_rank_length
 
 __all__ = ["OnTheFly", "collate", "epoch_positions"]
 
@@ -81,7 +81,7 @@ def _load_config(config):
     return load_config(Path(config))
 
 
-class OnTheFly:
+class OnTheFly(EpochState):
     """One split of a shard set, rendered on request (see the module docstring).
 
     Args:
@@ -131,40 +131,6 @@ class OnTheFly:
     def num_samples(self) -> int:
         """All samples of the split per epoch (the shard set's count)."""
         return len(self.specs)
-
-    def _dist(self) -> tuple[int, int]:
-        rank, world = self._rank, self._world_size
-        if rank is None or world is None:
-            r, w = 0, 1
-            dist = sys.modules.get("torch.distributed")
-            if dist is not None and dist.is_available() and dist.is_initialized():
-                r, w = dist.get_rank(), dist.get_world_size()
-            rank = r if rank is None else rank
-            world = w if world is None else world
-        return int(rank), int(world)
-
-    def __len__(self) -> int:
-        """Samples this rank gets per epoch (equal on every rank)."""
-        return per_rank_length(self.num_samples, self._dist()[1], self.drop_last)
-
-    def set_epoch(self, epoch: int) -> None:
-        """Choose the epoch the next iteration gives (from its first sample)."""
-        if int(epoch) < 0:
-            raise ValueError(f"epoch must be >= 0, got {epoch}")
-        self.epoch, self._start = int(epoch), 0
-
-    def state_dict(self, consumed: int = 0) -> dict:
-        """Where to resume: ``{"epoch", "position"}``, ``position`` = the samples of this rank's
-        epoch already consumed (``batches * batch_size`` for a DataLoader with ``batch_size``)."""
-        return {"epoch": self.epoch, "position": self._start + int(consumed)}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Resume: the next iteration starts at ``state["position"]`` of epoch ``state["epoch"]``."""
-        epoch, position = int(state["epoch"]), int(state["position"])
-        if not 0 <= position <= len(self):
-            raise ValueError(f"position {position} is not in [0, {len(self)}] (samples of this rank per epoch)")
-        self.set_epoch(epoch)
-        self._start = position
 
     def positions(self, worker: int = 0, num_workers: int = 1) -> np.ndarray:
         """The sample indices one worker of this rank yields next (:func:`epoch_positions`)."""

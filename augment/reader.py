@@ -151,7 +151,51 @@ def _decode(field: str, data: bytes) -> np.ndarray:
     return x
 
 
-class ShardSet:
+class EpochState:
+    """Ranks, epochs and the resume position of a sample stream (:class:`ShardSet`,
+    :class:`augment.online.OnTheFly`): needs ``_rank``, ``_world_size``, ``num_samples``,
+    ``drop_last``, ``batch_size``, ``epoch`` and ``_start``."""
+
+    def _dist(self) -> tuple[int, int]:
+        rank, world = self._rank, self._world_size
+        if rank is None or world is None:
+            r, w = 0, 1
+            dist = sys.modules.get("torch.distributed")
+            if dist is not None and dist.is_available() and dist.is_initialized():
+                r, w = dist.get_rank(), dist.get_world_size()
+            rank = r if rank is None else rank
+            world = w if world is None else world
+        return int(rank), int(world)
+
+    def __len__(self) -> int:
+        """Samples this rank gets per epoch (equal on every rank)."""
+        return per_rank_length(self.num_samples, self._dist()[1], self.drop_last)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Choose the epoch the next iteration gives, from its first sample (call before each
+        epoch, on every rank)."""
+        if int(epoch) < 0:
+            raise ValueError(f"epoch must be >= 0, got {epoch}")
+        self.epoch, self._start = int(epoch), 0
+
+    def state_dict(self, consumed: int = 0) -> dict:
+        """Where to resume: ``{"epoch", "position"}`` after ``consumed`` more samples of this
+        rank's epoch (``batches * batch_size`` for a DataLoader with ``batch_size``)."""
+        return {"epoch": self.epoch, "position": self._start + int(consumed)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Resume: the next iteration starts at ``state["position"]`` of epoch ``state["epoch"]``."""
+        if self.batch_size is None:
+            raise ValueError(f"resuming mid-epoch needs {type(self).__name__}(..., batch_size=B) with the "
+                             "DataLoader's B")
+        position = int(state["position"])
+        if not 0 <= position <= len(self):
+            raise ValueError(f"position {position} is not in [0, {len(self)}] (samples of this rank per epoch)")
+        self.set_epoch(int(state["epoch"]))
+        self._start = position
+
+
+class ShardSet(EpochState):
     """One split of a shard set folder (see the module docstring).
 
     Args:
@@ -200,40 +244,6 @@ class ShardSet:
     def num_samples(self) -> int:
         """All samples of the split (the index's ``nsamples``, summed)."""
         return int(sum(self.counts))
-
-    def _dist(self) -> tuple[int, int]:
-        rank, world = self._rank, self._world_size
-        if rank is None or world is None:
-            r, w = 0, 1
-            dist = sys.modules.get("torch.distributed")
-            if dist is not None and dist.is_available() and dist.is_initialized():
-                r, w = dist.get_rank(), dist.get_world_size()
-            rank = r if rank is None else rank
-            world = w if world is None else world
-        return int(rank), int(world)
-
-    def __len__(self) -> int:
-        """Samples this rank reads per epoch (equal on every rank)."""
-        return per_rank_length(self.num_samples, self._dist()[1], self.drop_last)
-
-    def set_epoch(self, epoch: int) -> None:
-        """Choose the epoch the next iteration gives (call before each epoch, on every rank)."""
-        self.epoch, self._start = int(epoch), 0
-
-    def state_dict(self, consumed: int = 0) -> dict:
-        """Where to resume: ``{"epoch", "position"}`` after ``consumed`` more samples of this
-        rank's epoch (``batches * batch_size``); needs ``batch_size`` (module docstring)."""
-        return {"epoch": self.epoch, "position": self._start + int(consumed)}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Resume: the next iteration starts at ``state["position"]`` of epoch ``state["epoch"]``."""
-        if self.batch_size is None:
-            raise ValueError("resuming mid-epoch needs ShardSet(..., batch_size=B) with the DataLoader's B")
-        position = int(state["position"])
-        if not 0 <= position <= len(self):
-            raise ValueError(f"position {position} is not in [0, {len(self)}] (samples of this rank per epoch)")
-        self.set_epoch(int(state["epoch"]))
-        self._start = position
 
     def epoch_indices(self, epoch: int | None = None, worker: int = 0, num_workers: int = 1) -> np.ndarray:
         """Indices (``self[i]``) one worker of this rank reads in ``epoch`` (default: the current)."""
