@@ -4,7 +4,15 @@ One process, side by side in alternating rounds on the toy corpus (random_phonem
 rendering every sample of epoch 1 (new draws) with :class:`augment.online.OnTheFly`, and reading
 and decoding every sample of the built shards with :class:`augment.reader.ShardSet` (all six
 fields, 24-bit FLAC). Reports samples per second per worker (one process = one DataLoader worker),
-their ratio (median over rounds), and the process's peak RSS with the models and noise cached.
+their ratio (median over rounds), and the process's peak RSS with the models and noise cached
+(torch imported when it is installed).
+
+Against what the trainer consumes (torch installed): the time of one optimizer step of the
+reference FT-JNF (trainer/model.py) on this CPU for the ``small`` and ``paper`` presets (batch 4
+of 3 s samples, the shards' length), so samples per second consumed per CPU trainer, and the
+floating-point operations of one step counted by ``torch.utils.flop_counter``, from which the
+samples per second a GPU trainer would ask for is estimated at an assumed sustained rate
+(``--gpu-tflops``, default 10 TFLOP/s: a recurrent network at batch 4 is far from an H100's peak).
 
     python bench/online_throughput.py --out bench/online.json     # part of make bench
 """
@@ -25,7 +33,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--gpu-tflops", type=float, default=10.0, help="assumed sustained GPU rate for the estimate")
     a = ap.parse_args(argv)
+    try:
+        import torch  # noqa: F401  (so the RSS below includes it, as in a DataLoader worker)
+    except ImportError:
+        torch = None
 
     from augment.config import load_config
     from augment.online import OnTheFly
@@ -65,12 +78,54 @@ def main(argv=None) -> int:
            "generate_samples_per_s": statistics.median(gen), "read_shards_samples_per_s": statistics.median(read),
            "read_over_generate": statistics.median(r / g for r, g in zip(read, gen)),
            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    if torch is not None:
+        res["trainer"] = trainer_consumption(a.gpu_tflops)
+        for name, t in res["trainer"].items():
+            print(f"trainer {name}: {t['step_ms']:.0f} ms per CPU step of 4 x 3 s ({t['samples_per_s_cpu']:.1f} "
+                  f"samples/s), {t['gflop_per_step']:.1f} GFLOP per step; at {a.gpu_tflops:g} TFLOP/s a GPU "
+                  f"trainer takes ~{t['samples_per_s_gpu_est']:.0f} samples/s = "
+                  f"{t['samples_per_s_gpu_est'] / res['generate_samples_per_s']:.1f} generator workers")
     print(f"on the fly: {res['generate_samples_per_s']:.1f} samples/s per worker; reading shards: "
           f"{res['read_shards_samples_per_s']:.1f} samples/s ({res['read_over_generate']:.2f}x); "
           f"peak RSS {res['peak_rss_mib']:.0f} MiB ({n} samples x {a.rounds} rounds)")
     if a.out:
         a.out.write_text(json.dumps(res, indent=1) + "\n")
     return 0
+
+
+def trainer_consumption(gpu_tflops: float, steps: int = 2) -> dict:
+    """Per preset: CPU ms per optimizer step (batch 4 x 3 s), GFLOP per step, samples per second."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from trainer.model import FTJNF, ModelConfig, TimeFreqL1
+    from trainer.presets import PRESETS
+
+    out = {}
+    x, t = torch.randn(4, 2, 48000), torch.randn(4, 48000)
+    for name in ("small", "paper"):
+        p = PRESETS[name]
+        model = FTJNF(ModelConfig(p["f_hidden"], p["t_hidden"]))
+        opt, loss_fn = torch.optim.Adam(model.parameters(), 1e-4), TimeFreqL1()
+
+        def step():
+            loss = loss_fn(model(x), t)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        with FlopCounterMode(display=False) as fc:
+            step()
+        times = []
+        for _ in range(steps if name == "small" else 1):  # one paper-size CPU step takes seconds
+            t0 = time.perf_counter()
+            step()
+            times.append(time.perf_counter() - t0)
+        ms = 1000 * statistics.median(times)
+        gflop = fc.get_total_flops() / 1e9
+        out[name] = {"step_ms": ms, "samples_per_s_cpu": 4 / (ms / 1000), "gflop_per_step": gflop,
+                     "samples_per_s_gpu_est": 4 / (gflop / (gpu_tflops * 1e3))}
+    return out
 
 
 if __name__ == "__main__":
