@@ -74,6 +74,10 @@ class EstimateConfig:
     estimator: str = "guarded"
     n_prior_frames: float = 20.0  # shrinkage: weight of the prior in frames of average energy
     prior: str = "speech_independent"  # shrinkage / guarded prior: speech_independent | talker_average
+    # auto: models build chooses estimator, [simulate] coherence_matched, high_band and alpha by
+    # cross-validation on the train pairs (augment/stages/selection.py), except the keys this
+    # pipeline sets itself; off: the keys' values as configured (pipelines/paper.toml)
+    select: str = "auto"
 
 
 @dataclass
@@ -149,6 +153,9 @@ class Config:
     shards: ShardsConfig = field(default_factory=ShardsConfig)
     origin: str = "defaults"  # the file (or "defaults") the values came from: named in messages
     run_id: str = ""  # this run's id, made on first use (augment.stages.common.run_id_of)
+    #: "section.key" of every key the configuration file or the command line set (the rest are
+    #: defaults): an explicit setting wins over ``[estimate] select = "auto"``
+    explicit: frozenset = frozenset()
 
     def to_dict(self, sections=None) -> dict:
         """``{section: {key: value}}`` of every (or the named) section; lists are copies."""
@@ -173,6 +180,7 @@ class Config:
             d[s].update(vals)
         out = Config.from_dict(d, self.origin)
         out.run_id = self.run_id
+        out.explicit = self.explicit
         return out
 
 
@@ -216,6 +224,7 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     """
     cfg = copy.deepcopy(DEFAULTS)
     origin = "defaults"
+    explicit: set[str] = set()
     if path:
         origin = str(path)
         p = Path(path)
@@ -230,15 +239,18 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML ({e})") from None
         cfg = _merge(cfg, data, "", origin)
+        explicit |= {f"{sec}.{k}" for sec, t in data.items() if isinstance(t, dict) for k in t}
         validate_config(cfg, origin)
         if not cfg["pipeline"]["name"]:
             cfg["pipeline"]["name"] = p.stem
     if overrides:
         clean = {s: {k: v for k, v in t.items() if v is not None} for s, t in overrides.items()}
         cfg = _merge(cfg, clean, "", "command line")
+        explicit |= {f"{sec}.{k}" for sec, t in clean.items() for k in t}
     validate_config(cfg, "command line" if overrides else origin)
     derive_paths(cfg)
     out = Config.from_dict(cfg, origin)
+    out.explicit = frozenset(explicit)
     explicit_output = bool(((overrides or {}).get("estimate") or {}).get("output"))
     if subset_suffix(out) and not explicit_output:
         # a recording-effort subset never overwrites the full models: <output stem>-T<N>-U<M>.h5
@@ -396,6 +408,7 @@ def _schema() -> dict:
         ("estimate", "estimator"): _choices(*ESTIMATORS),
         ("estimate", "n_prior_frames"): _range(0),
         ("estimate", "prior"): _choices(*PRIORS),
+        ("estimate", "select"): _choices("auto", "off"),
         ("simulate", "technique"): _choices(*TECHNIQUES, "recorded"),
         ("simulate", "alpha"): _range(0, 1, hi_open=True),
         ("simulate", "high_band"): (lambda v: isinstance(v, bool), "true or false"),

@@ -96,3 +96,23 @@ MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels
 # High band (augment/dsp/high_band.py): in-ear transients are left out of its sums (issue #20)
 TRANSIENT_BAND_HZ = 4000.0  # Hz, in-ear / outer power of a 16 kHz frame above this frequency is tested
 TRANSIENT_DB = 20.0  # dB over the utterance's median frame, in-ear power and in-ear/outer ratio both
+
+# --- Selection of the model-time settings on the user's own pairs (issue #20, augment/dsp/selection.py) ---
+#: the candidates: [estimate] estimator x [simulate] coherence_matched x high_band x alpha (the paper's
+#: chain, least squares without either addition, is one of them); keys the pipeline sets are held fixed
+SELECT_ESTIMATORS = ("least-squares", "guarded", "power-matched")
+SELECT_COHERENCE = (False, True)
+SELECT_HIGH_BAND = (False, True)
+SELECT_ALPHAS = (0.5, 0.0)  # eq. (11) smoothing constants tried (0.5: the project's default, 0: none)
+#: criterion J = LSD + SELECT_W_MSC * mean |MSC_sim - MSC_rec| + SELECT_W_LEVEL * mean |level error|
+#: (dB): 0.1 of outer<->in-ear MSC off per band costs 1 dB, so a simulation without its incoherent
+#: part (MSC too high) and one filled with noise (MSC too low, level too high) both pay for it;
+#: 2 dB of level error per band cost 1 dB (LSD alone rewards added incoherent energy: issue #20)
+SELECT_W_MSC = 10.0  # dB per unit of MSC deviation (mean over SELECT_MSC_BANDS_HZ)
+SELECT_W_LEVEL = 0.5  # dB per dB of |level error| (mean over SELECT_LEVEL_BANDS_HZ)
+SELECT_MSC_BANDS_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)  # octave centres of the MSC term
+SELECT_LEVEL_BANDS_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0)  # octave centres of the level term
+SELECT_LEVEL_CAP_DB = 20.0  # dB, |level error| of one band counted at most this much
+SELECT_MIN_FOLDS = 3  # held-out utterances + held-out talkers needed for a decision
+#: the setting used when the recordings are too few for a decision: the [simulate]/[estimate] defaults
+SELECT_FALLBACK = {"estimator": "guarded", "coherence_matched": True, "high_band": True, "alpha": SMOOTHING_ALPHA}

@@ -186,14 +186,22 @@ def models_build(talkers, utterances, output, force) -> None:
     """All of the first half: (toy corpus) → downsample → align → estimate → models/*.h5.
 
     Re-running with unchanged inputs does no work. Estimator: [estimate] estimator, default
-    "guarded"; "least-squares" is the paper's exact estimate (pipelines/paper.toml).
+    "guarded"; "least-squares" is the paper's exact estimate (pipelines/paper.toml). With
+    [estimate] select = "auto" (the default) the estimator and [simulate] coherence_matched,
+    high_band and alpha that the pipeline does not set are chosen by cross-validation on the
+    train pairs; the choice, its reason and every candidate's score are printed and stored.
     """
+    from ..io.model_store import read_attrs
+    from ..dsp.selection import selection_lines
     from ..stages.pipeline import build_models
 
     cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances, estimate__output=output)
     rep = build_models(cfg, click.echo, force=force, overwrite=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
+    sel = (read_attrs(rep.output).get("extra") or {}).get("device_selection")
+    for line in selection_lines(sel) if sel else ():
+        click.echo(line)
     click.echo(_written(rep.output, rep.rebuilt))
     _failure_note(cfg)
 

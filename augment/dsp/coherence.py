@@ -204,13 +204,17 @@ def precompensate(q: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray, si_residual: np.ndarray,
                      hb_residual: np.ndarray | None = None, hb_energy: float | None = None,
-                     min_frames: int = MIN_FRAMES) -> IncoherentModel:
+                     min_frames: int = MIN_FRAMES, si_source: str = "si_residual") -> IncoherentModel:
     """Coefficient variances of a model from its residuals (module docstring).
 
     Args:
         residual: ``Σ |Yi − H_p Yo|²`` per label, shape (P, K). energy: ``E_p``, shape (P,).
         frames: frames per label, shape (P,). si_residual: the SI RTF's residual, shape (K,).
         hb_residual, hb_energy: the high band's residual (HB_BINS,) and outer energy, or None.
+        si_source: what sets ``v_si``: ``"si_residual"`` (the SI RTF's own residual, ``R_SI / E``) or
+            ``"sd_residual"`` (the speech-dependent transfers' residual pooled over the labels,
+            ``Σ_p R_p / E``: the in-ear power no transfer explains, so the SI technique's missing
+            speech dependence is not filled in as noise; issue #20).
     Returns:
         :class:`IncoherentModel`.
     """
@@ -229,7 +233,13 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     v_hb = None
     if hb_residual is not None and hb_energy:
         v_hb = precompensate(np.asarray(hb_residual, float) / float(hb_energy), leakage_matrix(HB_FRAME, HB_HOP))
-    return IncoherentModel(precompensate(np.asarray(si_residual, float) / total, C), v_sd, v_hb)
+    if si_source == "sd_residual":
+        v_si = precompensate(pooled, C)
+    elif si_source == "si_residual":
+        v_si = precompensate(np.asarray(si_residual, float) / total, C)
+    else:
+        raise ValueError(f"si_source {si_source!r}: use 'si_residual' or 'sd_residual'")
+    return IncoherentModel(v_si, v_sd, v_hb)
 
 
 def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_frames: int, alpha: float,

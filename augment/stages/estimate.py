@@ -16,6 +16,9 @@ from pathlib import Path
 
 
 from ..constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, WINDOW
+
+#: identity of the selection's criterion and folds in the inputs hash: a change rebuilds the file
+SELECTION_CRITERION = "issue20-v1"
 from ..errors import OutputError, OvaugError
 from augment.dsp.high_band import HighBandSums, high_band_spectra
 from ..io.model_store import ModelFileError, read_attrs, save_models
@@ -123,18 +126,28 @@ def run_estimate(
     force: bool = False,
     estimator: dict | None = None,
     simulate: dict | None = None,
+    select: dict | None = None,
 ) -> tuple[Path, bool]:
     """Estimate and store the model set. Returns ``(path, rebuilt)``; ``rebuilt`` is False
     when the existing file was made from exactly these inputs (nothing to do). ``simulate``:
     the [simulate] settings the models are built for (resampler of the 5 kHz copies, high band,
     coherence-matched part, label draw, alpha; :data:`augment.constants.MODEL_TIME_KEYS`),
     stored in the file's ``simulate`` attribute and part of its inputs hash, so that
-    ``ovaug simulate`` and ``ovaug evaluate`` take them from the file (issue #20)."""
+    ``ovaug simulate`` and ``ovaug evaluate`` take them from the file (issue #20). ``select``:
+    ``{"fixed": {...}}`` chooses estimator, coherence_matched, high_band and alpha (but the
+    ``fixed`` ones) by cross-validation on these pairs (:mod:`augment.stages.selection`); the
+    file then holds the chosen ones, and the table in ``meta["device_selection"]``."""
     subset = select_subset(by_talker, n_talkers, n_utterances, seed)
     estimator = dict(estimator or {"name": "least-squares"})
     cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed, "estimator": estimator}
     if simulate is not None:
         cfg_part["simulate"] = dict(simulate)
+    if select is not None:
+        from augment.dsp.selection import candidate_grid, candidate_name
+
+        cfg_part["select"] = {"fixed": dict(select.get("fixed") or {}),
+                              "candidates": [candidate_name(c) for c in candidate_grid(select.get("fixed"))],
+                              "criterion": SELECTION_CRITERION}
     ihash = inputs_hash(work_dir, subset, manifest_hash, cfg_part, inventory)
     if output.exists() and not force:
         try:
@@ -149,12 +162,14 @@ def run_estimate(
     hb_sums: dict[str, HighBandSums] = {}
     used: dict[str, list[str]] = defaultdict(list)
     methods = {}
+    per_utt: dict[str, tuple[SpectraSums, HighBandSums]] = {}
     for item_id, s, err in progress_map(_job, jobs, workers, "estimate", unit="utterances"):
         if err is not None:
             failures.record(item_id, str(audio_paths(work_dir, item_id, "outer", "5k")), err)
             continue
         t = talker_of[item_id]
         s, hb = s
+        per_utt[item_id] = (s, hb)
         sums[t] = sums[t] + s if t in sums else s
         hb_sums[t] = hb_sums[t] + hb if t in hb_sums else hb
         used[t].append(item_id)
@@ -169,6 +184,20 @@ def run_estimate(
         "selection": {"talkers": n_talkers, "utterances": n_utterances, "seed": seed,
                       "chosen": {t: list(u) for t, u in subset.items()}},
     }
+    if select is not None:
+        from augment.stages.selection import select_settings
+
+        sel = select_settings(work_dir, {t: sorted(u) for t, u in used.items()}, {u: v[0] for u, v in per_utt.items()},
+                              {u: v[1] for u, v in per_utt.items()}, inventory, dict(select.get("fixed") or {}),
+                              {k: v for k, v in estimator.items() if k != "name"}, seed,
+                              str((simulate or {}).get("resampler", "sharp")), workers)
+        ch = sel["chosen"]
+        if ch["estimator"] != estimator["name"]:
+            estimator = {"name": ch["estimator"], **({"prior": estimator.get("prior", "speech_independent")}
+                                                     if ch["estimator"] == "guarded" else {})}
+        simulate = dict(simulate or {}, coherence_matched=bool(ch["coherence_matched"]),
+                        high_band=bool(ch["high_band"]), alpha=float(ch["alpha"]))
+        meta["device_selection"] = sel
     if simulate is not None:
         meta["simulate"] = dict(simulate)
     models = RTFModelSet(tuple(inventory.symbols), sums, dict(used), meta, hb_sums)

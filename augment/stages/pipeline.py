@@ -183,7 +183,18 @@ def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwri
         n_talkers=int(e.talkers), n_utterances=int(e.utterances), seed=int(cfg.pipeline.seed),
         manifest_hash=mhash, config={"hash": config_hash(cfg), "align": vars(a).copy(), "estimate": vars(e).copy(), "origin": origin},
         workers=workers_for(cfg), force=force, estimator=estimator_of(cfg), simulate=model_time_settings(cfg),
+        select=select_of(cfg),
     )
+
+
+def select_of(cfg: Config) -> dict | None:
+    """The selection's arguments for :func:`~augment.stages.estimate.run_estimate`: None with
+    ``[estimate] select = "off"``, else the keys the pipeline fixes (:func:`augment.stages.selection.fixed_keys`)."""
+    from augment.stages.selection import fixed_keys
+
+    if cfg.estimate.select != "auto":
+        return None
+    return {"fixed": fixed_keys(cfg.explicit, cfg.estimate, cfg.simulate)}
 
 def estimate_models(cfg: Config, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
@@ -300,6 +311,9 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
     noise = prepare_noise(cfg, workers)
     models = load_models(models_path)
+    from augment.stages.selection import effective_config
+
+    cfg = effective_config(cfg, models)  # the settings the selection chose (explicit keys kept)
     noise_list = Path(p.work_dir) / "noise" / "noise_list.json"
     if _noise_list_changed(noise_list, noise):
         write_json_atomic(noise_list, [list(n) for n in noise])
@@ -375,7 +389,10 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
     with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
         claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
                      writes=SHARD_WRITES)
-        return write_set(cfg, plan, verify)
+        from ..io.model_store import load_models
+        from augment.stages.selection import effective_config
+
+        return write_set(effective_config(cfg, load_models(plan.ctx.models_path)), plan, verify)
 
 
 def claim_evaluation_folder(cfg: Config, out: Path, force: bool = False) -> None:

@@ -305,6 +305,9 @@ def shard_config_hash(cfg: Config) -> str:
     is the behaviour before the key existed: both are hashed as if absent; ``[corpus] pair_check``
     and ``align_lag = "off"`` neither (issue 18)."""
     d = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    # [estimate] select: what it chose is in [simulate] / [estimate] already (the caller passes the
+    # effective configuration, augment.stages.selection.effective_config); not hashed itself
+    d["estimate"].pop("select", None)
     d["corpus"].pop("text_encoding", None)
     if not d["corpus"].get("downmix", False):
         d["corpus"].pop("downmix", None)
