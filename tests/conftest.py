@@ -17,7 +17,8 @@ def write_config(path: Path, root: Path, name: str, **sections) -> Path:
     base = {
         "pipeline": {"name": name, "work_dir": str(root / "work" / name), "seed": 0},
         "corpus": {"toy": True, "toy_dir": str(root / "toy")},
-        "estimate": {"output": str(root / "models" / f"{name}.h5")},
+        # select = "off": the fixtures test the configured chain; tests/test_selection.py the selection
+        "estimate": {"output": str(root / "models" / f"{name}.h5"), "select": "off"},
         "shards": {"out_dir": str(root / "shards" / name)},
     }
     for sec, vals in sections.items():

@@ -192,14 +192,14 @@ def models_build(talkers, utterances, output, force) -> None:
     train pairs; the choice, its reason and every candidate's score are printed and stored.
     """
     from ..io.model_store import read_attrs
-    from ..dsp.selection import selection_lines
+    from ..dsp.selection import selection_lines, selection_of
     from ..stages.pipeline import build_models
 
     cfg = _load(estimate__talkers=talkers, estimate__utterances=utterances, estimate__output=output)
     rep = build_models(cfg, click.echo, force=force, overwrite=force)
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
-    sel = (read_attrs(rep.output).get("extra") or {}).get("device_selection")
+    sel = selection_of(read_attrs(rep.output))
     for line in selection_lines(sel) if sel else ():
         click.echo(line)
     click.echo(_written(rep.output, rep.rebuilt))

@@ -206,6 +206,12 @@ def choose(table: list[dict], n_folds: int, fixed: dict | None = None) -> tuple[
     return dict(best["setting"]), reason, True
 
 
+def selection_of(meta: dict) -> dict | None:
+    """The selection a model file's metadata records (``device_selection``; in a loaded file it is
+    among the ``extra`` attributes), or None."""
+    return meta.get("device_selection") or (meta.get("extra") or {}).get("device_selection")
+
+
 def selection_lines(sel: dict) -> list[str]:
     """The selection in words: chosen setting, reason, and the candidate table (mean ± s.e. over folds)."""
     out = [f"selection: {candidate_name(sel['chosen'])}" + ("" if sel.get("decided") else " (fallback)"),

@@ -317,10 +317,10 @@ def describe_models(path) -> list[str]:
     sim = meta.get("simulate") or {}
     out.append("built for [simulate] " + (", ".join(f"{k} = {json.dumps(v)}" for k, v in sorted(sim.items()))
                                           if sim else "(not recorded: a file from before issue #20)"))
-    if meta.get("device_selection"):
-        from ..dsp.selection import selection_lines
+    from ..dsp.selection import selection_lines, selection_of
 
-        out += selection_lines(meta["device_selection"])
+    if selection_of(meta):
+        out += selection_lines(selection_of(meta))
     for t in m.talkers + [None]:
         mod = m.model(t)
         g = 20 * np.log10(np.abs(mod.si[band]) + 1e-12)

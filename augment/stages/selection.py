@@ -30,6 +30,7 @@ from augment.dsp.selection import (
     fold_score,
     mean_score,
     recorded_pair,
+    selection_of,
 )
 from augment.dsp.simulate import model_length, simulate_inear
 from augment.io.audio import read_mono
@@ -146,7 +147,7 @@ def effective_config(cfg, models):
     """``cfg`` with the model file's selected settings (``[estimate] select = "auto"`` and a file
     that records a selection): what shards, previews and on-the-fly generation use. Keys the
     pipeline sets itself were held fixed by the selection, so they keep their values."""
-    sel = models.meta.get("device_selection")
+    sel = selection_of(models.meta)
     if cfg.estimate.select != "auto" or not sel:
         return cfg
     ch = sel["chosen"]
