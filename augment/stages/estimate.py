@@ -134,7 +134,8 @@ def run_estimate(
     coherence-matched part, label draw, alpha; :data:`augment.constants.MODEL_TIME_KEYS`),
     stored in the file's ``simulate`` attribute and part of its inputs hash, so that
     ``ovaug simulate`` and ``ovaug evaluate`` take them from the file (issue #20). ``select``:
-    ``{"fixed": {...}}`` chooses estimator, coherence_matched, high_band and alpha (but the
+    ``{"fixed": {...}, "run": augment.stages.selection.select_settings}`` (passed by the
+    pipeline, which chains the stages) chooses estimator, coherence_matched, high_band and alpha (but the
     ``fixed`` ones) by cross-validation on these pairs (:mod:`augment.stages.selection`); the
     file then holds the chosen ones, and the table in ``meta["device_selection"]``."""
     subset = select_subset(by_talker, n_talkers, n_utterances, seed)
@@ -185,9 +186,7 @@ def run_estimate(
                       "chosen": {t: list(u) for t, u in subset.items()}},
     }
     if select is not None:
-        from augment.stages.selection import select_settings
-
-        sel = select_settings(work_dir, {t: sorted(u) for t, u in used.items()}, {u: v[0] for u, v in per_utt.items()},
+        sel = select["run"](work_dir, {t: sorted(u) for t, u in used.items()}, {u: v[0] for u, v in per_utt.items()},
                               {u: v[1] for u, v in per_utt.items()}, inventory, dict(select.get("fixed") or {}),
                               {k: v for k, v in estimator.items() if k != "name"}, seed,
                               str((simulate or {}).get("resampler", "sharp")), workers)

@@ -190,11 +190,11 @@ def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwri
 def select_of(cfg: Config) -> dict | None:
     """The selection's arguments for :func:`~augment.stages.estimate.run_estimate`: None with
     ``[estimate] select = "off"``, else the keys the pipeline fixes (:func:`augment.stages.selection.fixed_keys`)."""
-    from augment.stages.selection import fixed_keys
+    from augment.stages.selection import fixed_keys, select_settings
 
     if cfg.estimate.select != "auto":
         return None
-    return {"fixed": fixed_keys(cfg.explicit, cfg.estimate, cfg.simulate)}
+    return {"fixed": fixed_keys(cfg.explicit, cfg.estimate, cfg.simulate), "run": select_settings}
 
 def estimate_models(cfg: Config, force: bool = False, overwrite: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 alone, on the outputs of `ovaug downsample` and `ovaug align` (a missing
