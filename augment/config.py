@@ -127,6 +127,12 @@ class ShardsConfig:
     # audio fields each sample stores (outer and inear always; e.g. ["outer", "inear", "clean"]
     # for a trainer that does no remixing: the samples' values are the same, fewer are encoded)
     fields: list = field(default_factory=lambda: list(AUDIO_FIELDS))
+    # the codec's cost (format flac24 only): fields stored as 16-bit FLAC instead of 24-bit (e.g.
+    # ["noise_outer", "noise_inear"]: a remixing trainer's noise; the training targets should stay
+    # 24-bit), and the FLAC compression level 0-8 (5: libFLAC's default; 0 encodes faster, a few %
+    # more bytes, the same values). README "Determinism, resume, failures, scale"; make bench.
+    flac16_fields: list = field(default_factory=list)
+    flac_level: int = 5
 
 
 SECTIONS = {"pipeline": PipelineConfig, "corpus": CorpusConfig, "align": AlignConfig, "estimate": EstimateConfig,
@@ -412,6 +418,7 @@ def _schema() -> dict:
         ("shards", "max_count"): _range(1, integer=True),
         ("shards", "max_bytes"): _range(1, integer=True),
         ("shards", "format"): _choices("flac24", "npy"),
+        ("shards", "flac_level"): _range(0, 8, integer=True),
         ("shards", "samples_per_utterance"): _range(1, 1000, integer=True),
         ("shards", "val_fraction"): _range(0, 1, hi_open=True),
     }
@@ -459,6 +466,29 @@ def _check_fields(v, origin: str) -> None:
         raise ConfigError(f"{what} lacks {', '.join(map(repr, lack))}; every sample stores outer and inear")
 
 
+def _check_flac16_fields(sh: dict, origin: str) -> None:
+    """``[shards] flac16_fields``: stored fields (``[shards] fields``), no duplicates, FLAC only."""
+    v = sh["flac16_fields"]
+    what = f"{origin}: [shards] flac16_fields = {v!r}"
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise ConfigError(f"{what} is not allowed: a list of stored field names ([shards] fields)")
+    unknown = [x for x in v if x not in sh["fields"]]
+    if unknown:
+        raise ConfigError(f"{what} names field(s) {', '.join(map(repr, unknown))} the set does not store; "
+                          f"stored ([shards] fields): {', '.join(sh['fields'])}")
+    dup = sorted({x for x in v if v.count(x) > 1})
+    if dup:
+        raise ConfigError(f"{what} lists {', '.join(map(repr, dup))} more than once")
+    if v and sh["format"] != "flac24":
+        raise ConfigError(f"{what} applies to FLAC only, not to [shards] format = {sh['format']!r} "
+                          "(float32, no bits to choose)")
+
+
+def flac_bits(cfg: Config) -> dict[str, int]:
+    """``{field: 16}`` for the fields of ``[shards] flac16_fields`` (the others are 24-bit)."""
+    return {f: 16 for f in shard_fields(cfg) if f in set(cfg.shards.flac16_fields)}
+
+
 def validate_config(cfg: dict, origin: str) -> None:
     """Check every value against the schema and the cross-field rules; raise :class:`ConfigError`
     naming ``origin`` (the file or "command line"), the key, the value and what is allowed."""
@@ -473,6 +503,7 @@ def validate_config(cfg: dict, origin: str) -> None:
         raise ConfigError(f"{origin}: [mix] snr_min_db = {m['snr_min_db']!r} is above snr_max_db = "
                           f"{m['snr_max_db']!r}; the minimum must be ≤ the maximum")
     _check_fields(sh["fields"], origin)
+    _check_flac16_fields(sh, origin)
     need = shard_bytes_per_sample(m["segment_seconds"], sh["format"], len(sh["fields"]))
     if sh["max_bytes"] < need:
         raise ConfigError(f"{origin}: [shards] max_bytes = {sh['max_bytes']!r} cannot hold one sample of "

@@ -179,11 +179,15 @@ _FIELD_TEXT = {"outer": "noisy outer", "inear": "noisy in-ear", "clean": "target
 _NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}
 
 
-def _fields_text(fields, ext: str) -> str:
-    """The sentence on the stored audio fields (``[shards] fields``)."""
+def _fields_text(fields, ext: str, bits16=()) -> str:
+    """The sentence on the stored audio fields (``[shards] fields``; ``bits16``: those of
+    ``[shards] flac16_fields``)."""
     fmt = "24-bit FLAC" if ext == "flac" else "float32 npy"
+    if bits16:
+        fmt += f"; 16-bit: {', '.join(f'`{f}`' for f in bits16)} (`[shards] flac16_fields`, the JSON's `audio_bits`)"
     listed = ", ".join(f"`{f}.{ext}` ({_FIELD_TEXT[f]})" for f in fields)
-    exact = (" (`outer = clean + noise_outer` exactly)" if {"outer", "clean", "noise_outer"} <= set(fields) else "")
+    exact = (" (`outer = clean + noise_outer` exactly)" if {"outer", "clean", "noise_outer"} <= set(fields)
+             and not {"outer", "clean", "noise_outer"} & set(bits16) else "")
     left = [f for f in AUDIO_FIELDS if f not in fields]
     not_stored = (f" The set stores only these (`[shards] fields`), not {', '.join(f'`{f}`' for f in left)}: "
                   "the sample JSON's `audio_fields` lists them." if left else "")
@@ -219,7 +223,8 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         f"[ovaug](https://arxiv.org/abs/2405.11592) {__version__}: {what}; noise spatialized with "
         "the device HRTFs (point source or pseudo-diffuse) and added at both microphones. "
         f"Each sample is {m.segment_seconds:g} s at {AUDIO_FS} Hz "
-        + _fields_text(getattr(ctx, "fields", None) or AUDIO_FIELDS, ext),
+        + _fields_text(getattr(ctx, "fields", None) or AUDIO_FIELDS, ext,
+                       tuple(f for f, b in getattr(ctx, "flac_bits", ()) if b == 16)),
         "",
         "## How it was made",
         "",

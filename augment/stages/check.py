@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import os
 from pathlib import Path
 
-from ..config import Config, ConfigError, corpus_source, shard_bytes_per_sample, shard_fields, subset_suffix
+from ..config import (Config, ConfigError, corpus_source, flac_bits, shard_bytes_per_sample, shard_fields,
+                      subset_suffix)
 from ..constants import AUDIO_FS
 from ..errors import OvaugError
 
@@ -487,7 +488,8 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
                                             snr_range=(cfg.mix.snr_min_db, cfg.mix.snr_max_db),
                                             resampler=str(cfg.simulate.resampler),
                                             diffuse_copies=str(sp.diffuse_copies))
-            make_sample("k", {f: signals[f] for f in shard_fields(cfg)}, AUDIO_FS, recipe, fmt=cfg.shards.format)
+            make_sample("k", {f: signals[f] for f in shard_fields(cfg)}, AUDIO_FS, recipe, fmt=cfg.shards.format,
+                        bits=flac_bits(cfg), flac_level=int(cfg.shards.flac_level))
             times.append(time.perf_counter() - t0)
     except (OvaugError, IndexError, OSError):
         return None

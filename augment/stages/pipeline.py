@@ -50,7 +50,7 @@ from augment.stages.shards import (
     shard_config_hash,
 )
 
-from ..config import Config, config_hash, shard_fields, subset_suffix
+from ..config import Config, config_hash, flac_bits, shard_fields, subset_suffix
 from ..constants import (
     AUDIO_FS,
     MIN_NOISE_SECONDS,
@@ -319,6 +319,7 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         coherence_matched=bool(cfg.simulate.coherence_matched),
         random_labels=str(cfg.simulate.random_labels),
         fields=shard_fields(cfg),
+        flac_bits=tuple(flac_bits(cfg).items()), flac_level=int(cfg.shards.flac_level),
     )
     specs = plan_samples(cfg, technique, test_set, speech, recordings)
     note = val_split_note(speech, float(cfg.shards.val_fraction)) if speech else None

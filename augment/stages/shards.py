@@ -45,7 +45,7 @@ from augment.errors import StageError
 from augment.io.atomic import write_json_atomic
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for, stable_hash
-from augment.io.shards.write import shard_name
+from augment.io.shards.write import DEFAULT_FLAC_LEVEL, shard_name
 from augment.io.workdir import audio_paths, frame_labels
 from augment.stages.common import progress_map, workers_for
 from augment.stages.shard_plan import SampleSpec, hrtf_file_for, load_device
@@ -112,6 +112,22 @@ class Context:
     coherence_matched: bool = False  # [simulate] coherence_matched: add the incoherent part (augment/coherence.py)
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
     fields: tuple[str, ...] = AUDIO_FIELDS  # [shards] fields: the audio fields stored (canonical order)
+    flac_bits: tuple[tuple[str, int], ...] = ()  # [shards] flac16_fields: ((field, 16), ...); the others 24-bit
+    flac_level: int = DEFAULT_FLAC_LEVEL  # [shards] flac_level: FLAC compression level 0-8
+
+
+#: Context keys that are left out of a shard's inputs hash at their default, so the sidecars
+#: written before the keys existed stay current (the shard bytes are the same)
+_CTX_DEFAULTS_UNHASHED = {"flac_bits": (), "flac_level": DEFAULT_FLAC_LEVEL}
+
+
+def context_identity(ctx: Context) -> dict:
+    """``asdict(ctx)`` without the keys of :data:`_CTX_DEFAULTS_UNHASHED` at their default."""
+    d = asdict(ctx)
+    for k, v in _CTX_DEFAULTS_UNHASHED.items():
+        if d[k] == v or (k == "flac_bits" and not d[k]):
+            del d[k]
+    return d
 
 
 @lru_cache(maxsize=8)
@@ -234,7 +250,8 @@ def shard_job(args):
                 return name, None, [{"id": spec.source_id, "key": spec.key, "error": type(e).__name__, "message": str(e)}], []
             failures.append({"id": spec.source_id, "key": spec.key, "error": type(e).__name__, "message": str(e)})
             continue
-        samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt))
+        samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt, bits=dict(ctx.flac_bits),
+                                   flac_level=ctx.flac_level))
         stats.append({"snr_db": meta["snr_db"], "talker": meta["talker"], "mode": meta["spatial"]["mode"],
                       "seconds": ctx.seg_len / AUDIO_FS})
     try:
@@ -344,9 +361,10 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsRepor
         for i, group in enumerate(shards):
             name = shard_name(split, i)
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
-            ihash = stable_hash(__version__, asdict(ctx) | {"models_path": ""}, plan.models_hash, srcs,
+            ident = context_identity(ctx)
+            ihash = stable_hash(__version__, ident | {"models_path": ""}, plan.models_hash, srcs,
                                 SAMPLE_META_VERSION)
-            before = stable_hash(__version__, asdict(ctx) | {"models_path": "", "noise_hash": plan.legacy_noise_hash},
+            before = stable_hash(__version__, ident | {"models_path": "", "noise_hash": plan.legacy_noise_hash},
                                  plan.models_hash, srcs, SAMPLE_META_VERSION)
             info = _shard_current(out_dir, name, (ihash, before), verify)
             if info is not None:

@@ -174,8 +174,12 @@ def _check_audio(name: str, key: str, fields: dict[str, bytes | None], ext: str,
             problems.append(f"{where}: {bad} non-finite values (NaN/inf)")
         if fs is not None and isinstance(want_fs, int) and fs != want_fs:
             problems.append(f"{where}: sampling rate {fs} Hz, json says {want_fs} Hz")
-        if subtype is not None and fmt == "flac24" and subtype != "PCM_24":
-            problems.append(f"{where}: FLAC subtype {subtype}, expected PCM_24 for audio_format flac24")
+        if subtype is not None and fmt == "flac24":
+            bits = meta.get("audio_bits") if meta else None  # [shards] flac16_fields: some fields 16-bit
+            want = f"PCM_{bits.get(audio, 24)}" if isinstance(bits, dict) else "PCM_24"
+            if subtype != want:
+                said = f"audio_bits says {bits.get(audio, 24)}" if isinstance(bits, dict) else "audio_format flac24"
+                problems.append(f"{where}: FLAC subtype {subtype}, expected {want} ({said})")
         lengths[fname] = int(x.shape[0])
     if len(set(lengths.values())) > 1:
         detail = ", ".join(f"{k}={v}" for k, v in lengths.items())

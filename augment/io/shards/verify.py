@@ -29,7 +29,8 @@ Checks, per index (split):
 - keys are unique across all shards of a split, and no key is in two splits;
 - with ``decode=True`` every audio field is decoded (soundfile for FLAC, ``np.load`` for npy): mono,
   non-empty, finite, all fields of a sample of equal length, equal to the json's
-  ``segment.length`` and (FLAC) ``sampling_rate`` where present, 24-bit PCM for ``flac24``.
+  ``segment.length`` and (FLAC) ``sampling_rate`` where present, 24-bit PCM for ``flac24`` (16-bit for the
+  fields the json's ``audio_bits`` gives 16).
 
 Warnings (not problems; readers do not use these files): ``.<shard>.json`` sidecars that disagree
 with the shard, saying whether a rebuild keeps the shard (by default a rebuild trusts equal size

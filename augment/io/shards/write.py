@@ -14,7 +14,8 @@ the shards; :func:`legacy_metadata_paths` finds the visible names of older folde
 A sample is a dict ``{"__key__": key, "<field>": bytes, ...}``; the tar holds one member
 ``<key>.<field>`` per field (fields of a sample are written consecutively, sorted by name, which is how
 ``webdataset.WebDataset`` groups them back). Audio fields are ``outer``, ``inear``, ``clean``,
-``clean_inear``, ``noise_outer``, ``noise_inear`` with extension ``.flac`` (24-bit PCM FLAC, mono) or
+``clean_inear``, ``noise_outer``, ``noise_inear`` with extension ``.flac`` (24-bit PCM FLAC, mono;
+16-bit for the fields of ``[shards] flac16_fields``, listed in the json's ``audio_bits``) or
 ``.npy`` (float32, mono), all six or the subset of ``[shards] fields`` (``outer`` and ``inear``
 always), named in the json's ``audio_fields``; metadata is ``json`` (UTF-8, sorted keys).
 
@@ -52,6 +53,8 @@ AUDIO_FORMATS: dict[str, str] = {"flac24": "flac", "npy": "npy"}  # fmt -> file 
 MAX_KEY_LENGTH = 64  # characters; keeps "<key>.<field>" within the 100-byte tar name field
 TAR_USER = "ovaug"  # uname and gname of every member (uid = gid = 0)
 TAR_MODE = 0o444
+FLAC_BITS = (16, 24)  # bits per sample a FLAC field can have ([shards] flac16_fields picks 16)
+DEFAULT_FLAC_LEVEL = 5  # FLAC compression level (0-8) of libFLAC and libsndfile ([shards] flac_level)
 _KEY_OK = re.compile(r"^[A-Za-z0-9_-]+$")
 _FIELD_OK = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
 _INDEX_KIND = "wids-shard-index-v1"
@@ -125,14 +128,20 @@ def _mono(x: Any) -> np.ndarray:
         raise ValueError("signal contains NaN or inf")
     return x
 
-def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False) -> bytes:
+def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False, *, bits: int = 24,
+                 flac_level: int = DEFAULT_FLAC_LEVEL) -> bytes:
     """Encode a mono float signal ``x`` (shape ``(num_samples,)``, full scale 1.0) at ``fs`` Hz.
 
-    ``"flac24"``: 24-bit PCM FLAC. Samples are quantized as ``q = round(x * 2**23)`` in
-    ``[-2**23, 2**23 - 1]``, so ``soundfile.read`` returns exactly ``q / 2**23`` (error <= 2**-24).
-    A peak above 1.0 raises ValueError unless ``clip=True`` (use ``"npy"`` for unbounded signals, e.g.
-    normalized ones). ``"npy"``: ``np.save`` of ``x.astype(float32)`` (``fs`` is not stored; keep it in
-    the sample's json). Both encodings are deterministic.
+    ``"flac24"``: PCM FLAC of ``bits`` = 24 (default) or 16 bits per sample (``[shards]
+    flac16_fields``). Samples are quantized as ``q = round(x * 2**(bits - 1))`` in
+    ``[-2**(bits - 1), 2**(bits - 1) - 1]``, so ``soundfile.read`` returns exactly
+    ``q / 2**(bits - 1)`` (error <= 2**-bits of full scale: 2**-24 at 24 bits, 2**-16 at 16).
+    ``flac_level``: FLAC compression level 0-8 (``[shards] flac_level``; 5 = libFLAC's and
+    libsndfile's default, whose bytes are those of every shard before the key existed); it changes
+    the size and the encoding time, never the decoded values. A peak above 1.0 raises ValueError
+    unless ``clip=True`` (use ``"npy"`` for unbounded signals, e.g. normalized ones). ``"npy"``:
+    ``np.save`` of ``x.astype(float32)`` (``fs`` is not stored; keep it in the sample's json; ``bits``
+    and ``flac_level`` do not apply). All encodings are deterministic.
     """
     x = _mono(x)
     if fmt == "npy":
@@ -140,21 +149,32 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
         np.save(buf, np.ascontiguousarray(x, dtype=np.float32), allow_pickle=False)
         return buf.getvalue()
     _ext(fmt)
+    if bits not in FLAC_BITS:
+        raise ValueError(f"bits must be one of {FLAC_BITS} for FLAC, got {bits!r}")
+    if not (isinstance(flac_level, (int, np.integer)) and 0 <= int(flac_level) <= 8):
+        raise ValueError(f"flac_level must be an integer in 0..8, got {flac_level!r}")
     if not (isinstance(fs, (int, np.integer)) and 0 < int(fs) <= 655350):
         raise ValueError(f"fs must be an integer in 1..655350 Hz for FLAC, got {fs!r}")
     peak = max(float(x.max()), -float(x.min())) if x.size else 0.0
     if peak > 1.0 and not clip:
-        raise ValueError(f"peak {peak:.4g} exceeds full scale 1.0 for 24-bit FLAC (pass clip=True or use fmt='npy')")
-    # q = clip(round(x * 2**23), -2**23, 2**23 - 1), in place on one temporary; the clip can only
-    # change something when |x| * 2**23 may round beyond 2**23 - 1, so it is skipped otherwise.
-    y = np.multiply(x, 2.0**23, dtype=np.float64)
+        raise ValueError(f"peak {peak:.4g} exceeds full scale 1.0 for {bits}-bit FLAC (pass clip=True or use fmt='npy')")
+    full = float(2 ** (bits - 1))
+    # q = clip(round(x * 2**(bits-1)), -2**(bits-1), 2**(bits-1) - 1), in place on one temporary; the
+    # clip can only change something when |x| * 2**(bits-1) may round beyond 2**(bits-1) - 1.
+    y = np.multiply(x, full, dtype=np.float64)
     np.rint(y, out=y)  # what np.round(., 0) does: round half to even
-    if peak * 2.0**23 > 2**23 - 1.5:
-        np.clip(y, -(2**23), 2**23 - 1, out=y)
-    q = y.astype(np.int32)
-    q <<= 8  # int32 input with the 24 bits in the high bytes: libsndfile stores them exactly.
+    if peak * full > full - 1.5:
+        np.clip(y, -full, full - 1, out=y)
+    if bits == 24:
+        q = y.astype(np.int32)
+        q <<= 8  # int32 input with the 24 bits in the high bytes: libsndfile stores them exactly.
+        subtype = "PCM_24"
+    else:
+        q = y.astype(np.int16)
+        subtype = "PCM_16"
     buf = io.BytesIO()
-    sf.write(buf, q, int(fs), format="FLAC", subtype="PCM_24")
+    level = None if int(flac_level) == DEFAULT_FLAC_LEVEL else int(flac_level) / 8.0  # libsndfile: 0..1 -> 0..8
+    sf.write(buf, q, int(fs), format="FLAC", subtype=subtype, compression_level=level)
     return buf.getvalue()
 
 def decode_audio(data: bytes, fmt: str = "flac24") -> tuple[np.ndarray, int | None]:
@@ -185,6 +205,9 @@ def make_sample(
     meta: Mapping[str, Any] | None = None,
     fmt: str = "flac24",
     clip: bool = False,
+    *,
+    bits: Mapping[str, int] | None = None,
+    flac_level: int = DEFAULT_FLAC_LEVEL,
 ) -> dict[str, Any]:
     """Sample dict for :func:`write_shard`: ``{"__key__", "<name>.flac"|"<name>.npy" ..., "json"}``.
 
@@ -192,11 +215,21 @@ def make_sample(
     a subset, ``[shards] fields``); ``meta`` goes into the ``json`` field (``fs``, the format and
     the stored audio fields are added as ``sampling_rate`` / ``audio_format`` / ``audio_fields``,
     the latter in the order of :data:`AUDIO_FIELDS`, unless present). The key is sanitized.
+    ``bits`` (FLAC only): bits per sample of some fields (16 or 24; the others 24, ``[shards]
+    flac16_fields``); when a field has other than 24 the json gets ``audio_bits``, every stored
+    field's bits. ``flac_level``: :func:`encode_audio`.
     """
     sample: dict[str, Any] = {"__key__": sanitize_key(key)}
+    bits = dict(bits or {})
+    if fmt == "npy" and bits:
+        raise ValueError("bits per sample apply to FLAC fields only, not to fmt='npy'")
     for name, x in audio.items():
-        sample[audio_field(name, fmt)] = encode_audio(x, fs, fmt, clip=clip)
-    sample["json"] = encode_json(sample_json(meta, fs, fmt, audio))
+        sample[audio_field(name, fmt)] = encode_audio(x, fs, fmt, clip=clip, bits=bits.get(name, 24),
+                                                      flac_level=flac_level)
+    info = sample_json(meta, fs, fmt, audio)
+    if any(b != 24 for n, b in bits.items() if n in audio):
+        info.setdefault("audio_bits", {f: int(bits.get(f, 24)) for f in info["audio_fields"]})
+    sample["json"] = encode_json(info)
     return sample
 
 
