@@ -104,7 +104,12 @@ def floor_shard_job(args):
             signals = {k: x for k, x in signals.items() if k in fields}
         meta = {"key": spec.key, "source_id": spec.source_id, "split": spec.split, "noise_file": nid,
                 "frame_labels": [0] * (seg // 64 + 1), "snr_db": 0.0}
-        samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt))
+        codec = {}  # [shards] flac16_fields / flac_level of the variant (absent in code before issue 23)
+        if getattr(ctx, "flac_bits", ()):
+            codec["bits"] = dict(ctx.flac_bits)
+        if getattr(ctx, "flac_level", 5) != 5:
+            codec["flac_level"] = ctx.flac_level
+        samples.append(make_sample(spec.key, signals, AUDIO_FS, meta, fmt=ctx.fmt, **codec))
     info = write_shard(Path(out_dir) / name, samples)
     write_json_atomic(Path(out_dir) / f".{name}.json", info)
     return name, info["nsamples"], info["nbytes"]

@@ -30,6 +30,7 @@ if str(HERE) not in sys.path:
 #    {"shards": {"fields": ["outer", "inear", "clean"]}}, (), True),
 # (and the same with impl "floor" for its own floor: the floor encodes [shards] fields).
 FIELDS_3 = ["outer", "inear", "clean"]  # a trainer that does no remixing
+CHEAP_CODEC = {"flac16_fields": ["noise_outer", "noise_inear"], "flac_level": 0}
 #: the paper's chain (pipelines/paper.toml's [simulate] keys): what the peer-style chain implements
 PAPER_CHAIN = {"simulate": {"high_band": False, "resampler": "scipy-default", "coherence_matched": False,
                             "random_labels": "all"}}
@@ -43,6 +44,10 @@ SHARD_VARIANTS = [
      (), False),
     ("pipeline_3f", "(c) pipeline, [shards] fields = outer, inear, clean", "pipeline", {"shards": {"fields": FIELDS_3}},
      (), False),
+    # the codec's cost as a choice (issue 23): noise fields 16-bit, FLAC level 0 (targets stay 24-bit)
+    ("floor_cheap", "(a) codec floor, noise fields 16-bit, flac_level 0", "floor", {"shards": CHEAP_CODEC}, (), False),
+    ("pipeline_cheap", "(c) pipeline, noise fields 16-bit, flac_level 0", "pipeline", {"shards": CHEAP_CODEC}, (),
+     False),
 ]
 BEFORE_VARIANTS = [
     ("floor_before", "(a) codec floor, before", "floor", {}, (), True),
@@ -130,6 +135,9 @@ def main(argv=None) -> int:
             key = "dsp_before" if root else "dsp"
             if key not in res or r["pipeline_ms"] < res[key]["pipeline_ms"]:
                 res[key] = r
+        if not a.before:  # the codec's cost per [shards] choice (keys the code before issue 23 lacks)
+            log("codec options")
+            res["codec"] = run_child("codec", {**base, "n": 8 if a.quick else 40, "reps": 1 if a.quick else 2})
         # last (its 5 kHz copies use the scipy-default resampler, so the models are rebuilt for it)
         log("DSP only, the paper's chain")
         res["dsp_paper"] = run_child("dsp", {**base, "n": n_dsp, "reps": 1 if a.quick else 2, "extra": PAPER_CHAIN})

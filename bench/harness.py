@@ -21,6 +21,9 @@ ENTRY = HERE / "bench.py"  # the children run ``bench.py --child TASK``
 HEAVY_MODULES = ("webdataset", "wids", "torch")  # what a shard worker should not import
 
 
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl")  # /proc/cpuinfo names
+
+
 def machine_info() -> dict:
     import importlib.util
 
@@ -28,18 +31,31 @@ def machine_info() -> dict:
     import scipy
     import soundfile
 
-    model = ""
+    model, flags = "", []
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith("model name") and not model:
                 model = line.split(":", 1)[1].strip()
-                break
+            if line.startswith("flags") and not flags:
+                have = set(line.split(":", 1)[1].split())
+                flags = [f for f in SIMD_FLAGS if f in have]
     except OSError:
         pass
+    try:  # the SIMD level numpy dispatches to (the determinism contract names it)
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+    except ImportError:
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as feats
+        except ImportError:
+            feats = {}
+    simd = max((f for f in ("SSE42", "AVX2", "AVX512F", "AVX512_SKX") if feats.get(f)), default="",
+               key=("SSE42", "AVX2", "AVX512F", "AVX512_SKX").index)
     return {
         "nproc": os.cpu_count(),
         "sched_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "cpu_model": model,
+        "cpu_simd_flags": flags,
+        "numpy_simd": simd,
         "platform": platform.platform(),
         "python": platform.python_version(),
         "numpy": numpy.__version__,

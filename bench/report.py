@@ -42,7 +42,9 @@ def report(res: dict) -> str:
     P, F, C = sh[f"pipeline_w{W}"], sh[f"floor_w{W}"], sh[f"chain_w{W}"]
     al, est, mod, ps = res["align"], res["estimate_replicated"], res["models"], res["prep_speech"]
     L = [
-        f"Machine: {m['nproc']} cores, {m['cpu_model']}; Python {m['python']}, numpy {m['numpy']}, "
+        f"Machine: {m['nproc']} cores, {m['cpu_model']} (SIMD flags: {', '.join(m.get('cpu_simd_flags', [])) or '?'}; "
+        f"numpy's SIMD dispatch: {m.get('numpy_simd', '?')}; load average at start "
+        f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_start', ()))}); Python {m['python']}, numpy {m['numpy']}, "
         f"scipy {m['scipy']}, libsndfile {m['libsndfile']}, torch {'installed' if m['torch_installed'] else 'not installed'}. "
         f"{'Quick' if res['quick'] else 'Full'} run, {W} workers, technique `{P['technique']}`: {P['samples']} samples "
         f"of {SEG_S:g} s ({P['output_audio_s'] / 60:.1f} min of output) from {ps['audio_s'] / 60:.1f} min of speech; "
@@ -93,6 +95,8 @@ def report(res: dict) -> str:
     L.append(f"| codec only, 1 process | | | {dsp['decode_speech_ms'] + dsp['encode_fields_ms']:.2f} | "
              f"decode speech {dsp['decode_speech_ms']:.2f} + encode {dsp['encoded_fields']} FLAC + json "
              f"{dsp['encode_fields_ms']:.2f} | |")
+    if res.get("codec"):
+        L += ["", codec_table(res)]
     L += ["", memory_table(res)]
     runs = res.get("shard_runs", [])
     if runs:
@@ -107,6 +111,27 @@ def report(res: dict) -> str:
     L += ["", "Other processes' (and the hypervisor's) share of the machine during the counted runs: " + ", ".join(
         f"{k} {100 * v.get('foreign_share', 0):.0f} % ({100 * v.get('steal_share', 0):.0f} %)"
         for k, v in sorted(sh.items())) + f"; DSP run {100 * dsp.get('foreign_share', 0):.0f} %."]
+    return "\n".join(L)
+
+
+def codec_table(res: dict) -> str:
+    """The codec's cost per ``[shards]`` choice (tasks.task_codec): its floor per sample, bytes,
+    and the quantization SNR it costs the targets and the noise fields."""
+    c = res["codec"]
+    base = c["options"][0]
+    L = [f"Codec per `[shards]` choice, 1 process, {c['samples']} pipeline samples, six fields + json "
+         "(quantization SNR: the smallest over the samples; signal / (decoded - float64)):", "",
+         "| choice | ms per sample | x default | bytes per sample | x default | SNR clean, clean_inear dB | "
+         "SNR outer, inear dB | SNR noise_outer, noise_inear dB |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def db(o, *fs):
+        v = [o["min_quantization_snr_db"].get(f) for f in fs]
+        return " / ".join("exact" if x is None else f"{x:.0f}" for x in v)
+
+    for o in c["options"]:
+        L.append(f"| {o['name']} | {o['ms_per_sample']:.2f} | {ratio(o['ms_per_sample'], base['ms_per_sample']):.2f} | "
+                 f"{o['bytes_per_sample'] / 1024:.0f} KiB | {ratio(o['bytes_per_sample'], base['bytes_per_sample']):.2f} | "
+                 f"{db(o, 'clean', 'clean_inear')} | {db(o, 'outer', 'inear')} | {db(o, 'noise_outer', 'noise_inear')} |")
     return "\n".join(L)
 
 

@@ -291,6 +291,64 @@ def task_dsp(args: dict) -> dict:
 
 
 
+#: the codec choices of ``[shards]`` timed by :func:`task_codec`: (name, format, flac16_fields, flac_level)
+NOISE_FIELDS = ["noise_outer", "noise_inear"]
+CODEC_OPTIONS = [
+    ("flac24, level 5 (default)", "flac24", [], 5),
+    ("flac24, level 0", "flac24", [], 0),
+    ("flac24, noise fields 16-bit", "flac24", NOISE_FIELDS, 5),
+    ("flac24, noise fields 16-bit, level 0", "flac24", NOISE_FIELDS, 0),
+    ("flac, all six fields 16-bit", "flac24", ["outer", "inear", "clean", "clean_inear"] + NOISE_FIELDS, 5),
+    ("npy float32", "npy", [], 5),
+]
+
+
+def task_codec(args: dict) -> dict:
+    """The codec's cost per choice (issue 23): ``n`` pipeline samples (``regenerate_sample``, all
+    six fields), each encoded with every option of :data:`CODEC_OPTIONS` by ``make_sample`` (its
+    fields + json; interleaved, best of ``reps``): ms per sample, bytes per sample, and the
+    quantization SNR of each field (signal power / power of decoded - float64 signal; the
+    smallest over the samples; npy: float32 rounding)."""
+    import numpy as np
+
+    from augment.io.shards.write import decode_audio, make_sample
+    from augment.dsp.recipe import tune_allocator
+    from augment.stages.pipeline import plan_set, regenerate_sample
+
+    tune_allocator()
+    cfg = load_cfg(args, {"pipeline": {"workers": 1}})
+    plan = plan_set(cfg, echo=QUIET)
+    specs = [s for s in plan.specs if s.kind != "recorded"][: int(args["n"])]
+    samples = [regenerate_sample(cfg, s.key) for s in specs]
+    best: dict = {}
+    for _ in range(int(args.get("reps", 2))):
+        for name, fmt, f16, level in CODEC_OPTIONS:
+            bits = {f: 16 for f in f16}
+            t = time.perf_counter()
+            enc = [make_sample(s.key, sig, 16000, meta, fmt=fmt, bits=bits, flac_level=level)
+                   for s, (sig, meta) in zip(specs, samples)]
+            dt = time.perf_counter() - t
+            if name not in best or dt < best[name]["s"]:
+                best[name] = {"s": dt, "enc": enc}
+    out = {"samples": len(specs), "options": []}
+    for name, fmt, f16, level in CODEC_OPTIONS:
+        enc = best[name]["enc"]
+        snr: dict = {}
+        for (sig, _), e in zip(samples, enc):
+            for f, x in sig.items():
+                y, _ = decode_audio(e[f"{f}.{'npy' if fmt == 'npy' else 'flac'}"], fmt)
+                err = float(np.sum((y.astype(np.float64) - x) ** 2))
+                val = 10 * np.log10(float(np.sum(x ** 2)) / err) if err > 0 else float("inf")
+                snr[f] = min(snr.get(f, float("inf")), val)
+        nbytes = [sum(len(v) for k, v in e.items() if k != "__key__") for e in enc]
+        out["options"].append({"name": name, "format": fmt, "flac16_fields": f16, "flac_level": level,
+                               "ms_per_sample": 1e3 * best[name]["s"] / len(specs),
+                               "bytes_per_sample": float(np.mean(nbytes)),
+                               "min_quantization_snr_db": {k: (None if not np.isfinite(v) else float(v))
+                                                           for k, v in snr.items()}})
+    return out
+
+
 # --- long recordings (issue 18; bench/long_inputs.py) -------------------------------------------
 
 
@@ -354,6 +412,7 @@ def task_long_align(args: dict) -> dict:
 
 
 TASKS = {
+    "codec": task_codec,
     "models": task_models,
     "align": task_align,
     "estimate_replicated": task_estimate_replicated,
