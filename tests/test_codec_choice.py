@@ -184,3 +184,24 @@ def test_bad_codec_key_from_the_command_line_writes_nothing(toy_models, tmp_path
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "[shards] flac16_fields" in lines[0] and "'speech'" in lines[0], r.output
     assert not out.exists()
+
+
+def test_mix_sample_owned_gives_the_same_arrays_without_touching_inputs_by_default():
+    """Issue 23 (copies out): ``owned=True`` (render_sample's own arrays) returns or scales the
+    inputs instead of copying them; the values are bit-identical; by default the inputs are kept."""
+    from augment.dsp.mix import mix_sample
+
+    sig = [_signal(4800, i) * 0.3 for i in range(4)]
+    keep = [x.copy() for x in sig]
+    ref = mix_sample(*sig, 3.5)
+    assert all(np.array_equal(a, b) for a, b in zip(sig, keep))  # the default copies
+    got = mix_sample(*[x.copy() for x in sig], 3.5, owned=True)
+    assert sorted(got) == sorted(ref)
+    for k, v in ref.items():
+        if isinstance(v, np.ndarray):
+            assert np.array_equal(got[k], v), k
+        else:
+            assert got[k] == v, k
+    mine = [x.copy() for x in sig]
+    out = mix_sample(*mine, 3.5, owned=True)
+    assert out["clean_outer"] is mine[0] and out["noise_outer"] is mine[2]  # no copies made

@@ -246,7 +246,8 @@ def _as_1d_array(x, name: str) -> np.ndarray:
     return a
 
 
-def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float) -> dict[str, Any]:
+def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float, *,
+               owned: bool = False) -> dict[str, Any]:
     """Mix clean own voice with spatialized noise at ``snr_db`` (outer mic), paper Sec. V-B.
 
     ``g = snr_gain(clean_outer, noise_outer, snr_db)`` is applied to *both* noise signals (so the
@@ -257,7 +258,9 @@ def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float
     ``snr_db`` (requested), ``measured_snr_db`` (outer, from the returned arrays),
     ``inear_snr_db`` (resulting in-ear SNR, -inf/inf where a power is zero).
 
-    Each input's power is computed once (it doubles as the finiteness check).
+    Each input's power is computed once (it doubles as the finiteness check). ``owned``: the
+    caller hands the four arrays over (float64 ones are returned, or scaled in place, instead of
+    copied: 3 fewer (N,) temporaries; the same values); by default the inputs are left untouched.
     """
     so, si = _as_1d_array(clean_outer, "clean_outer"), _as_1d_array(clean_inear, "clean_inear")
     vo, vi = _as_1d_array(noise_outer, "noise_outer"), _as_1d_array(noise_inear, "noise_inear")
@@ -273,15 +276,18 @@ def mix_sample(clean_outer, clean_inear, noise_outer, noise_inear, snr_db: float
     if pn <= 0.0:
         raise ValueError("noise_outer has zero power; the SNR is undefined")
     g = float(np.sqrt(ps / (pn * 10.0 ** (snr_db / 10.0))))
-    vo_g, vi_g = g * vo, g * vi
+    if owned:  # the caller's arrays: scaled in place (g * v and v * g are the same product)
+        vo_g, vi_g = np.multiply(vo, g, out=vo), np.multiply(vi, g, out=vi)
+    else:
+        vo_g, vi_g = g * vo, g * vi
     pn_i = power(vi_g) if pv_i > 0.0 else 0.0
     if pn_i > 0 and ps_i > 0:
         inear_snr = 10.0 * np.log10(ps_i / pn_i)
     else:
         inear_snr = float("inf") if pn_i == 0 else float("-inf")
     return {
-        "clean_outer": so.copy(),
-        "clean_inear": si.copy(),
+        "clean_outer": so if owned else so.copy(),
+        "clean_inear": si if owned else si.copy(),
         "noise_outer": vo_g,
         "noise_inear": vi_g,
         "noisy_outer": so + vo_g,

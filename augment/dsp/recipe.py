@@ -186,7 +186,8 @@ def render_sample(
     v_inear, _ = add_white_noise(v_inear, white_db, rng)
     if snr_db is None:
         snr_db = float(rng.uniform(*snr_range))
-    mixed = mix_sample(clean, clean_inear, v_outer, v_inear, snr_db)
+    # the four arrays are this call's own (crops, simulation and spatialization outputs): no copies
+    mixed = mix_sample(clean, clean_inear, v_outer, v_inear, snr_db, owned=True)
     signals = {
         "outer": mixed["noisy_outer"],
         "inear": mixed["noisy_inear"],
