@@ -98,7 +98,8 @@ def read_back_with(script: str, paths) -> list:
 def drop_unhashed_corpus_keys(d: dict) -> dict:
     """``d`` (a config dict) without the [corpus] keys of issue 18 that shard_config_hash leaves out
     at their defaults (augment/stages/shards.py): text_encoding, pair_check, downmix = false,
-    align_lag = "off"."""
+    align_lag = "off"; and [estimate] select (issue 20: what it chose is hashed, not the key)."""
+    d["estimate"].pop("select", None)
     for k in ("text_encoding", "pair_check"):
         del d["corpus"][k]
     if not d["corpus"]["downmix"]:

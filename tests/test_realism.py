@@ -317,7 +317,7 @@ def test_models_from_one_utterance_per_talker_of_real_pairs_stay_within_the_boun
     assert r.exit_code == 0, r.output
     cfg = tmp_path / "taps.toml"
     cfg.write_text(f'[pipeline]\nwork_dir = "{tmp_path / "work"}"\n[corpus]\ntoy = false\nrecordings = "{manifest}"\n'
-                   f'[estimate]\noutput = "{tmp_path / "m.h5"}"\n')
+                   f'[estimate]\noutput = "{tmp_path / "m.h5"}"\nselect = "off"\n')  # the guarded default itself
     r = CliRunner().invoke(main, ["models", "build", "--config", str(cfg), "--utterances", "1"])
     assert r.exit_code == 0, r.output
     m = load_models(tmp_path / "m-T0-U1.h5")
