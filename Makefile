@@ -3,6 +3,7 @@
 #   make models [CONFIG=...]      toy corpus (default) -> downsample -> align -> estimate -> models/*.h5
 #   make test                     the test suite (with the doctests of augment/)
 #   make lint                     ruff (pyproject.toml [tool.ruff.lint])
+#   make docs                     the documentation site (docs/ -> site/, MkDocs, strict)
 # Overrides: TALKERS=N UTTERANCES=M (recording-effort subsets), WORKERS=N, SEED=N.
 
 PY      ?= python3
@@ -13,7 +14,7 @@ CONFIG  ?= pipelines/toy.toml
 OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED),--seed $(SEED))
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
-.PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
+.PHONY: docs all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
 .PHONY: install-train train compare golden golden-variants
 
 all: models
@@ -40,6 +41,12 @@ test: $(OVAUG)
 # ruff with the small rule set of pyproject.toml ([tool.ruff.lint]); run by .ci/run before the tests
 lint: $(OVAUG)
 	$(BIN)/ruff check augment tests trainer bench
+
+# The documentation site: docs/*.md and the API reference from the docstrings, into site/ (any
+# warning fails); installs the docs extra (mkdocs, mkdocstrings) once
+docs: $(OVAUG)
+	$(BIN)/python -c "import mkdocs, mkdocstrings" 2>/dev/null || $(BIN)/pip install -q -e '.[docs]' -c constraints.txt
+	$(BIN)/python -m mkdocs build --strict
 
 clean:
 	rm -rf work models shards data/toy

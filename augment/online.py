@@ -52,8 +52,9 @@ def epoch_positions(n: int, epoch: int = 0, *, rank: int = 0, world_size: int = 
 
     >>> epoch_positions(10, world_size=2, rank=1).tolist()
     [5, 6, 7, 8, 9]
-    >>> [epoch_positions(10, num_workers=2, worker=w, batch_size=2).tolist() for w in (0, 1)]
-    [[0, 1, 4, 5, 8, 9], [2, 3, 6, 7]]
+    >>> runs = {w: epoch_positions(10, num_workers=2, worker=w, batch_size=2).tolist() for w in (0, 1)}
+    >>> runs[0], runs[1]
+    ([0, 1, 4, 5, 8, 9], [2, 3, 6, 7])
     >>> epoch_positions(10, num_workers=2, worker=0, batch_size=2, start=4).tolist()
     [4, 5, 8, 9]
     """

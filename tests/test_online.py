@@ -177,9 +177,9 @@ def test_readme_on_the_fly_loop_runs_as_printed(toy_root, tmp_path):
 
     from conftest import REPO
 
-    m = re.search(r"<!-- online-example -->\n```python\n(.*?)```", (REPO / "README.md").read_text(encoding="utf-8"),
-                  re.S)
-    assert m, "README.md has no on-the-fly example"
+    page = (REPO / "docs" / "shards.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- online-example -->\n```python\n(.*?)```", page, re.S)
+    assert m, "docs/shards.md has no on-the-fly example"
     code = m.group(1)
     assert len([line for line in code.splitlines() if line.strip()]) <= 10
     (tmp_path / "pipelines").mkdir()

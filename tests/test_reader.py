@@ -126,9 +126,9 @@ def test_torch_dataloader_workers_read_each_sample_once(rp_shards):
 
 
 def readme_example() -> str:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+    text = (REPO / "docs" / "shards.md").read_text(encoding="utf-8")
     m = re.search(r"<!-- reader-example -->\n```python\n(.*?)```", text, re.S)
-    assert m, "README.md has no reader example"
+    assert m, "docs/shards.md has no reader example"
     return m.group(1)
 
 
