@@ -36,7 +36,10 @@ def test_card_and_config_are_written_next_to_the_shards(rp_shards):
                   "`spatial.shifts_samples` | `[0]`"):
         assert words in card, words
     cfg = load_config(cfg_path)
+    assert cfg.simulate.technique == "speech_dependent_individual"  # the file's; --technique made the set
     written = load_config(folder / CONFIG_NAME)
+    assert written.simulate.technique == "random_phoneme", "config.toml must name the set's technique"
+    cfg = cfg.replace(simulate={"technique": "random_phoneme"})
     assert public_config(written) == public_config(cfg)
     assert config_hash(written) == config_hash(cfg) and config_hash(cfg) in card
     with tarfile.open(folder / "val-000000.tar") as tf:
@@ -59,6 +62,23 @@ def test_rebuild_from_the_written_config_is_a_no_op_and_byte_stable(rp_shards):
     assert after.keys() == before.keys()
     for name in (CARD_NAME, CONFIG_NAME, ".train-shardindex.json", ".val-stats.json", "train-000000.tar"):
         assert after[name] == before[name], name
+
+
+def test_config_beside_a_set_alone_rebuilds_that_set_byte_for_byte(rp_shards, tmp_path):
+    """Issue 22 item 4: `--config <set>/config.toml` (no --technique) plans the set it sits beside,
+    not the file's default technique: rebuilt into another folder, every tar and index is md5-identical."""
+    _, folder = rp_shards
+    out = tmp_path / "again"
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(folder / CONFIG_NAME),
+                                  "--set", f"shards.out_dir={json.dumps(str(out))}"])
+    assert r.exit_code == 0, r.output
+    rebuilt = out / "random_phoneme"
+    assert rebuilt.is_dir(), f"{sorted(p.name for p in out.iterdir())}: the rebuild planned another set"
+    assert md5s(rebuilt) == md5s(folder) and md5s(folder), (md5s(rebuilt), md5s(folder))
+    for name in (".train-shardindex.json", ".val-shardindex.json"):
+        assert (rebuilt / name).read_bytes() == (folder / name).read_bytes(), name
+    again = tomllib.loads((rebuilt / CONFIG_NAME).read_text())
+    assert again["simulate"]["technique"] == "random_phoneme"
 
 
 def test_test_set_card(toy_models, toy_root):

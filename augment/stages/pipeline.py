@@ -267,12 +267,28 @@ def prepare_noise(cfg: Config, workers) -> tuple[tuple[str, str], ...]:
         raise StageError(f"{root}: no usable noise file")
     return out
 
+def set_config(cfg: Config, technique: str | None = None, test_set: bool = False) -> Config:
+    """The configuration of one set: ``cfg`` with ``[simulate] technique`` set to the set's technique
+    (``--technique`` wins over the file; the test set keeps the file's value, its samples are
+    recorded pairs), so the ``config.toml`` written beside a set, its configuration hash and the
+    samples' ``config_hash`` name the technique the set was made with, and ``--config
+    <set>/config.toml`` alone rebuilds exactly that set."""
+    t = technique or cfg.simulate.technique
+    if test_set or t == cfg.simulate.technique:
+        return cfg
+    if t not in SHARD_TECHNIQUES:
+        raise StageError(f"unknown technique {t!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
+    return cfg.replace(simulate={"technique": t})
+
+
 def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,
              overwrite: bool = False) -> ShardPlan:
-    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
+    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples
+    (``cfg`` taken as :func:`set_config` makes it)."""
     from ..io.model_store import load_models
 
-    technique = technique or cfg.simulate.technique
+    cfg = set_config(cfg, technique, test_set)
+    technique = cfg.simulate.technique
     if test_set:
         technique = "recorded"
     if technique not in SHARD_TECHNIQUES:
@@ -367,7 +383,8 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
 
     from ..io.origin import claim_folder, output_origin
 
-    t = "recorded" if test_set else (technique or cfg.simulate.technique)
+    cfg = set_config(cfg, technique, test_set)
+    t = "recorded" if test_set else cfg.simulate.technique
     # the user's files are named before any model is built; again under the lock before writing
     claim_folder(set_folder(cfg, t, test_set), output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
                  writes=SHARD_WRITES, check_only=True)
