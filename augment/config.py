@@ -118,6 +118,9 @@ class ShardsConfig:
     out_dir: str = ""  # "" = shards/<name>; a set goes to <out_dir>/<technique>[-T<N>-U<M>]
     max_count: int = 500  # samples per shard at most
     max_bytes: int = 1_000_000_000  # bytes per shard at most (estimated from raw PCM size)
+    # shards per split at least (as many as the split has samples, if fewer): one per DataLoader
+    # worker of the loader at the least, so `wds.WebDataset` with N <= min_shards workers reads a small set
+    min_shards: int = 8
     format: str = "flac24"  # flac24 | npy (float32)
     samples_per_utterance: int = 1
     # speech corpora without a "val" split (CommonVoice's validated.tsv): round(val_fraction x
@@ -411,6 +414,7 @@ def _schema() -> dict:
                                   "a non-empty list of numbers in [-60, 80] dB"),
         ("shards", "max_count"): _range(1, integer=True),
         ("shards", "max_bytes"): _range(1, integer=True),
+        ("shards", "min_shards"): _range(1, 100_000, integer=True),
         ("shards", "format"): _choices("flac24", "npy"),
         ("shards", "samples_per_utterance"): _range(1, 1000, integer=True),
         ("shards", "val_fraction"): _range(0, 1, hi_open=True),

@@ -29,7 +29,7 @@ def test_card_and_config_are_written_next_to_the_shards(rp_shards):
     assert fm[fm.index("configs:"):] == [
         "configs:", "- config_name: default", "  data_files:",
         "  - split: train", '    path: "train-*.tar"', "  - split: validation", '    path: "val-*.tar"']
-    assert "| `train` | `train` | 1 | 8 | 0.0067 |" in card and "| `val` | `validation` | 1 | 4 | 0.0033 |" in card
+    assert "| `train` | `train` | 8 | 8 | 0.0067 |" in card and "| `val` | `validation` | 4 | 4 | 0.0033 |" in card
     for words in ("random_phoneme", "models file", "seed | 0", "uniform in [−10, 25] dB", "espeak-ng (GPL-3.0",
                   "CC0", 'load_dataset("webdataset", data_dir=', "from augment.reader import ShardSet",
                   "wds.WebDataset(", f"--config {folder.as_posix()}/config.toml --technique random_phoneme",
@@ -46,8 +46,8 @@ def test_card_and_config_are_written_next_to_the_shards(rp_shards):
         meta = json.loads(next(tf.extractfile(m).read() for m in tf if m.name.endswith(".json")))
     assert meta["config_hash"] in card
     listing = sorted(p.name for p in folder.iterdir())
-    assert [n for n in listing if not n.startswith(".")] == ["README.md", "config.toml", "train-000000.tar",
-                                                             "val-000000.tar"]
+    assert [n for n in listing if not n.startswith(".")] == (
+        ["README.md", "config.toml"] + [f"train-{i:06d}.tar" for i in range(8)] + [f"val-{i:06d}.tar" for i in range(4)])
     assert {".train-shardindex.json", ".val-stats.json", ".train-000000.tar.json"} <= set(listing)
 
 
@@ -88,7 +88,7 @@ def test_test_set_card(toy_models, toy_root):
     card = (toy_root / "shards" / "auto" / "test" / CARD_NAME).read_text()
     assert "  - split: test" in front_matter(card) and "validation" not in "".join(front_matter(card))
     assert "fixed: −10 dB, −5 dB, 0 dB, 5 dB, 10 dB" in card and "--set test" in card
-    assert "| `test` | `test` | 1 | 10 |" in card and "paired recordings" in card
+    assert "| `test` | `test` | 8 | 10 |" in card and "paired recordings" in card
 
 
 def test_older_visible_layout_verifies_and_is_cleaned_up(rp_shards, tmp_path):

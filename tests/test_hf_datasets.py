@@ -112,4 +112,4 @@ def test_only_the_shards_are_data_files(rp_shards):
     _, folder = rp_shards
     files = DataFilesDict.from_patterns(get_data_patterns(str(folder)), base_path=str(folder))
     assert {k: sorted(os.path.basename(f) for f in v) for k, v in files.items()} == {
-        "train": ["train-000000.tar"], "validation": ["val-000000.tar"]}
+        "train": [f"train-{i:06d}.tar" for i in range(8)], "validation": [f"val-{i:06d}.tar" for i in range(4)]}

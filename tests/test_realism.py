@@ -365,6 +365,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     cfg = load_config(sets["cohoff"][0])
     before = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del before["simulate"]["coherence_matched"]  # hashed as if the key did not exist
+    before["simulate"]["technique"] = "random_phoneme"  # the set's technique (--technique), issue 22
     drop_unhashed_corpus_keys(before)
     assert {m["config_hash"] for m, _ in off.values()} == {
         digest_hex(json.dumps(before, sort_keys=True, separators=(",", ":")), 8)}

@@ -51,7 +51,7 @@ def read_back(paths):
 def test_shards_read_back_with_plain_webdataset(rp_shards):
     _, out = rp_shards
     tars = sorted(out.glob("*.tar"))
-    assert [t.name for t in tars] == ["train-000000.tar", "val-000000.tar"]
+    assert [t.name for t in tars] == [f"train-{i:06d}.tar" for i in range(8)] + [f"val-{i:06d}.tar" for i in range(4)]
     samples = read_back(tars)
     assert len(samples) == 12
     keys = [s["key"] for s in samples]
@@ -107,8 +107,9 @@ def test_one_key_and_the_config_regenerate_the_sample(rp_shards):
     from augment.stages.pipeline import regenerate_sample
 
     cfg_path, out = rp_shards
-    stored = {s["key"]: s for s in read_back([out / "val-000000.tar"])}
+    stored = {s["key"]: s for s in read_back(sorted(out.glob("val-*.tar")))}
     key = sorted(stored)[1]
+    tar = next(t for t in sorted(out.glob("val-*.tar")) if any(s["key"] == key for s in read_back([t])))
     signals, meta = regenerate_sample(load_config(cfg_path), key, "random_phoneme")
     added_by_writer = ("sampling_rate", "audio_format")
     assert json.loads(json.dumps(meta)) == {k: v for k, v in stored[key]["meta"].items() if k not in added_by_writer}
@@ -117,7 +118,7 @@ def test_one_key_and_the_config_regenerate_the_sample(rp_shards):
     import soundfile as sf
     import webdataset as wds
 
-    raw = next(s for s in wds.WebDataset(str(out / "val-000000.tar"), shardshuffle=False) if s["__key__"] == key)
+    raw = next(s for s in wds.WebDataset(str(tar), shardshuffle=False) if s["__key__"] == key)
     for name, x in signals.items():
         y, _ = sf.read(io.BytesIO(raw[f"{name}.flac"]))
         assert np.max(np.abs(y - x)) <= 2.0**-23, name  # equal up to the 24-bit quantization

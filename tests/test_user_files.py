@@ -233,12 +233,12 @@ def test_moving_the_project_keeps_every_output_up_to_date(toy_root, tmp_path, mo
     monkeypatch.chdir(proj)
     args = ["shards", "build", "--config", "p.toml", "--technique", "lowpass"]
     r = run(args)
-    assert r.exit_code == 0 and "2 shards written, 0 up to date" in r.output, r.output
+    assert r.exit_code == 0 and "12 shards written, 0 up to date" in r.output, r.output
     # every file's bytes; and the mtimes of the work folder (stamps, labels, resampled audio), the
     # model file and the shards (the index, stats and card are rewritten, the same bytes, by any rebuild)
     files = {p: state(p) for p in Path(".").rglob("*") if p.is_file() and "ovaug-origin" not in p.name}
     kept = {p for p in files if p.parts[0] in ("work", "models", "data") or p.suffix == ".tar"}
-    assert len([p for p in kept if p.suffix == ".tar"]) == 2 and Path("models/p.h5") in kept
+    assert len([p for p in kept if p.suffix == ".tar"]) == 12 and Path("models/p.h5") in kept
     for moved in (tmp_path / "copied", tmp_path / "moved"):
         if moved.name == "copied":
             shutil.copytree(proj, moved, symlinks=True)
@@ -247,7 +247,7 @@ def test_moving_the_project_keeps_every_output_up_to_date(toy_root, tmp_path, mo
         monkeypatch.chdir(moved)
         r = run(args)
         assert r.exit_code == 0, r.output
-        assert "0 shards written, 2 up to date" in r.output, r.output
+        assert "0 shards written, 12 up to date" in r.output, r.output
         assert {p: state(p)[0] for p in files} == {p: v[0] for p, v in files.items()}
         assert {p: state(p) for p in kept} == {p: files[p] for p in kept}  # not one stamp, label, model or shard rewritten
     # the records now name the new place, and still the old one relative to themselves
@@ -268,7 +268,7 @@ def test_old_absolute_origin_records_still_read(toy_root, tmp_path, monkeypatch)
         del rec["relative_sources"]  # as written before issue #18
         marker.write_text(json.dumps(rec))
     r = run(args)
-    assert r.exit_code == 0 and "0 shards written, 2 up to date" in r.output, r.output
+    assert r.exit_code == 0 and "0 shards written, 12 up to date" in r.output, r.output
 
 
 # --- stale shards -----------------------------------------------------------------------------
@@ -299,14 +299,14 @@ def test_a_flipped_byte_and_what_verify_says_a_rebuild_does(toy_models, tmp_path
     if keep_mtime:  # the cheap check is fooled, verify says so, and --verify is not fooled
         assert "a rebuild would keep this shard" in warning and "--verify" in warning, warning
         r = run(build)
-        assert r.exit_code == 0 and "0 shards written, 2 up to date" in r.output, r.output
+        assert r.exit_code == 0 and "0 shards written, 12 up to date" in r.output, r.output
         assert hashlib.md5(tar.read_bytes()).hexdigest() != good
         r = run([*build, "--verify"])
-        assert r.exit_code == 0 and "1 shards written, 1 up to date" in r.output, r.output
+        assert r.exit_code == 0 and "1 shard written, 11 up to date" in r.output, r.output
     else:
         assert "a rebuild would replace this shard" in warning, warning
         r = run(build)
-        assert r.exit_code == 0 and "1 shards written, 1 up to date" in r.output, r.output
+        assert r.exit_code == 0 and "1 shard written, 11 up to date" in r.output, r.output
     assert hashlib.md5(tar.read_bytes()).hexdigest() == good
     r = run(["shards", "verify", folder])
     assert r.exit_code == 0 and "sidecar" not in r.output, r.output
@@ -318,6 +318,6 @@ def test_a_shard_copied_without_its_mtime_is_kept_on_its_md5(toy_models, tmp_pat
     tar = tmp_path / "lowpass" / "train-000000.tar"
     os.utime(tar, ns=(tar.stat().st_atime_ns, tar.stat().st_mtime_ns + 10**9))  # `cp` without -p
     r = run(build)
-    assert r.exit_code == 0 and "0 shards written, 2 up to date" in r.output, r.output
+    assert r.exit_code == 0 and "0 shards written, 12 up to date" in r.output, r.output
     side = json.loads((tmp_path / "lowpass" / ".train-000000.tar.json").read_text())
     assert side["mtime_ns"] == tar.stat().st_mtime_ns  # refreshed: the next run trusts size and mtime again

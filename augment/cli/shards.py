@@ -65,7 +65,9 @@ def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force, ver
     which = click.get_current_context().meta.get("ovaug_which", "train")
     rep = build_shards(cfg, technique, test_set=which == "test", echo=click.echo, overwrite=force, verify=verify)
     counts = ", ".join(f"{n} {s}" for s, n in rep.samples.items())
-    click.echo(f"{rep.out_dir}: {counts} samples; {rep.written} shards written, {rep.cached} up to date")
+    from ..stages.check import plural
+
+    click.echo(f"{rep.out_dir}: {counts} samples; {plural(rep.written, 'shard')} written, {rep.cached} up to date")
     _failure_note(cfg)
 
 

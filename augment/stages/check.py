@@ -46,6 +46,11 @@ class CheckReport:
         return "\n".join(out)
 
 
+def plural(n: int, word: str) -> str:
+    """``"1 shard"``, ``"2 shards"``: a count with its noun in the right number (``word`` + s)."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds:.1f} s"
 
@@ -365,7 +370,7 @@ def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     per = shard_bytes_per_sample(m.segment_seconds, sh.format, len(sh.fields))
     count = samples_per_shard(sh.max_count, sh.max_bytes, int(round(m.segment_seconds * AUDIO_FS)), sh.format,
                               len(sh.fields))
-    shards = sum(-(-n // count) for n in splits.values())
+    shards = sum(max(-(-n // count), min(int(sh.min_shards), n)) for n in splits.values())  # balanced_shards
     n = len(specs)
     if speech and not splits.get("train"):
         rep.problems.append(f"{cfg.corpus.speech}: no train samples (check the manifest's split values)")
@@ -375,7 +380,7 @@ def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     rep.sections.append(("shards (per technique, train + val)", [
         f"{n} samples ({', '.join(f'{c} {s}' for s, c in sorted(splits.items())) or 'none'}) of "
         f"{m.segment_seconds:g} s = {_hours(n * m.segment_seconds)}, "
-        f"{shards} shards of ≤ {count} samples, ≤ {n * per / 1e6:.1f} MB ({sh.format})",
+        f"{plural(shards, 'shard')} of ≤ {plural(count, 'sample')}, ≤ {n * per / 1e6:.1f} MB ({sh.format})",
         f"SNR uniform in [{m.snr_min_db:g}, {m.snr_max_db:g}] dB; test set at {', '.join(f'{x:g}' for x in m.test_snrs_db)} dB",
     ]))
 
@@ -522,12 +527,13 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
         return rep
     m, sh = cfg.mix, cfg.shards
     seg_len = int(round(m.segment_seconds * AUDIO_FS))
-    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(sh.fields))
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(sh.fields),
+                              min_shards=int(sh.min_shards), seed=int(cfg.pipeline.seed))
     per = shard_bytes_per_sample(m.segment_seconds, sh.format, len(sh.fields))
     lines = []
     for split, groups in shards.items():
         n = sum(len(g) for g in groups)
-        lines.append(f"{split}: {n} samples, {_hours(n * m.segment_seconds)} of audio, {len(groups)} shards, "
+        lines.append(f"{split}: {plural(n, 'sample')}, {_hours(n * m.segment_seconds)} of audio, {plural(len(groups), 'shard')}, "
                      f"≤ {n * per / 1e6:.1f} MB")
     out = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     rep.sections.append((f"{out}/ ({technique})", lines or ["no samples"]))

@@ -111,9 +111,11 @@ def workers_for(cfg: Config) -> Workers:
     p = cfg.pipeline
     return Workers(int(p.workers), str(p.backend), str(p.scheduler))
 
-def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], None] = lambda i: None) -> list:
-    """``[fn(i) for i in items]`` on a Dask cluster, in input order; ``done(index)`` is called as
-    each result arrives (in completion order), so progress moves while the cluster works."""
+def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], None] = lambda i: None,
+                  tickers: list | None = None) -> list:
+    """``[fn(i) for i in items]`` (``fn(i, t)`` with ``tickers``) on a Dask cluster, in input order;
+    ``done(index)`` is called as each result arrives (in completion order), so progress moves
+    while the cluster works."""
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -123,7 +125,7 @@ def _dask_results(fn: Callable, items: list, w: Workers, done: Callable[[int], N
         logging.getLogger(name).setLevel(logging.WARNING)
     client = Client(w.scheduler) if w.scheduler else Client(processes=False, dashboard_address=None)
     try:
-        futures = client.map(fn, items, pure=False)
+        futures = client.map(fn, items, tickers, pure=False) if tickers is not None else client.map(fn, items, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         results: list = [None] * len(items)
         for f in as_completed(futures):
@@ -244,7 +246,7 @@ def worker_processes(requested: int, jobs: int, label: str = "", cores: int | No
 
 def progress_map(
     fn: Callable, items: list, workers: "int | Workers" = 1, label: str = "", show: bool | None = None,
-    unit: str = "items", weights: list[int] | None = None,
+    unit: str = "items", weights: list[int] | None = None, ticks: bool = False,
 ) -> Iterator:
     """``fn(item)`` for every item, in order, with progress on stderr (:mod:`.progress`).
 
@@ -253,28 +255,33 @@ def progress_map(
     ``backend="dask"`` on a Dask cluster (progress as results complete); results come in input
     order, so outputs never depend on the number of workers or the backend. Progress counts
     ``weights[i]`` ``unit`` per item (e.g. the samples of a shard), 1 each by default; ``show``
-    forces the bar on or off (default: a bar on a terminal, log lines elsewhere).
+    forces the bar on or off (default: a bar on a terminal, log lines elsewhere). ``ticks``: ``fn``
+    is called as ``fn(item, tick)`` and reports its units as it goes (``tick(done_so_far)``,
+    :class:`~.progress.UnitTicker`), so a job of many samples moves the bar sample by sample,
+    in this process, in loky's and in a local Dask cluster's workers alike.
     """
-    from .progress import Progress
+    from .progress import Progress, UnitProgress
 
     w = workers if isinstance(workers, Workers) else Workers(int(workers))
     weights = list(weights) if weights is not None else [1] * len(items)
     if w.backend not in ("loky", "dask"):
         raise StageError(f"unknown backend {w.backend!r}: use 'loky' or 'dask'")
-    with Progress(label, sum(weights), unit, bar=show) as prog:
+    with Progress(label, sum(weights), unit, bar=show) as prog, UnitProgress(prog, weights) as units:
+        tickers = [units.ticker(i) for i in range(len(items))] if ticks else None
+        args = [(it, t) for it, t in zip(items, tickers)] if ticks else [(it,) for it in items]
         if w.backend == "dask" and items:
-            yield from _dask_results(fn, items, w, lambda i: prog.update(weights[i]))
+            yield from _dask_results(fn, items, w, units.complete, tickers)
             return
         n = worker_processes(w.n, len(items), label)
         if n <= 1:
-            results: Iterable = map(fn, items)
+            results: Iterable = (fn(*a) for a in args)
         else:
             from joblib import delayed
 
             _quiet_early_exit()
-            results = _loky_parallel(n)(delayed(fn)(i) for i in items)
+            results = _loky_parallel(n)(delayed(fn)(*a) for a in args)
         for i, r in enumerate(results):
-            prog.update(weights[i])
+            units.complete(i)
             yield r
 
 

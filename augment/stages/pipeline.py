@@ -346,7 +346,8 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     hrtf_sets(cfg.corpus.hrtf, {s.hrtf_talker for s in specs if s.hrtf_talker is not None}
               | (set() if technique == "recorded" else set(models.talkers)))
     sh = cfg.shards
-    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields),
+                              min_shards=int(sh.min_shards), seed=seed)
     out_dir = set_folder(cfg, technique, test_set)
     # the noise hash of the sidecars written before issue #18 (absolute paths): still current
     legacy_noise = stable_hash([(n[0], file_fingerprint(n[1])) for n in noise])

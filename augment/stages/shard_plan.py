@@ -206,14 +206,28 @@ def samples_per_shard(max_count: int, max_bytes: int, seg_len: int, fmt: str, n_
 
     return max(1, min(int(max_count), int(max_bytes) // shard_bytes_per_sample(seg_len / AUDIO_FS, fmt, n_fields)))
 
+def shard_order(items: list, seed: int, split: str) -> list:
+    """``items`` (one split's samples in their stable order) in the order they are written: a
+    permutation drawn from the generator of ``shard-order/<split>`` and the run seed, so every
+    shard holds samples from across the corpus (not one utterance's repeats), the same for any
+    number of workers; the recipes and keys do not depend on it."""
+    from ..io.hashing import rng_for
+
+    perm = rng_for(int(seed), f"shard-order/{split}").permutation(len(items))
+    return [items[int(i)] for i in perm]
+
+
 def shards_per_split(specs: list[SampleSpec], max_count: int, max_bytes: int, seg_len: int, fmt: str,
-                     n_fields: int = 6) -> dict:
+                     n_fields: int = 6, min_shards: int = 1, seed: int | None = None) -> dict:
     """Assign samples to shards up front: ``{split: [[spec, ...], ...]}``, at most
-    :func:`samples_per_shard` each."""
-    from augment.io.shards.write import plan_shards
+    :func:`samples_per_shard` each and at least ``min_shards`` shards per split where it has
+    that many samples (:func:`augment.io.shards.write.balanced_shards`); with a ``seed`` each
+    split's samples are first put in their seeded shuffled order (:func:`shard_order`)."""
+    from augment.io.shards.write import balanced_shards
 
     count = samples_per_shard(max_count, max_bytes, seg_len, fmt, n_fields)
     out = defaultdict(list)
     for s in specs:
         out[s.split].append(s)
-    return {split: plan_shards(items, count) for split, items in sorted(out.items())}
+    return {split: balanced_shards(items if seed is None else shard_order(items, seed, split), count, min_shards)
+            for split, items in sorted(out.items())}

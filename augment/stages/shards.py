@@ -217,14 +217,17 @@ def render_sample_of(spec: SampleSpec, ctx: Context, epoch: int = 0) -> tuple[di
     }
     return signals, typed_meta(meta)
 
-def shard_job(args):
-    """Render and write one shard; returns its info and the failed samples."""
+def shard_job(args, tick=None):
+    """Render and write one shard; returns its info and the failed samples. ``tick(n)``, if
+    given, hears the number of samples rendered so far (per-sample progress)."""
     from augment.io.shards.write import make_sample, write_shard
 
     split, index, specs, ctx, out_dir, ihash, fault_tolerant = args
     name = shard_name(split, index)
     samples, failures, stats = [], [], []
-    for spec in specs:
+    for n_done, spec in enumerate(specs):
+        if tick is not None and n_done:
+            tick(n_done)
         try:
             signals, meta = render_sample_of(spec, ctx)
         except OutputError:
@@ -357,7 +360,7 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsRepor
     infos = dict(cached)
     n_fail = 0
     for name, info, fails, _ in progress_map(shard_job, jobs, workers, f"shards {plan.technique}", unit="samples",
-                                               weights=[len(j[2]) for j in jobs]):
+                                               weights=[len(j[2]) for j in jobs], ticks=True):
         fatal = [f for f in fails if f.get("fatal")]
         if fatal:
             raise StageError(f"shards: {fatal[0]['message']}")

@@ -97,6 +97,30 @@ def plan_shards(keys: Iterable[Any], max_count: int) -> list[list[Any]]:
         seen.add(k)
     return [keys[i : i + max_count] for i in range(0, len(keys), max_count)]
 
+def balanced_shards(keys: Iterable[Any], max_count: int, min_shards: int = 1) -> list[list[Any]]:
+    """Cut ``keys`` (in the given order) into ``n = max(ceil(N / max_count), min(min_shards, N))``
+    consecutive groups whose sizes differ by at most one (the first ``N mod n`` one larger), so no
+    group exceeds ``max_count``, a set has at least ``min_shards`` shards where it has that many
+    samples, and the loader's workers get equal shares. Duplicate keys are an error.
+
+    >>> [len(g) for g in balanced_shards(range(10), 4)], [len(g) for g in balanced_shards(range(10), 500, 8)]
+    ([4, 3, 3], [2, 2, 1, 1, 1, 1, 1, 1])
+    """
+    if max_count < 1 or min_shards < 1:
+        raise ValueError(f"max_count and min_shards must be >= 1, got {max_count}, {min_shards}")
+    keys = [k for g in plan_shards(keys, max_count) for k in g]  # the duplicate check
+    n_keys = len(keys)
+    if not n_keys:
+        return []
+    n = max(-(-n_keys // max_count), min(min_shards, n_keys))
+    base, extra = divmod(n_keys, n)
+    out, start = [], 0
+    for i in range(n):
+        size = base + (1 if i < extra else 0)
+        out.append(keys[start:start + size])
+        start += size
+    return out
+
 # ----------------------------------------------------------------------------------------------
 # Encoding
 # ----------------------------------------------------------------------------------------------
