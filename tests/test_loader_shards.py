@@ -91,3 +91,29 @@ def test_webdataset_with_two_dataloader_workers_reads_the_toy_set(rp_shards):
     loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2)
     keys = [k for (k,) in loader]
     assert sorted(keys) == sorted(k for u in urls for k in _keys(u)) and len(keys) == 8
+
+
+def test_build_seconds_deals_shards_to_workers():
+    from augment.stages.check import build_seconds
+
+    # 4 shards of 10 samples, 0.1 s each, 2 workers: 2 shards each, + 1 s start (parent and workers) + 0.5 s caches
+    assert build_seconds(0.1, 0.5, 1.0, [10, 10, 10, 10], 2) == pytest.approx(1 + 1 + 0.5 + 2.0)
+    # one worker in process: no worker start; more workers than shards: as many as shards
+    assert build_seconds(0.1, 0.5, 1.0, [10, 10], 1) == pytest.approx(1 + 0.5 + 2.0)
+    assert build_seconds(0.1, 0.0, 0.0, [30, 10], 8) == pytest.approx(3.0)  # the largest shard bounds it
+    assert build_seconds(0.1, 0.5, 1.0, [], 2) == 0.0
+
+
+def test_shards_plan_takes_workers_and_says_plurals(toy_root, tmp_path):
+    cfg = write_config(tmp_path / "plan.toml", tmp_path, "plan", corpus={"toy": True, "toy_dir": str(toy_root / "toy")})
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    r = CliRunner().invoke(main, ["shards", "plan", "--config", str(cfg), "--technique", "lowpass", "--workers", "1",
+                                  "--set", "shards.min_shards=1"])
+    assert r.exit_code == 0, r.output
+    assert "train: 8 samples, 24.0 s of audio, 1 shard, " in r.output, r.output
+    assert "1 shards" not in r.output and "1 workers" not in r.output, r.output
+    assert "12 samples in 2 shards on 1 worker process: about" in r.output, r.output
+    r = CliRunner().invoke(main, ["shards", "plan", "--config", str(cfg), "--technique", "lowpass", "--workers", "0"])
+    assert r.exit_code == 1 and "--workers 0 ([pipeline] workers) is not allowed" in r.output, r.output
+    assert "Traceback" not in r.output
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # wrote nothing

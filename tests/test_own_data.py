@@ -348,7 +348,7 @@ def test_shards_plan_counts_without_building(toy_root, tmp_path):
              "--set", "mix.segment_seconds=4", "--set", "shards.max_count=5"])
     assert r.exit_code == 0, r.output
     assert "train: 8 samples, 32.0 s of audio, 8 shards" in r.output and "val: 4 samples" in r.output, r.output
-    assert "ms per sample measured" in r.output
+    assert "ms per sample (median of 3 in-memory renders" in r.output, r.output
     r = run(["shards", "plan", "--config", str(cfg), "--test"])
     assert r.exit_code == 0 and "test: 10 samples" in r.output, r.output  # 2 test pairs x 5 test SNRs
     assert tree(tmp_path) == before

@@ -78,13 +78,15 @@ def shards_build(technique, talkers, utterances, alpha, fmt, out_dir, force, ver
 @click.option("--technique", type=click.Choice(SHARD_TECHNIQUES), default=None,
               help="Technique of the set. [default: from config]")
 @click.option("--test", "test_set", is_flag=True, help="Plan the test set (the test talkers' recorded pairs).")
+@click.option("--workers", type=int, default=None,
+              help="Worker processes of the build to estimate (-1: all cores). [default: from config]")
 @friendly
-def shards_plan(config, technique, test_set) -> None:
+def shards_plan(config, technique, test_set, workers) -> None:
     """Dry run of a shard set: per split the samples, hours, shards and bytes, and an estimate of
     the time from a small measured in-memory render. Builds no models and writes nothing."""
     from ..stages.check import plan_shard_set
 
-    rep = plan_shard_set(_load(config), technique, test_set)
+    rep = plan_shard_set(_load(config, pipeline__workers=workers), technique, test_set)  # checked as [pipeline] workers
     click.echo(rep.text())
     if not rep.ok:
         sys.exit(1)

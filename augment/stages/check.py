@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
-import os
 from pathlib import Path
 
 from ..config import Config, ConfigError, corpus_source, shard_bytes_per_sample, shard_fields, subset_suffix
@@ -422,14 +421,57 @@ def _stand_in_rtfs(cfg: Config):
 
     n_labels = len(inventory_for(cfg).symbols)
     hb = np.full(HB_BINS, 0.01, complex) if cfg.simulate.high_band else None
-    return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb), n_labels
+    inc = None
+    if cfg.simulate.coherence_matched:  # the incoherent part costs what the real one costs (issue 22)
+        from augment.dsp.coherence import incoherent_model
+
+        inc = incoherent_model(np.full((n_labels, N_BINS), 0.1), np.ones(n_labels), np.full(n_labels, 100),
+                               np.full(N_BINS, 0.1), np.full(HB_BINS, 0.1) if hb is not None else None,
+                               1.0 if hb is not None else None)
+    return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb, inc), n_labels
+
+
+def worker_start_seconds() -> float:
+    """Seconds a fresh worker process takes to import what a shard job imports (measured: a
+    child interpreter started and timed here; workers start side by side, so once per build)."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import numpy, scipy.signal, soundfile, h5py, joblib; import augment.stages.shards, "
+            "augment.dsp.recipe, augment.io.shards.write, augment.io.model_store")
+    t0 = time.perf_counter()
+    try:
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
+    except (OSError, subprocess.SubprocessError):
+        return 0.0
+    return time.perf_counter() - t0
+
+
+def build_seconds(per_sample: float, first_extra: float, start: float, shard_sizes: list[int], workers: int) -> float:
+    """Estimated seconds of ``ovaug shards build`` (models and resampled corpus current): the
+    command's own start (``start``, :func:`worker_start_seconds`), then, shards being the jobs,
+    ``w = min(workers, shards)`` worker processes (started side by side: ``start`` once more when
+    w > 1), each paying ``first_extra`` (its caches: model file, SOFA set, noise) once, the shards'
+    samples dealt to them greedily, largest first: the busiest worker's seconds."""
+    import heapq
+
+    if not shard_sizes:
+        return 0.0
+    w = max(1, min(int(workers), len(shard_sizes)))
+    load = [0.0] * w
+    for size in sorted(shard_sizes, reverse=True):
+        heapq.heapreplace(load, load[0] + size * per_sample)
+    return start + (start if w > 1 else 0.0) + first_extra + max(load)
 
 
 def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default",
-                  technique: str = "lowpass") -> float | None:
-    """Seconds per sample of a small in-memory render (read, resample, simulate with flat stand-in
-    RTFs of the models' shapes, spatialize, mix, encode), or None when no input can be read.
-    Writes nothing."""
+                  technique: str = "lowpass") -> tuple[float, float] | None:
+    """``(seconds per sample, extra seconds of the first)`` of a small in-memory render (read,
+    resample, simulate with flat stand-in RTFs of the models' shapes and the incoherent part,
+    spatialize, mix, encode): the median of :data:`N_TIMED_SAMPLES` renders after a first one,
+    whose surplus is what a fresh worker's caches cost; None when no input can be read. Writes
+    nothing."""
     import time
 
     import numpy as np
@@ -466,7 +508,8 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
         sp = cfg.spatial
         seg_len = int(round(cfg.mix.segment_seconds * AUDIO_FS))
         times = []
-        for r in list(records)[:N_TIMED_SAMPLES]:
+        chosen = list(records)[:N_TIMED_SAMPLES]
+        for r in chosen[:1] + chosen:  # the first twice: once with cold caches
             t0 = time.perf_counter()
             if kind == "recorded":
                 paths = r.paths()
@@ -496,10 +539,14 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
             times.append(time.perf_counter() - t0)
     except (OvaugError, IndexError, OSError):
         return None
-    return min(times) if times else None
+    if len(times) < 2:
+        return None
+    per = float(np.median(times[1:]))
+    return per, max(0.0, times[0] - per)
 
 
-def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = False) -> CheckReport:
+def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = False,
+                   workers: int | None = None) -> CheckReport:
     """``ovaug shards plan``: per split the samples, hours of audio, shards and bytes a set will
     have, and an estimate of the time (from a small measured render); builds no models and
     writes nothing."""
@@ -541,14 +588,22 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
     train_talkers = sorted({r.speaker for r in recordings if r.split == "train"}) or ["default"]
     t = _timed_render(cfg, [r for r in sources if not test_set or r.split == "test"],
                       "recorded" if technique == "recorded" else "speech", train_talkers[0], technique)
-    workers = int(cfg.pipeline.workers)
-    w = (os.cpu_count() or 1) if workers == -1 else workers
+    from augment.stages.common import cpu_cores, worker_processes
+
+    requested = int(cfg.pipeline.workers if workers is None else workers)
+    sizes = [len(g) for groups in shards.values() for g in groups]
+    w = worker_processes(requested, len(sizes), cores=cpu_cores())
     if t is not None and specs:
-        total = t * len(specs) / max(1, w)
+        per, first = t
+        start = worker_start_seconds()
+        total = build_seconds(per, first, start, sizes, w)
+        n_timed = min(N_TIMED_SAMPLES, len(sources))
         rep.sections.append(("time (estimate)", [
-            f"{1e3 * t:.0f} ms per sample measured on {min(N_TIMED_SAMPLES, len(sources))} in-memory renders "
-            f"(resampling, simulating with stand-in RTFs of the models' shapes, spatializing, mixing, encoding); "
-            f"{len(specs)} samples on {w} worker(s): about {total:.0f} s",
+            f"{1e3 * per:.0f} ms per sample (median of {plural(n_timed, 'in-memory render')}: resampling, "
+            f"simulating with stand-in RTFs of the models' shapes, spatializing, mixing, encoding), "
+            f"{first:.1f} s more for each worker's first, {start:.1f} s to start a process; "
+            f"{plural(len(specs), 'sample')} in {plural(len(sizes), 'shard')} on "
+            f"{w} worker process{'' if w == 1 else 'es'}: about {total:.0f} s",
             "not included: building the models, downsampling the corpus and aligning it "
             "(forced alignment runs at about 30× real time per core)" if technique in ("speech_dependent_individual",
                                                                                     "speech_dependent_averaged") else
