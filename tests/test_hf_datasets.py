@@ -113,3 +113,81 @@ def test_only_the_shards_are_data_files(rp_shards):
     files = DataFilesDict.from_patterns(get_data_patterns(str(folder)), base_path=str(folder))
     assert {k: sorted(os.path.basename(f) for f in v) for k, v in files.items()} == {
         "train": [f"train-{i:06d}.tar" for i in range(8)], "validation": [f"val-{i:06d}.tar" for i in range(4)]}
+
+
+def _decodes_audio() -> str:
+    """Why this `datasets` cannot decode an Audio column here, or "" when it can."""
+    if int(datasets.__version__.split(".")[0]) >= 4 and not _torchcodec_usable():
+        return f"datasets {datasets.__version__} decodes Audio only with torchcodec (pip install 'ovaug[hf]' pins < 4)"
+    try:
+        import librosa  # noqa: F401  (datasets < 4 imports it to decode)
+    except ImportError:
+        return "librosa is not installed (the hf extra's datasets[audio])"
+    return ""
+
+
+def test_load_dataset_decodes_16_khz_arrays_as_soundfile_does(rp_shards, tmp_path):
+    import json as _json
+    import tarfile
+
+    import numpy as np
+    import soundfile as sf
+
+    why = _decodes_audio()
+    if why:
+        pytest.skip(why)
+    _, folder = rp_shards
+    ds = datasets.load_dataset(str(folder), cache_dir=str(tmp_path / "cache"))
+    assert dict(ds.num_rows) == {"train": 8, "validation": 4}
+    row = ds["validation"][0]
+    with tarfile.open(folder / "val-000000.tar") as tf:
+        members = {m.name: tf.extractfile(m).read() for m in tf}
+    key = row["__key__"].rsplit("/", 1)[-1]
+    for f in AUDIO:
+        a = row[f"{f}.flac"]
+        x, fs = sf.read(io.BytesIO(members[f"{key}.{f}.flac"]))
+        assert a["sampling_rate"] == 16000 == fs, f
+        assert np.asarray(a["array"]).shape == (48000,) and np.allclose(a["array"], x, atol=1e-7), f
+    assert row["json"]["key"] == _json.loads(members[f"{key}.json"])["key"]
+
+
+def test_card_metadata_is_what_the_hub_reads(rp_shards):
+    hub = pytest.importorskip("huggingface_hub", reason="huggingface_hub is not installed (comes with datasets)")
+    _, folder = rp_shards
+    card = hub.DatasetCard.load(folder / "README.md")
+    data = card.data.to_dict()
+    assert data["license"] == ["gpl-3.0"] and data["language"] == ["de"], data
+    assert data["size_categories"] == ["n<1K"], data
+    info = data["dataset_info"]
+    feats = {f["name"]: f for f in info["features"]}
+    for f in AUDIO:
+        assert feats[f"{f}.flac"]["dtype"] == {"audio": {"sampling_rate": 16000}}, feats[f"{f}.flac"]
+    assert {s["name"]: s["num_examples"] for s in info["splits"]} == {"train": 8, "validation": 4}
+    from datasets import Audio, Features
+
+    features = Features._from_yaml_list(info["features"])
+    assert features["outer.flac"] == Audio(sampling_rate=16000)
+    assert features["json"]["spatial"]["mode"].dtype == "string"
+
+
+def test_readme_dataloader_recipe_runs_as_printed(rp_shards, tmp_path):
+    import re
+    import subprocess
+    import sys
+
+    pytest.importorskip("torch", reason="torch is not installed (the recipe's DataLoader)")
+    why = _decodes_audio()
+    if why:
+        pytest.skip(why)
+    from conftest import REPO
+
+    m = re.search(r"<!-- hf-example -->\n```python\n(.*?)```", (REPO / "README.md").read_text(encoding="utf-8"), re.S)
+    assert m, "README.md has no Hugging Face DataLoader example"
+    _, folder = rp_shards
+    (tmp_path / "shards" / "toy").mkdir(parents=True)
+    (tmp_path / "shards" / "toy" / "random_phoneme").symlink_to(folder)  # the path the example names
+    env = dict(os.environ, HF_HOME=str(tmp_path / "hf"), HF_DATASETS_OFFLINE="1", HF_HUB_OFFLINE="1")
+    code = m.group(1) + "\nprint('batches', len(loader))\n"
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "batches 2" in r.stdout, r.stdout

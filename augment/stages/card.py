@@ -191,6 +191,105 @@ def _fields_text(fields, ext: str) -> str:
             f"`json`, the sample's recipe (every draw, gain, SNR and the normalization statistics).{not_stored}")
 
 
+#: SPDX-like names a manifest or SOFA file may give -> the Hugging Face Hub's licence ids
+_HF_LICENCES = {"cc0": "cc0-1.0", "cc0-1.0": "cc0-1.0", "cc-by-4.0": "cc-by-4.0", "cc by 4.0": "cc-by-4.0",
+                "cc-by-sa-4.0": "cc-by-sa-4.0", "cc by-sa 4.0": "cc-by-sa-4.0", "cc-by-nc-4.0": "cc-by-nc-4.0",
+                "cc-by-3.0": "cc-by-3.0", "mit": "mit", "apache-2.0": "apache-2.0", "gpl-3.0": "gpl-3.0",
+                "cc-by-nc-sa-4.0": "cc-by-nc-sa-4.0", "odc-by": "odc-by", "cdla-permissive-2.0": "cdla-permissive-2.0"}
+#: the toy corpus: speech synthesized with espeak-ng (GPL-3.0); noise and HRTFs synthetic (no licence)
+TOY_HF_LICENCES = ["gpl-3.0"]
+_SIZE_CATEGORIES = ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K"), (1_000_000, "100K<n<1M"),
+                    (10_000_000, "1M<n<10M"), (100_000_000, "10M<n<100M"))
+
+
+def hf_licences(names) -> list[str]:
+    """The Hub's licence ids of the sources' licence names (``other`` for any it has no id for),
+    sorted, without duplicates."""
+    out = {_HF_LICENCES.get(str(n).strip().lower(), "other") for n in names}
+    return sorted(out) or ["other"]
+
+
+def size_category(n: int) -> str:
+    """The Hub's ``size_categories`` value of a set of ``n`` samples (``n<1K`` … ``n>1T``)."""
+    for bound, name in _SIZE_CATEGORIES:
+        if n < bound:
+            return name
+    return "n>1T" if n > 10**12 else "100M<n<1B" if n < 10**9 else "1B<n<10B" if n < 10**10 else "10B<n<100B" \
+        if n < 10**11 else "100B<n<1T"
+
+
+def _hf_dtype(v, indent: str, name: str) -> list[str]:
+    """YAML lines of one feature (``name``) of a sample's JSON value, in the Hub's ``dataset_info``
+    form: bool, int64, float64, string, a list of one of them (``sequence``) or a struct."""
+    head = f"{indent}- name: {_toml_str(name)}"
+    if isinstance(v, dict):
+        lines = [head, f"{indent}  struct:"]
+        for k in sorted(v):
+            lines += _hf_dtype(v[k], indent + "  ", k)
+        return lines
+    if isinstance(v, (list, tuple)):
+        inner = v[0] if v else 0  # an empty list: frame_labels of a technique without labels (ints)
+        if isinstance(inner, (list, tuple, dict)):
+            inner_t = "string"  # not used by ovaug's recipes (lists hold numbers or strings)
+        else:
+            inner_t = _scalar(inner)
+        return [head, f"{indent}  sequence: {inner_t}"]
+    return [head, f"{indent}  dtype: {_scalar(v)}"]
+
+
+def _scalar(v) -> str:
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, int):
+        return "int64"
+    if isinstance(v, float):
+        return "float64"
+    return "string"
+
+
+def hf_features(meta: dict, fields, ext: str) -> list[str]:
+    """YAML lines of ``dataset_info.features``: ``__key__`` and ``__url__`` (strings), every audio
+    field as ``audio`` at 16 kHz (npy: a float32 sequence), and ``json`` as the struct of the
+    sample's recipe (``meta``, one type per field in every sample: :mod:`augment.io.sample_meta`)."""
+    y = ["  features:", "  - name: __key__", "    dtype: string", "  - name: __url__", "    dtype: string"]
+    for f in fields:
+        y.append(f"  - name: {f}.{ext}")
+        y += ["    dtype:", "      audio:", f"        sampling_rate: {AUDIO_FS}"] if ext == "flac" else ["    sequence: float32"]
+    y += _hf_dtype(meta, "  ", "json")
+    return y
+
+
+def _first_sample_meta(out_dir: Path, split: str) -> dict | None:
+    """The ``json`` of the first sample of ``split``'s first shard, or None (no shard yet)."""
+    import tarfile
+
+    tar = out_dir / f"{split}-000000.tar"
+    try:
+        with tarfile.open(tar) as tf:
+            for m in tf:
+                if m.name.endswith(".json"):
+                    return json.loads(tf.extractfile(m).read())
+    except (OSError, tarfile.TarError, ValueError):
+        return None
+    return None
+
+
+def _languages(cfg: Config, used: list[str]) -> list[str]:
+    """The ``language`` values of the records of the manifests a set was made from."""
+    from augment.io.manifest.jsonl import read_manifest
+
+    found: set[str] = set()
+    for path in used:
+        try:
+            for r in read_manifest(path, encoding=cfg.corpus.text_encoding or None):
+                lang = getattr(r, "language", None)
+                if isinstance(lang, str) and lang:
+                    found.add(lang.split("-")[0].split("_")[0].lower())
+        except (OSError, ValueError):
+            continue
+    return sorted(found)
+
+
 def dataset_card(cfg: Config, plan, stats: dict) -> str:
     """The ``README.md`` of a shard set (see the module docstring)."""
     ctx = plan.ctx
@@ -204,11 +303,24 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
              + ("--set test" if test_set else f"--technique {plan.technique}"))
     c, m = cfg.corpus, cfg.mix
 
-    y = ["---", f"pretty_name: {_toml_str(f'ovaug {title}')}", "task_categories:", "- audio-to-audio",
-         "tags:", "- audio", "- own-voice", "- hearables", "- speech-enhancement", "- webdataset",
-         "configs:", "- config_name: default", "  data_files:"]
+    used = [c.recordings] + ([] if plan.technique == "recorded" or test_set else [c.speech])
+    lic_names = [] if c.toy else sorted({x for p in used for x in _manifest_licences(p, c.text_encoding or None)})
+    licences = TOY_HF_LICENCES if c.toy else hf_licences(lic_names + _sofa_licences(c.hrtf))
+    n_samples = sum(int(st.get("samples", 0)) for st in stats.values())
+    y = ["---", f"pretty_name: {_toml_str(f'ovaug {title}')}", "license:"] + [f"- {x}" for x in licences]
+    y += ["language:"] + [f"- {x}" for x in (_languages(cfg, used) or ["und"])]
+    y += ["size_categories:", f"- {size_category(n_samples)}", "task_categories:", "- audio-to-audio",
+          "tags:", "- audio", "- own-voice", "- hearables", "- speech-enhancement", "- webdataset",
+          "configs:", "- config_name: default", "  data_files:"]
     for s in splits:
         y += [f"  - split: {HF_SPLIT.get(s, s)}", f"    path: \"{s}-*.tar\""]
+    meta = _first_sample_meta(out_dir, splits[0]) if splits else None
+    if meta is not None:
+        y += ["dataset_info:", "  config_name: default"]
+        y += hf_features(meta, meta.get("audio_fields") or list(getattr(ctx, "fields", None) or AUDIO_FIELDS), ext)
+        y += ["  splits:"]
+        for s in splits:
+            y += [f"  - name: {HF_SPLIT.get(s, s)}", f"    num_examples: {int(stats.get(s, {}).get('samples', 0))}"]
     y.append("---")
 
     L = y + ["", f"# ovaug shard set: {title}", ""]
@@ -301,7 +413,8 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         "    outer = np.load(io.BytesIO(s[\"outer.npy\"])); recipe = json.loads(s[\"json\"])",
         "```", "",
         "Hugging Face `datasets` (either call; `val` is the `validation` split; the audio fields are "
-        "`Audio` columns, which `datasets` ≥ 4 decodes with torchcodec):", "",
+        f"`Audio` columns at {AUDIO_FS} Hz, which `pip install 'ovaug[hf]'` (datasets < 4) decodes with soundfile; "
+        "`datasets` ≥ 4 needs torchcodec, torch and FFmpeg's libraries):", "",
         "```python",
         "from datasets import load_dataset",
         f"ds = load_dataset(\"{d}\")",
