@@ -125,7 +125,8 @@ def test_second_process_is_refused_naming_pid_and_host(tmp_path):
         msg = lines[0]
         assert msg.startswith("REFUSED")
         assert f"pid {os.getpid()}" in msg and socket.gethostname() in msg and str(folder) in msg
-        assert "parent run" in msg and "started" in msg and "delete" in msg
+        # what to do: wait or stop it; not "delete the file" (with flock that would let a second run in)
+        assert "parent run" in msg and "started" in msg and f"kill {os.getpid()}" in msg and "delete" not in msg
         assert (folder / LOCK_NAME).read_bytes() == before  # untouched by the refused child
     assert not (folder / LOCK_NAME).exists()
 
@@ -213,3 +214,24 @@ def test_release_leaves_a_lock_that_is_no_longer_ours(tmp_path, caplog):
     assert (tmp_path / LOCK_NAME).read_bytes() == other
     assert any("left in place" in r.getMessage() for r in caplog.records)
     assert not lock.held
+
+
+def test_the_lock_dies_with_its_process(tmp_path, caplog):
+    """flock (issue 22 item 10): a holder killed with SIGKILL leaves its file, not its lock."""
+    import signal
+
+    folder = tmp_path / "out"
+    lines, procs, done = spawn_children(folder, tmp_path, 1)
+    assert lines[0].startswith("OK"), lines
+    child = int(lines[0].split()[1])
+    with pytest.raises(LockError, match=f"pid {child}"):
+        OutputLock(folder, "me").acquire()
+    procs[0].send_signal(signal.SIGKILL)
+    procs[0].wait(timeout=20)
+    assert read_lock(folder)["pid"] == child  # the record is left behind …
+    with caplog.at_level(logging.WARNING, logger="ovaug"):
+        with OutputLock(folder, "after the crash") as lock:  # … the lock is not
+            assert read_lock(folder)["token"] == lock.info["token"]
+    assert any("stale" in r.getMessage() and str(child) in r.getMessage() for r in caplog.records)
+    assert not (folder / LOCK_NAME).exists()
+    finish(procs, done)

@@ -1,22 +1,18 @@
-"""One writer per output folder: an advisory lock file ``<folder>/.ovaug.lock``.
+"""One writer per output folder: an exclusive ``flock`` on ``<folder>/.ovaug.lock``.
 
-``with OutputLock(out_dir, "shards build random_phoneme"): ...`` creates the lock file atomically
-(``O_CREAT | O_EXCL``) with the JSON ``{"pid", "host", "started", "purpose", "token"}`` and removes it
-on exit if it is still ours (same ``token``). A second run on the same folder gets a
-:class:`LockError` that names the folder, the holder's pid, host, start time and purpose and says
-what to do:
+``with OutputLock(out_dir, "shards build random_phoneme"): ...`` opens the lock file, takes an
+exclusive ``fcntl.flock`` on it without blocking, and writes the JSON ``{"pid", "host", "started",
+"purpose", "token"}`` into it so that a refused run can name the holder; on exit it removes the
+file (while still holding the lock) and closes it. The kernel drops the lock when its process
+ends, however it ends (a crash, ``kill -9``), so a lock never outlives its run: there is no
+liveness check and no takeover protocol. A file left by a dead run is simply locked again (with a
+warning naming the dead pid). Unlinking under the lock is safe: a taker that locked a file that
+was unlinked meanwhile sees that the path no longer names its inode and tries again.
 
-- holder alive on this host (``os.kill(pid, 0)`` succeeds and it is not a zombie): refuse;
-- holder dead on this host: the lock is stale; log a warning and take it over;
-- holder on another host: its liveness cannot be checked from here, so refuse and name the file to
-  delete if that run is gone.
-
-Stale takeover is safe against concurrent takers: a taker opens the stale file, takes an exclusive
-``flock`` on *that file* (serializing all takers of it; the kernel drops it if a taker dies), checks
-that the path still names the same inode with the same content, and only then unlinks it; then it
-competes for the lock with ``O_EXCL`` like everybody else. So of any number of processes that find
-the same stale lock, exactly one ends up holding the folder and the others get a LockError naming
-the winner.
+A second run on the same folder gets a :class:`LockError` that names the folder, the holder's pid,
+host, start time and purpose and says what to do. A file naming another host is refused even when
+it is not locked here (``flock`` may not reach across hosts on a network file system), and so is
+a non-empty file that is not an ovaug lock; both messages name the file to delete.
 
 Waiting mode: ``OutputLock(folder, purpose, wait_s=600)`` waits (polling every ``poll_s``) while
 another run holds the folder instead of refusing at once, and raises a :class:`LockError` that
@@ -26,7 +22,7 @@ second run only needs the first one's result (the toy corpus).
 
 from __future__ import annotations
 
-import errno
+import fcntl
 import json
 import logging
 import os
@@ -43,8 +39,7 @@ __all__ = ["LOCK_NAME", "LockBusyError", "LockError", "OutputLock", "read_lock"]
 log = logging.getLogger("ovaug")
 
 LOCK_NAME = ".ovaug.lock"
-_READ_WAIT_S = 1.0  # how long an unparsable lock may be "being written" by its creator
-_FLOCK_WAIT_S = 10.0
+_READ_WAIT_S = 1.0  # s a refused run waits for the holder to have written its record
 _ATTEMPTS = 50
 
 
@@ -79,8 +74,8 @@ def _parse(raw: bytes) -> dict | None:
 
 
 def read_lock(directory: str | os.PathLike) -> dict | None:
-    """The parsed lock of ``directory`` (``{pid, host, started, purpose, ...}``), None if unlocked
-    or unreadable."""
+    """The parsed record of ``directory``'s lock file (``{pid, host, started, purpose, ...}``),
+    None if there is none or it is unreadable."""
     try:
         return _parse((Path(directory) / LOCK_NAME).read_bytes())
     except OSError:
@@ -88,29 +83,31 @@ def read_lock(directory: str | os.PathLike) -> dict | None:
 
 
 def _pid_alive(pid: int) -> bool:
-    """Whether ``pid`` is a live (non-zombie) process on this host."""
-    if os.name == "nt":  # os.kill(pid, 0) would terminate the process on Windows
-        return True
+    """Whether ``pid`` is a live process on this host (only to word messages: the lock itself
+    needs no liveness check)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True  # exists, owned by another user
-    except OSError as e:
-        return e.errno != errno.ESRCH
-    try:  # a zombie (exited, not yet reaped) holds nothing
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read()
-        return stat[stat.rindex(b")") + 2 : stat.rindex(b")") + 3] != b"Z"
-    except (OSError, ValueError):
+    except OSError:
         return True
+    return True
 
 
 def _describe(info: dict) -> str:
     purpose = info.get("purpose")
     return (f"pid {info.get('pid')} on host {info.get('host')}, started {info.get('started', '?')}"
             + (f", purpose {purpose!r}" if purpose else ""))
+
+
+def _read_fd(fd: int) -> bytes:
+    os.lseek(fd, 0, os.SEEK_SET)
+    chunks = []
+    while True:
+        b = os.read(fd, 65536)
+        if not b:
+            return b"".join(chunks)
+        chunks.append(b)
 
 
 class OutputLock:
@@ -128,7 +125,8 @@ class OutputLock:
         self.path = self.directory / LOCK_NAME
         self.purpose = str(purpose)
         self.wait_s, self.poll_s, self.on_wait = float(wait_s), float(poll_s), on_wait
-        self.info: dict | None = None  # our lock content while held
+        self.info: dict | None = None  # our lock record while held
+        self._fd: int | None = None
         self._owner_pid: int | None = None
 
     @property
@@ -140,8 +138,6 @@ class OutputLock:
     def acquire(self) -> "OutputLock":
         if self.held:
             raise LockError(f"{self.path}: this OutputLock is already held")
-        if self.wait_s <= 0:
-            return self._acquire()
         t0 = time.monotonic()
         announced = False
         while True:
@@ -149,6 +145,8 @@ class OutputLock:
                 return self._acquire()
             except LockBusyError as e:
                 waited = time.monotonic() - t0
+                if self.wait_s <= 0:
+                    raise
                 if waited >= self.wait_s:
                     raise LockError(f"gave up after waiting {waited:.0f} s for the lock: {e}") from None
                 if not announced and self.on_wait is not None:
@@ -158,149 +156,100 @@ class OutputLock:
 
     def _acquire(self) -> "OutputLock":
         self.directory.mkdir(parents=True, exist_ok=True)
-        info = {
-            "pid": os.getpid(),
-            "host": _hostname(),
-            "started": datetime.now().astimezone().isoformat(timespec="seconds"),
-            "purpose": self.purpose,
-            "token": secrets.token_hex(16),
-        }
-        payload = json.dumps(info, sort_keys=True).encode("utf-8") + b"\n"
         for _ in range(_ATTEMPTS):
-            if self._create(payload):
-                self.info, self._owner_pid = info, os.getpid()
-                return self
-            raw, holder = self._read_existing()
-            if raw is None:
-                continue  # vanished meanwhile: try again
-            if holder is None:
-                raise LockError(
-                    f"{self.directory}: the lock file {self.path} is unreadable (not an ovaug lock or "
-                    f"half-written). If no ovaug run is using this folder, delete {self.path} and run again."
-                )
-            self._judge(raw, holder)  # raises unless the holder is gone and the lock was removed
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise LockError(f"{self.directory}: cannot open the lock file {self.path} ({e.strerror or e})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                self._refuse_busy()
+            except OSError as e:
+                os.close(fd)
+                raise LockError(f"{self.directory}: cannot lock {self.path} ({e.strerror or e})") from None
+            try:
+                st, fst = os.stat(self.path), os.fstat(fd)
+            except FileNotFoundError:
+                st = None
+            if st is None or (st.st_dev, st.st_ino) != (fst.st_dev, fst.st_ino):
+                os.close(fd)  # unlinked by its releaser between our open and flock: try the new file
+                continue
+            try:
+                self._take(fd)
+            except BaseException:
+                os.close(fd)
+                raise
+            return self
         raise LockError(f"{self.directory}: could not take {self.path}: it kept changing ({_ATTEMPTS} attempts)")
 
-    def _create(self, payload: bytes) -> bool:
-        try:
-            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            return False
-        try:
-            os.write(fd, payload)  # one small write: readers practically never see a partial file
-            os.fsync(fd)
-        except BaseException:
-            os.close(fd)
-            try:
-                os.unlink(self.path)
-            except OSError:
-                pass
-            raise
-        os.close(fd)
-        return True
-
-    def _read_existing(self) -> tuple[bytes | None, dict | None]:
-        """``(raw, parsed)``; ``(None, None)`` if the file is gone; ``(raw, None)`` if it stays unparsable."""
-        deadline = time.monotonic() + _READ_WAIT_S
-        while True:
-            try:
-                raw = self.path.read_bytes()
-            except FileNotFoundError:
-                return None, None
-            except OSError as e:
-                raise LockError(f"{self.directory}: cannot read the lock file {self.path} ({e})") from None
-            info = _parse(raw)
-            if info is not None or time.monotonic() > deadline:
-                return raw, info
-            time.sleep(0.05)  # its creator may be between O_EXCL and write
-
-    def _judge(self, raw: bytes, holder: dict) -> None:
-        here = _hostname()
-        if holder["host"] != here:
-            raise LockBusyError(
-                f"{self.directory} is locked by a run on another host: {_describe(holder)}. Whether it is "
-                f"still running cannot be checked from {here}; the lock may be stale. If that run is no "
-                f"longer active, delete {self.path} and run again.", holder
-            )
-        pid = holder["pid"]
-        if pid == os.getpid():
+    def _take(self, fd: int) -> None:
+        """Under our flock: judge what a previous run left in the file, then write our record."""
+        raw = _read_fd(fd)
+        old = _parse(raw) if raw.strip() else None
+        if raw.strip() and old is None:
             raise LockError(
-                f"{self.directory} is already locked by this process ({_describe(holder)}); "
-                "OutputLock is not re-entrant"
-            )
-        if _pid_alive(pid):
+                f"{self.directory}: the lock file {self.path} is unreadable (not an ovaug lock). If no ovaug "
+                f"run is using this folder, delete {self.path} and run again.")
+        here = _hostname()
+        if old is not None and old["host"] != here:
             raise LockBusyError(
-                f"{self.directory} is in use by another ovaug run: {_describe(holder)} (lock file "
-                f"{self.path}). Wait for it to finish or stop it (kill {pid}); if you are sure no run is "
-                f"using this folder, delete {self.path}.", holder
-            )
-        log.warning("%s: taking over a stale lock (%s): that process no longer exists", self.path, _describe(holder))
-        self._remove_if_unchanged(raw, stale=True)
+                f"{self.directory} is locked by a run on another host: {_describe(old)}. Whether it is "
+                f"still running cannot be checked from {here}; the lock may be stale. If that run is no "
+                f"longer active, delete {self.path} and run again.", old)
+        if old is not None:
+            log.warning("%s: taking over a stale lock (%s): that process no longer holds it", self.path, _describe(old))
+        info = {"pid": os.getpid(), "host": here, "purpose": self.purpose, "token": secrets.token_hex(16),
+                "started": datetime.now().astimezone().isoformat(timespec="seconds")}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(info, sort_keys=True).encode("utf-8") + b"\n", 0)
+        os.fsync(fd)
+        self.info, self._fd, self._owner_pid = info, fd, os.getpid()
 
-    def _remove_if_unchanged(self, raw: bytes, stale: bool) -> bool:
-        """Unlink the lock file if it still is the file with content ``raw`` (serialized by flock)."""
-        try:
-            import fcntl
-        except ImportError:  # no flock (Windows): no safe takeover
-            if stale:
-                raise LockError(f"{self.directory}: stale lock {self.path} ({raw!r}); delete it and run again") from None
-            fcntl = None
-        try:
-            fd = os.open(self.path, os.O_RDONLY)
-        except FileNotFoundError:
-            return False
-        try:
-            if fcntl is not None:
-                deadline = time.monotonic() + _FLOCK_WAIT_S
-                while True:
-                    try:
-                        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                        break
-                    except BlockingIOError:
-                        if time.monotonic() > deadline:
-                            raise LockError(f"{self.directory}: {self.path} stays busy (another process is taking it over)") from None
-                        time.sleep(0.01)
-            try:
-                st = os.stat(self.path)
-            except FileNotFoundError:
-                return False
-            fst = os.fstat(fd)
-            if (st.st_dev, st.st_ino) != (fst.st_dev, fst.st_ino):
-                return False  # replaced by a new lock meanwhile
-            chunks = []
-            while True:
-                b = os.read(fd, 65536)
-                if not b:
-                    break
-                chunks.append(b)
-            if b"".join(chunks) != raw:
-                return False
-            os.unlink(self.path)  # still under flock: no other taker can act on this file now
-            return True
-        finally:
-            os.close(fd)  # drops the flock
+    def _refuse_busy(self) -> None:
+        """Another open file holds the flock: name its holder (once it has written its record)."""
+        deadline = time.monotonic() + _READ_WAIT_S
+        holder = None
+        while True:
+            holder = read_lock(self.directory)
+            if (holder is not None and (holder["pid"] == os.getpid() or _pid_alive(holder["pid"]))) \
+                    or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)  # the holder is between its flock and writing its record
+        if holder is None:
+            holder = {"pid": "?", "host": "?", "started": "?"}
+        if holder.get("pid") == os.getpid():
+            raise LockError(f"{self.directory} is already locked by this process ({_describe(holder)}); "
+                            "OutputLock is not re-entrant")
+        raise LockBusyError(
+            f"{self.directory} is in use by another ovaug run: {_describe(holder)} (lock file {self.path}). "
+            f"Wait for it to finish or stop it (kill {holder.get('pid')}); the lock ends with that process.",
+            holder)
 
     # -- releasing ---------------------------------------------------------------------------
 
     def release(self) -> None:
-        """Remove the lock file if it is still ours; a no-op if not held (or in a forked child)."""
+        """Remove the lock file if it still holds our record, then drop the lock; a no-op if not
+        held (or in a forked child)."""
         if not self.held:
             return
-        info, self.info = self.info, None
+        info, fd = self.info, self._fd
+        self.info, self._fd = None, None
         try:
-            raw = self.path.read_bytes()
-        except FileNotFoundError:
-            log.warning("%s: the lock file disappeared while this run held it", self.path)
-            return
+            current = _parse(_read_fd(fd))
+            if current is None or current.get("token") != info["token"]:
+                log.warning("%s: the lock now belongs to %s; left in place", self.path,
+                            _describe(current) if current else "an unreadable lock")
+                return
+            try:
+                os.unlink(self.path)  # under the flock: a taker of this inode sees it gone and retries
+            except FileNotFoundError:
+                log.warning("%s: the lock file disappeared while this run held it", self.path)
         except OSError as e:
             log.warning("%s: cannot read the lock file to release it (%s)", self.path, e)
-            return
-        current = _parse(raw)
-        if current is None or current.get("token") != info["token"]:
-            log.warning("%s: the lock now belongs to %s; left in place", self.path,
-                        _describe(current) if current else "an unreadable lock")
-            return
-        self._remove_if_unchanged(raw, stale=False)
+        finally:
+            os.close(fd)  # drops the flock
 
     def __enter__(self) -> "OutputLock":
         return self.acquire()
