@@ -49,8 +49,9 @@ def test_page_is_self_contained(page, rp_shards):
     srcs = re.findall(r'\bsrc="([^"]*)"', text)
     assert srcs and all(s.startswith(("data:audio/wav;base64,", "data:image/png;base64,")) for s in srcs)
     assert "<script" not in text and "<link" not in text and "http://" not in text and "https://" not in text
-    assert text.count("<audio") == 3 * 4  # noisy outer, noisy in-ear, clean outer, clean in-ear
-    for title in ("noisy outer", "noisy in-ear", "clean outer", "clean in-ear"):
+    assert text.count("<audio") == 3 * 6  # noisy outer, noisy in-ear, clean outer, clean in-ear, both noises
+    for title in ("noisy outer", "noisy in-ear", "clean outer", "clean in-ear", "noise at the outer mic",
+                  "noise at the in-ear mic"):
         assert text.count(title) >= 3
     # the recipe and the whole-set figures
     for word in ("random_phoneme", "talker a", "SNR", "noise", "mode / direction", "histograms"):
@@ -69,7 +70,8 @@ def test_audio_is_the_stored_signal(page, rp_shards):
     split, key = first.groups()
     uri = re.search(r'data-field="outer"[^>]*src="data:audio/wav;base64,([^"]+)"', text).group(1)
     x, fs = sf.read(io.BytesIO(base64.b64decode(uri)))
-    with tarfile.open(sorted(shards.glob(f"{split}-*.tar"))[0]) as tf:
+    tar = next(t for t in sorted(shards.glob(f"{split}-*.tar")) if f"{key}.outer.flac" in tarfile.open(t).getnames())
+    with tarfile.open(tar) as tf:
         names = tf.getnames()
         assert f"{key}.outer.flac" in names
         ref, fs_ref = sf.read(io.BytesIO(tf.extractfile(f"{key}.outer.flac").read()))
@@ -218,7 +220,7 @@ def test_page_plays_and_renders_in_headless_chromium(page, tmp_path):
         browser.close()
 
     audio = probe["audio"]
-    assert len(audio) == 12
+    assert len(audio) == 3 * 6
     for a in audio:
         assert a["ok"], a
         assert a["readyState"] == 4, a  # HAVE_ENOUGH_DATA
@@ -226,7 +228,7 @@ def test_page_plays_and_renders_in_headless_chromium(page, tmp_path):
         assert abs(a["currentTime"] - SAMPLE_SECONDS) < 0.01, a  # played to the end
     # played in real time, all at once: took about the sample length, not an instant jump to the end
     assert max(a["wall"] for a in audio) > 0.8 * SAMPLE_SECONDS
-    assert sorted({a["field"] for a in audio}) == ["clean", "clean_inear", "inear", "outer"]
+    assert sorted({a["field"] for a in audio}) == ["clean", "clean_inear", "inear", "noise_inear", "noise_outer", "outer"]
     img = probe["img"]
     assert len(img) >= 1 + 1 + 3  # histograms, |H| of a talker, one spectrogram per sample
     assert all(i["complete"] and i["w"] > 100 and i["h"] > 100 for i in img), img
@@ -241,3 +243,26 @@ def test_page_plays_and_renders_in_headless_chromium(page, tmp_path):
     assert len(colours) > 200, "the screenshot is (nearly) blank"
     # the spectrograms and histograms are drawn: a good share of the page is not white
     assert np.mean(np.all(rgb > 0.97, axis=-1)) < 0.9
+
+
+def test_every_split_noise_players_relative_paths_and_one_average_plot(rp_shards, tmp_path):
+    """Issue 22 item 8: samples from train and val, players for the noise at both microphones, no
+    absolute local path on the page, the talker-average |H| plot once."""
+    from augment.stages.preview import _choose, read_set
+
+    cfg_path, shards = rp_shards
+    everything = read_set(shards)
+    for n in (2, 3, 5):
+        assert {s.split for s in _choose(everything, n, 0)} == {"train", "val"}, n
+    out = tmp_path / "share"
+    r = CliRunner().invoke(main, ["shards", "preview", str(shards), "--out", str(out), "--samples", "2"])
+    assert r.exit_code == 0, r.output
+    text = (out / "index.html").read_text()
+    assert 'id="train-' in text and 'id="val-' in text
+    for f in ("noise_outer", "noise_inear"):
+        assert text.count(f'data-field="{f}"') == 2, f
+    for local in {str(tmp_path), str(shards.resolve()), str(cfg_path.parent.resolve()), str(Path.home())} - {"/"}:
+        assert local not in text, f"absolute local path {local} on the page"
+    assert text.count("the talker average: |H|") == 1 and "(right)" not in text
+    imgs = re.findall(r'alt="model \|H\| per label" src="([^"]+)"', text)
+    assert len(imgs) == len(set(imgs)) >= 2, "a model plot is repeated"

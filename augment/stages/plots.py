@@ -27,11 +27,12 @@ def pyplot(what: str = "plotting"):
     return plt
 
 
-def plot_models(models: RTFModelSet, talker: str, out: str, inputs=(), force: bool = False) -> None:
+def plot_models(models: RTFModelSet, talker: str | None, out: str, inputs=(), force: bool = False,
+                with_average: bool = True) -> None:
     """|H| in dB per label (one thin line each, fallback labels dashed) plus the SI RTF (thick),
-    for ``talker`` (left) and the talker average (right), written to the PNG ``out``: never one of
-    the files ``inputs``, over a file ovaug did not write only with ``force``
-    (:func:`augment.io.guard.claim_file`)."""
+    for ``talker`` (left; None: the talker average) and, ``with_average``, the talker average
+    (right), written to the PNG ``out``: never one of the files ``inputs``, over a file ovaug did
+    not write only with ``force`` (:func:`augment.io.guard.claim_file`)."""
     from ..io.atomic import atomic_open
     from ..io.guard import RunInputs, claim_file, stamp_file
 
@@ -41,8 +42,10 @@ def plot_models(models: RTFModelSet, talker: str, out: str, inputs=(), force: bo
     plt = pyplot()
     fs, n = models.meta.get("fs", 5000), models.meta.get("frame_length", 128)
     f = np.fft.rfftfreq(n, 1 / fs)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
-    for ax, t in zip(axes, [talker, None]):
+    panels = [talker, None] if with_average and talker is not None else [talker]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), sharey=True, squeeze=False)
+    axes = axes[0]
+    for ax, t in zip(axes, panels):
         m = models.model(t)
         for p in range(1, len(models.labels)):
             if m.frames[p] == 0:

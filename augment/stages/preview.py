@@ -2,20 +2,24 @@
 
 The page (``<out>/index.html``, no external file, no script) has
 
-* per chosen sample: players for the noisy outer, noisy in-ear, clean outer and clean in-ear
-  signals (16-bit PCM WAV as ``data:`` URIs, which every browser's ``<audio>`` plays; the shards'
+* per chosen sample (drawn from every split): players for the noisy outer, noisy in-ear, clean
+  outer, clean in-ear signals and the noise at each microphone (16-bit PCM WAV as ``data:`` URIs, which every browser's ``<audio>`` plays; the shards'
   FLAC is not played by all), their spectrograms (PNG, ``data:`` URI), and the recipe: technique,
   talker a, source, SNR, noise file and offset, spatial mode and direction, HRTF set, white
   noise, gains, and the whole sample JSON;
 * histograms over **every** sample of the set (read from the shards' JSON): SNR, noise direction
   (point sources), point / diffuse, talker a, per split;
 * |H| per label of the model file the set was made with (``--models``, else the one named in the
-  folder's ``.ovaug-origin.json``), for the talkers a of the chosen samples; skipped with a note
-  when the file is not found.
+  folder's ``.ovaug-origin.json``), for the talkers a of the chosen samples and the talker average
+  once; skipped with a note when the file is not found.
+
+Paths on the page are relative to its folder (the shard folder, the model file): no absolute
+local path is embedded in a page meant to be shared.
 
 The audio is as stored (not normalized), so relative levels between the microphones stay as in
-the training data. Samples are chosen reproducibly: ``seed`` draws ``n`` of all keys (ordered by
-split, then key) with ``numpy.random.default_rng(seed)``; the page lists them in that order.
+the training data. Samples are chosen reproducibly from every split (:func:`_choose`: each split's
+keys in an order drawn from ``default_rng([seed, split index])``, taken in turn); the page lists
+them ordered by split, then key.
 Plots need matplotlib (``pip install 'ovaug[plot]'``).
 """
 
@@ -45,6 +49,8 @@ PLAYERS: tuple[tuple[str, str], ...] = (
     ("inear", "noisy in-ear"),
     ("clean", "clean outer (target)"),
     ("clean_inear", "clean in-ear"),
+    ("noise_outer", "noise at the outer mic"),
+    ("noise_inear", "noise at the in-ear mic"),
 )
 _SPLIT_ORDER = {"train": 0, "val": 1, "test": 2}
 _SHARD = re.compile(r"^(?P<split>.+)-(?P<index>\d+)\.tar$")
@@ -101,10 +107,24 @@ def read_set(directory: Path) -> list[_Sample]:
 
 
 def _choose(samples: list[_Sample], n: int, seed: int) -> list[_Sample]:
+    """``n`` samples drawn reproducibly from every split: each split's samples in an order drawn
+    from ``default_rng([seed, split index])``, taken in turn (train, val, test, …) until ``n``, so
+    ``n`` ≥ the number of splits shows each; listed in the set's order."""
     if n >= len(samples):
         return list(samples)
-    idx = np.random.default_rng(seed).choice(len(samples), size=n, replace=False)
-    return [samples[i] for i in sorted(int(i) for i in idx)]
+    splits = sorted({s.split for s in samples}, key=lambda x: (_SPLIT_ORDER.get(x, 9), x))
+    queues = []
+    for i, sp in enumerate(splits):
+        members = [s for s in samples if s.split == sp]
+        order = np.random.default_rng([int(seed), i]).permutation(len(members))
+        queues.append([members[int(j)] for j in order])
+    chosen: list[_Sample] = []
+    while len(chosen) < n:
+        for q in queues:
+            if q and len(chosen) < n:
+                chosen.append(q.pop(0))
+    rank = {id(s): k for k, s in enumerate(samples)}
+    return sorted(chosen, key=lambda s: rank[id(s)])
 
 
 def _audio(sample: _Sample, name: str) -> tuple[np.ndarray, int] | None:
@@ -149,7 +169,7 @@ def _spectrogram_db(x: np.ndarray, n_fft: int = 512, hop: int = 128) -> np.ndarr
 
 def _spectrogram_figure(signals: dict[str, tuple[np.ndarray, int]]) -> str:
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 4.6), sharex=True, sharey=True)
+    fig, axes = plt.subplots(2, 3, figsize=(13, 4.6), sharex=True, sharey=True)
     specs = {k: _spectrogram_db(x) for k, (x, _) in signals.items()}
     top = max((float(s.max()) for s in specs.values()), default=0.0)
     im = None
@@ -227,30 +247,42 @@ def _histograms(samples: list[_Sample]) -> str:
     return _png_uri(fig)
 
 
-def _models_figures(models_path: Path | None, talkers: list[str]) -> tuple[list[tuple[str, str]], str]:
+def _shown_path(path: Path, page_dir: Path) -> str:
+    """``path`` as the page names it: relative to the page's folder (a page meant to be shared
+    embeds no absolute local path)."""
+    import os
+
+    try:
+        return Path(os.path.relpath(Path(path).resolve(), Path(page_dir).resolve())).as_posix()
+    except ValueError:  # another drive (Windows)
+        return Path(path).name
+
+
+def _models_figures(models_path: Path | None, talkers: list[str], page_dir: Path) -> tuple[list[tuple[str, str]], str]:
     """([(caption, png uri)], note) of |H| per label."""
     if models_path is None:
         return [], "no model file named (--models, or the folder's .ovaug-origin.json): |H| not shown"
     if not models_path.is_file():
-        return [], f"model file {models_path} not found: |H| not shown"
+        return [], f"model file {_shown_path(models_path, page_dir)} not found: |H| not shown"
     from ..io.model_store import load_models
     from augment.stages.plots import plot_models
 
     try:
         m = load_models(models_path)
     except OvaugError as e:
-        return [], f"model file not usable: {e}"
+        return [], f"model file {_shown_path(models_path, page_dir)} not usable: " + \
+            str(e).replace(str(models_path.resolve()), models_path.name).replace(str(models_path), models_path.name)
     plt = _pyplot()
     shown = [t for t in talkers if t in m.talkers][:4] or list(m.talkers[:1])
     out = []
-    for t in shown:
+    for t in [*shown, None]:  # each talker a of the chosen samples, then the talker average once
         buf = io.BytesIO()
-        plot_models(m, t, buf)
+        plot_models(m, t, buf, with_average=False)
         plt.close("all")
-        out.append((f"talker {t} (left) and the talker average (right): |H| in dB of each label "
+        out.append((f"{'talker ' + t if t else 'the talker average'}: |H| in dB of each label "
                     f"with frames (thin lines) and the speech-independent RTF (thick)",
                     "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")))
-    return out, f"model file {models_path}"
+    return out, f"model file {_shown_path(models_path, page_dir)}"
 
 
 # --- the page -----------------------------------------------------------------------------------
@@ -261,7 +293,7 @@ background:#fff;padding:0 1em}
 h1{font-size:1.5em}h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.8em}
 table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ddd;padding:.25em .6em;text-align:left;
 vertical-align:top}th{background:#f3f3f3}.sample{border:1px solid #ccc;border-radius:6px;padding:.8em 1em;
-margin:1.2em 0;background:#fcfcfc}.players{display:grid;grid-template-columns:repeat(4,1fr);gap:.6em;margin:.6em 0}
+margin:1.2em 0;background:#fcfcfc}.players{display:grid;grid-template-columns:repeat(3,1fr);gap:.6em;margin:.6em 0}
 .players figure{margin:0}.players figcaption{font-size:.85em;font-weight:600}audio{width:100%}
 img{max-width:100%;height:auto}pre{font-size:.75em;background:#f6f6f6;padding:.6em;overflow:auto;max-height:22em}
 .note{color:#666;font-size:.9em}
@@ -390,14 +422,14 @@ def build_preview(directory, out=None, samples: int = 6, seed: int = 0, models=N
     recorded = origin_source(origin, "models", directory)  # resolved where the set was moved to
     models_path = Path(models) if models else (Path(recorded) if recorded else None)
     talkers = list(dict.fromkeys(str(s.meta["talker"]) for s in chosen if s.meta.get("talker")))
-    figs, models_note = _models_figures(models_path, talkers)
+    figs, models_note = _models_figures(models_path, talkers, out_dir)
 
     counts = Counter(s.split for s in everything)
     techniques = Counter(str(s.meta.get("technique", "?")) for s in everything)
     hours = sum(float((s.meta.get("segment") or {}).get("length", 0)) / float((s.meta.get("segment") or {}).get("fs", 16000) or 16000)
                 for s in everything) / 3600
     summary = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in (
-        ("folder", directory.resolve()),
+        ("folder", _shown_path(directory, out_dir)),
         ("samples", ", ".join(f"{n} {sp}" for sp, n in sorted(counts.items(), key=lambda x: _SPLIT_ORDER.get(x[0], 9)))),
         ("hours of audio", f"{hours:.3f}"),
         ("technique", ", ".join(f"{t} ({n})" for t, n in sorted(techniques.items()))),
