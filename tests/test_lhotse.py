@@ -241,3 +241,64 @@ def test_reserved_custom_keys_are_refused(tmp_path):
         _custom(rec, {})
     assert json.dumps(_custom(dataclasses.replace(rec, custom={"age": 3}), {"split": "train"})) == \
         '{"age": 3, "split": "train"}'
+
+
+# --- the generated shards as Lhotse Shar (issue 22 item 7) ------------------------------------
+
+
+@needs_lhotse
+def test_shard_set_round_trips_through_lhotse_shar(rp_shards, tmp_path):
+    import io
+    import tarfile
+
+    import lhotse
+
+    _, folder = rp_shards
+    before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+    out = tmp_path / "shar"
+    r = run("export", "shar", folder, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert "Lhotse Shar of 8 train, 4 val samples" in r.output, r.output
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before  # the set is untouched
+    index = json.loads((folder / ".val-shardindex.json").read_text())
+    stored = {}
+    order = []
+    for entry in index["shardlist"]:
+        with tarfile.open(folder / entry["url"]) as tf:
+            for m in tf:
+                key, _, fld = m.name.partition(".")
+                if fld == "json":
+                    order.append(key)
+                stored.setdefault(key, {})[fld] = tf.extractfile(m).read()
+    cuts = list(lhotse.CutSet.from_shar(in_dir=out / "val"))
+    assert [c.id for c in cuts] == order  # index order, every sample once
+    step = 2.0**-15  # Lhotse's FLAC writer stores 16 bits
+    for c in cuts:
+        s = stored[c.id]
+        audio = c.load_audio()
+        assert audio.shape == (2, 48000) and c.sampling_rate == 16000
+        assert c.custom["channel_roles"] == {"outer": 0, "inear": 1} and c.custom["split"] == "val"
+        assert c.custom["recipe"] == json.loads(s["json"])
+        for ch, f in ((0, "outer"), (1, "inear")):
+            x, _ = sf.read(io.BytesIO(s[f"{f}.flac"]))
+            assert np.max(np.abs(audio[ch] - x)) <= step, (c.id, f)
+        for f in ("clean", "clean_inear", "noise_outer", "noise_inear"):
+            y = c.load_custom(f)
+            x, _ = sf.read(io.BytesIO(s[f"{f}.flac"]))
+            assert y.shape == (1, 48000) and np.max(np.abs(y[0] - x)) <= step, (c.id, f)
+        assert c.supervisions[0].text == json.loads(s["json"])["text"]
+
+
+@needs_lhotse
+def test_shar_export_refuses_what_is_not_a_set_or_is_the_users(rp_shards, tmp_path):
+    _, folder = rp_shards
+    (tmp_path / "empty").mkdir()
+    r = run("export", "shar", tmp_path / "empty", "--out", tmp_path / "o1")
+    assert r.exit_code == 1 and "no shard index" in r.output and "Traceback" not in r.output, r.output
+    assert not (tmp_path / "o1").exists()
+    mine = tmp_path / "o2" / "train"
+    mine.mkdir(parents=True)
+    (mine / "notes.txt").write_text("mine")
+    r = run("export", "shar", folder, "--out", tmp_path / "o2")
+    assert r.exit_code == 1 and "train" in r.output and "--force" in r.output, r.output
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]

@@ -161,7 +161,7 @@ def test_torch_dataloader_reads_the_shards(rp_shards):
     def decode(s):
         return torch.tensor(sf.read(io.BytesIO(s["outer.flac"]))[0], dtype=torch.float32)
 
-    ds = wds.WebDataset(str(out / "train-000000.tar"), shardshuffle=False).map(decode)
+    ds = wds.WebDataset([str(t) for t in sorted(out.glob("train-*.tar"))], shardshuffle=False).map(decode)
     batches = list(torch.utils.data.DataLoader(ds, batch_size=4))
     assert [b.shape for b in batches] == [torch.Size([4, 48000])] * 2
 

@@ -211,5 +211,30 @@ def export_lhotse_cmd(config, manifests, out_dir, alignment, work_dir, force) ->
     click.echo(f"{out}: {len(written)} Lhotse manifests written")
 
 
+@export.command("shar", context_settings=CONTEXT)
+@click.argument("directory", type=click.Path(file_okay=False, exists=True))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder. [default: lhotse/<set root>-<set>, e.g. lhotse/toy-random_phoneme]")
+@click.option("--force", is_flag=True, help="Replace split folders in --out that ovaug did not write.")
+@friendly
+def export_shar_cmd(directory, out_dir, force) -> None:
+    """A Lhotse Shar view of a generated shard set (DIRECTORY: shards/<name>/<technique>).
+
+    \b
+    Writes OUT/<split>/cuts.NNNNNN.jsonl.gz with one two-channel MultiCut per sample
+    (channel 0 the noisy outer, 1 the noisy in-ear microphone), the targets as custom
+    recordings (cut.load_clean(), load_clean_inear(), load_noise_outer(), load_noise_inear())
+    and the recipe in cut.custom["recipe"]; read it with
+      lhotse.CutSet.from_shar(in_dir="lhotse/toy-random_phoneme/train")
+    Needs lhotse: pip install 'ovaug[lhotse]'.
+    """
+    from ..io.lhotse import shards_to_shar
+
+    d = Path(directory)
+    out = Path(out_dir) if out_dir else Path("lhotse") / f"{d.resolve().parent.name}-{d.resolve().name}"
+    counts = shards_to_shar(d, out, force=force)
+    click.echo(f"{out}: Lhotse Shar of {', '.join(f'{n} {s}' for s, n in counts.items())} samples")
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -50,7 +50,7 @@ from augment.io.manifest.jsonl import read_manifest, write_manifest_output
 from augment.io.manifest.splits import talker_splits
 
 __all__ = ["LhotseError", "CHANNEL_ROLES", "to_lhotse", "export_lhotse", "records_from_lhotse",
-           "from_lhotse", "lhotse_available"]
+           "from_lhotse", "lhotse_available", "shards_to_shar"]
 
 #: Channel of each microphone in an exported paired recording.
 CHANNEL_ROLES = {"outer": 0, "inear": 1}
@@ -394,3 +394,128 @@ def from_lhotse(inputs: Sequence[str | os.PathLike], out: str | os.PathLike, kin
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     write_manifest_output(out, records)
     return records
+
+
+# ----------------------------------------------------------------------------------------------
+# generated shards -> Lhotse Shar (issue 22 item 7)
+# ----------------------------------------------------------------------------------------------
+
+#: our stored audio fields that become a Shar cut's custom recordings (outer and inear are the
+#: cut's own two-channel recording, channel 0 outer, 1 in-ear: :data:`CHANNEL_ROLES`)
+SHAR_TARGETS = ("clean", "clean_inear", "noise_outer", "noise_inear")
+
+
+def _set_samples(set_dir: Path, split: str):
+    """``(key, {field: bytes}, meta)`` of every sample of ``split`` in index order (the shards of
+    ``.{split}-shardindex.json``, each in its own order)."""
+    import tarfile
+
+    for entry in _index(set_dir, split):
+        tar = set_dir / entry["url"]
+        try:
+            with tarfile.open(tar) as tf:
+                members: dict[str, dict[str, bytes]] = {}
+                order: list[str] = []
+                for m in tf:
+                    if not m.isfile():
+                        continue
+                    key, _, fld = m.name.partition(".")
+                    if key not in members:
+                        members[key], _ = {}, order.append(key)
+                    members[key][fld] = tf.extractfile(m).read()
+        except (OSError, tarfile.TarError) as e:
+            raise LhotseError(f"{tar}: unreadable shard ({e})") from None
+        for key in order:
+            fields = members[key]
+            if "json" not in fields:
+                raise LhotseError(f"{tar}: sample {key!r} has no json")
+            yield key, fields, json.loads(fields["json"])
+
+
+def _index(set_dir: Path, split: str) -> list[dict]:
+    from augment.io.shards.index import shard_index_paths
+
+    path = shard_index_paths(set_dir)[split]
+    try:
+        return list(json.loads(path.read_text())["shardlist"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise LhotseError(f"{path}: unreadable shard index ({e})") from None
+
+
+def _flac_bytes(x, fs: int) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    sf.write(buf, x, fs, format="FLAC", subtype="PCM_24")
+    return buf.getvalue()
+
+
+def shards_to_shar(set_dir: str | os.PathLike, out_dir: str | os.PathLike, splits: Sequence[str] | None = None,
+                   shard_size: int | None = None, force: bool = False) -> dict[str, int]:
+    """Write a Lhotse Shar view of an ovaug shard set: per split ``<out_dir>/<split>/cuts.NNNNNN.jsonl.gz``
+    with one two-channel ``MultiCut`` per sample (channel 0 outer, 1 in-ear: the noisy inputs),
+    its stored targets as custom recordings (``cut.clean``, ``clean_inear``, ``noise_outer``,
+    ``noise_inear``; ``cut.load_clean()``, …) in ``<field>.NNNNNN.tar``, one supervision (text,
+    talker, language from the recipe) and ``custom``: ``split``, ``channel_roles`` and ``recipe``
+    (the sample's json). Samples in index order, ``shard_size`` per Shar shard (default: the set's
+    largest shard). Audio as FLAC (Lhotse's writer: 16-bit at most). ``out_dir`` becomes ovaug's
+    (:func:`augment.io.origin.claim_folder`: a split folder of the user's there is refused unless
+    ``force``; the shard set is never written). Returns ``{split: samples}``."""
+    import io
+
+    import numpy as np
+
+    from lhotse import Recording, SupervisionSegment
+    from lhotse.shar import SharWriter
+
+    from augment.io.shards.index import shard_index_paths
+
+    from .guard import RunInputs
+    from .origin import claim_folder
+
+    set_dir, out = Path(set_dir), Path(out_dir)
+    found = list(shard_index_paths(set_dir))
+    if not found:
+        raise LhotseError(f"{set_dir}: no shard index (.{{split}}-shardindex.json): not an ovaug shard set")
+    if splits:
+        missing = [s for s in splits if s not in found]
+        if missing:
+            raise LhotseError(f"{set_dir}: no split {', '.join(missing)} (the set has {', '.join(found)})")
+        found = list(splits)
+    origin = {"pipeline": "lhotse shar", "config": "", "sources": {}}
+    inputs = RunInputs(folders=[set_dir])
+    claim_folder(out, origin, force, inputs, writes=tuple(found), check_only=True)
+    _lhotse()
+    claim_folder(out, origin, force, inputs, writes=tuple(found))
+    counts = {}
+    for split in found:
+        size = shard_size or max(int(e["nsamples"]) for e in _index(set_dir, split))
+        n = 0
+        (out / split).mkdir(parents=True, exist_ok=True)
+        for old in [*(out / split).glob("cuts.*.jsonl.gz"), *(out / split).glob("*.[0-9]*.tar")]:
+            old.unlink()  # an earlier export's shards (this folder is ovaug's: claimed above)
+        stored = None
+        with SharWriter(out / split, fields={"recording": "flac", **{f: "flac" for f in SHAR_TARGETS}},
+                        shard_size=max(1, size), warn_unused_fields=False) as w:
+            for key, fields, meta in _set_samples(set_dir, split):
+                ext = "flac" if "outer.flac" in fields else "npy"
+                if ext != "flac":
+                    raise LhotseError(f"{set_dir}: the Shar view needs FLAC shards ([shards] format = \"flac24\")")
+                outer, fs = sf.read(io.BytesIO(fields["outer.flac"]), dtype="float32")
+                inear, _ = sf.read(io.BytesIO(fields["inear.flac"]), dtype="float32")
+                rec = Recording.from_bytes(_flac_bytes(np.stack([outer, inear], 1), fs), key)
+                cut = rec.to_cut()
+                cut.supervisions = [SupervisionSegment(
+                    id=key, recording_id=key, start=0.0, duration=rec.duration, channel=[0, 1],
+                    text=meta.get("text") or None, speaker=meta.get("source_talker") or None)]
+                cut.custom = {"split": split, "channel_roles": dict(CHANNEL_ROLES), "recipe": meta}
+                have = tuple(f for f in SHAR_TARGETS if f"{f}.flac" in fields)
+                stored = have if stored is None else stored
+                if have != stored:
+                    raise LhotseError(f"{set_dir}: sample {key!r} stores {have}, others {stored}")
+                for f in have:
+                    setattr(cut, f, Recording.from_bytes(fields[f"{f}.flac"], f"{key}_{f}"))
+                w.write(cut)
+                n += 1
+        counts[split] = n
+    return counts
