@@ -26,7 +26,7 @@ def test_card_and_config_are_written_next_to_the_shards(rp_shards):
     cfg_path, folder = rp_shards
     card = (folder / CARD_NAME).read_text(encoding="utf-8")
     fm = front_matter(card)
-    assert fm[fm.index("configs:"):] == [
+    assert fm[fm.index("configs:"):fm.index("dataset_info:")] == [
         "configs:", "- config_name: default", "  data_files:",
         "  - split: train", '    path: "train-*.tar"', "  - split: validation", '    path: "val-*.tar"']
     assert "| `train` | `train` | 8 | 8 | 0.0067 |" in card and "| `val` | `validation` | 4 | 4 | 0.0033 |" in card

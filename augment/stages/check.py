@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
 
 from ..config import Config, ConfigError, corpus_source, shard_bytes_per_sample, shard_fields, subset_suffix
@@ -431,29 +432,60 @@ def _stand_in_rtfs(cfg: Config):
     return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb, inc), n_labels
 
 
-def worker_start_seconds() -> float:
-    """Seconds a fresh worker process takes to import what a shard job imports (measured: a
-    child interpreter started and timed here; workers start side by side, so once per build)."""
+def process_start_seconds() -> tuple[float, float]:
+    """``(worker, command)``: seconds a fresh interpreter takes to import what a shard job imports,
+    and what ``ovaug shards build`` itself imports (the pipeline: models, stamps, card), measured on
+    one child interpreter started and timed here (wall clock; ``(0, 0)`` if it cannot start)."""
     import subprocess
     import sys
     import time
 
-    code = ("import numpy, scipy.signal, soundfile, h5py, joblib; import augment.stages.shards, "
-            "augment.dsp.recipe, augment.io.shards.write, augment.io.model_store")
+    code = ("import time; import numpy, scipy.signal, soundfile, h5py, joblib; import augment.stages.shards, "
+            "augment.dsp.recipe, augment.io.shards.write, augment.io.model_store; print(time.time()); "
+            "import augment.cli, augment.stages.pipeline, augment.stages.card, augment.io.shards.index; "
+            "print(time.time())")
+    t0 = time.time()
+    try:
+        r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)
+        worker, command = (float(x) - t0 for x in r.stdout.split()[:2])
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return 0.0, 0.0
+    return max(0.0, worker), max(0.0, command)
+
+
+def _import_shard_modules(_: int) -> int:
+    import augment.dsp.recipe  # noqa: F401
+    import augment.io.model_store  # noqa: F401
+    import augment.io.shards.write  # noqa: F401
+    import augment.stages.shards  # noqa: F401
+
+    return os.getpid()
+
+
+def worker_pool_seconds(workers: int) -> float:
+    """Seconds to start ``workers`` loky worker processes the way ``ovaug shards build`` does
+    (:func:`augment.stages.common._loky_parallel`) and import a shard job's modules in each:
+    measured by doing it (the workers compute nothing and write nothing)."""
+    import time
+
+    from augment.stages.common import _loky_parallel
+
     t0 = time.perf_counter()
     try:
-        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
-    except (OSError, subprocess.SubprocessError):
+        list(_loky_parallel(workers)(__import__("joblib").delayed(_import_shard_modules)(i) for i in range(workers)))
+    except Exception:  # noqa: BLE001 - an estimate only: no pool, no figure
         return 0.0
     return time.perf_counter() - t0
 
 
-def build_seconds(per_sample: float, first_extra: float, start: float, shard_sizes: list[int], workers: int) -> float:
+def build_seconds(per_sample: float, first_extra: float, start: float, shard_sizes: list[int], workers: int,
+                  command_start: float | None = None) -> float:
     """Estimated seconds of ``ovaug shards build`` (models and resampled corpus current): the
-    command's own start (``start``, :func:`worker_start_seconds`), then, shards being the jobs,
-    ``w = min(workers, shards)`` worker processes (started side by side: ``start`` once more when
-    w > 1), each paying ``first_extra`` (its caches: model file, SOFA set, noise) once, the shards'
-    samples dealt to them greedily, largest first: the busiest worker's seconds."""
+    command's own start and up-to-date checks (``command_start``, default ``start``;
+    :func:`process_start_seconds`), then, shards being the jobs, ``w = min(workers, shards)``
+    worker processes (started side by side: ``start`` once when w > 1), each paying
+    ``first_extra`` (its caches: model file, SOFA set, noise) once, the shards' samples dealt to
+    them greedily, largest first: the busiest worker's seconds."""
     import heapq
 
     if not shard_sizes:
@@ -462,13 +494,13 @@ def build_seconds(per_sample: float, first_extra: float, start: float, shard_siz
     load = [0.0] * w
     for size in sorted(shard_sizes, reverse=True):
         heapq.heapreplace(load, load[0] + size * per_sample)
-    return start + (start if w > 1 else 0.0) + first_extra + max(load)
+    return (start if command_start is None else command_start) + (start if w > 1 else 0.0) + first_extra + max(load)
 
 
 def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default",
                   technique: str = "lowpass") -> tuple[float, float] | None:
-    """``(seconds per sample, extra seconds of the first)`` of a small in-memory render (read,
-    resample, simulate with flat stand-in RTFs of the models' shapes and the incoherent part,
+    """``(seconds per sample, extra seconds of the first)`` of a small in-memory render (the
+    source read and resampled untimed, as the downsample stage does once; then simulate with flat stand-in RTFs of the models' shapes and the incoherent part,
     spatialize, mix, encode): the median of :data:`N_TIMED_SAMPLES` renders after a first one,
     whose surplus is what a fresh worker's caches cost; None when no input can be read. Writes
     nothing."""
@@ -510,7 +542,8 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
         times = []
         chosen = list(records)[:N_TIMED_SAMPLES]
         for r in chosen[:1] + chosen:  # the first twice: once with cold caches
-            t0 = time.perf_counter()
+            # reading and resampling the source is the downsample stage's work, once per utterance
+            # (not per sample): outside the timed part, which is what a shard worker does per sample
             if kind == "recorded":
                 paths = r.paths()
                 xo, fo = head(paths["outer"])
@@ -521,6 +554,7 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
             else:
                 x, f = head(resolve(r.source, r.origin.dir) if r.origin else r.path(), downmix=bool(cfg.corpus.downmix))
                 speech, inear = resample(x, f, AUDIO_FS), None
+            t0 = time.perf_counter()
             talker = r.speaker if kind == "recorded" else model_talker
             device = load_device(str(hrtf_file_for(cfg.corpus.hrtf, talker)), str(sp.outer_receiver),
                                  str(sp.inear_receiver), str(sp.derived_inear))
@@ -595,13 +629,16 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
     w = worker_processes(requested, len(sizes), cores=cpu_cores())
     if t is not None and specs:
         per, first = t
-        start = worker_start_seconds()
-        total = build_seconds(per, first, start, sizes, w)
+        start, command = process_start_seconds()
+        if w > 1:
+            start = max(start, worker_pool_seconds(w))
+        total = build_seconds(per, first, start, sizes, w, command)
         n_timed = min(N_TIMED_SAMPLES, len(sources))
         rep.sections.append(("time (estimate)", [
-            f"{1e3 * per:.0f} ms per sample (median of {plural(n_timed, 'in-memory render')}: resampling, "
+            f"{1e3 * per:.0f} ms per sample (median of {plural(n_timed, 'in-memory render')}: "
             f"simulating with stand-in RTFs of the models' shapes, spatializing, mixing, encoding), "
-            f"{first:.1f} s more for each worker's first, {start:.1f} s to start a process; "
+            f"{first:.1f} s more for each worker's first, {start:.1f} s to start a worker, {command:.1f} s for "
+            f"the command's own start; "
             f"{plural(len(specs), 'sample')} in {plural(len(sizes), 'shard')} on "
             f"{w} worker process{'' if w == 1 else 'es'}: about {total:.0f} s",
             "not included: building the models, downsampling the corpus and aligning it "

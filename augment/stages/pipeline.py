@@ -278,6 +278,9 @@ def set_config(cfg: Config, technique: str | None = None, test_set: bool = False
         return cfg
     if t not in SHARD_TECHNIQUES:
         raise StageError(f"unknown technique {t!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
+    from .common import run_id_of
+
+    run_id_of(cfg)  # made now, so the copy shares this run's id (its failures.jsonl lines, the closing note)
     return cfg.replace(simulate={"technique": t})
 
 
