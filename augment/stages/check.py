@@ -454,10 +454,15 @@ def process_start_seconds() -> tuple[float, float]:
 
 
 def _import_shard_modules(_: int) -> int:
+    """In a worker: import what a shard job needs (the shards stage's own dependencies; the stage
+    itself is only ``stages/pipeline``'s to import)."""
     import augment.dsp.recipe  # noqa: F401
+    import augment.dsp.simulate  # noqa: F401
+    import augment.io.audio  # noqa: F401
     import augment.io.model_store  # noqa: F401
     import augment.io.shards.write  # noqa: F401
-    import augment.stages.shards  # noqa: F401
+    import augment.stages.common  # noqa: F401
+    import augment.stages.shard_plan  # noqa: F401
 
     return os.getpid()
 
