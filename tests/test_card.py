@@ -26,25 +26,28 @@ def test_card_and_config_are_written_next_to_the_shards(rp_shards):
     cfg_path, folder = rp_shards
     card = (folder / CARD_NAME).read_text(encoding="utf-8")
     fm = front_matter(card)
-    assert fm[fm.index("configs:"):] == [
+    assert fm[fm.index("configs:"):fm.index("dataset_info:")] == [
         "configs:", "- config_name: default", "  data_files:",
         "  - split: train", '    path: "train-*.tar"', "  - split: validation", '    path: "val-*.tar"']
-    assert "| `train` | `train` | 1 | 8 | 0.0067 |" in card and "| `val` | `validation` | 1 | 4 | 0.0033 |" in card
+    assert "| `train` | `train` | 8 | 8 | 0.0067 |" in card and "| `val` | `validation` | 4 | 4 | 0.0033 |" in card
     for words in ("random_phoneme", "models file", "seed | 0", "uniform in [−10, 25] dB", "espeak-ng (GPL-3.0",
                   "CC0", 'load_dataset("webdataset", data_dir=', "from augment.reader import ShardSet",
                   "wds.WebDataset(", f"--config {folder.as_posix()}/config.toml --technique random_phoneme",
                   "`spatial.shifts_samples` | `[0]`"):
         assert words in card, words
     cfg = load_config(cfg_path)
+    assert cfg.simulate.technique == "speech_dependent_individual"  # the file's; --technique made the set
     written = load_config(folder / CONFIG_NAME)
+    assert written.simulate.technique == "random_phoneme", "config.toml must name the set's technique"
+    cfg = cfg.replace(simulate={"technique": "random_phoneme"})
     assert public_config(written) == public_config(cfg)
     assert config_hash(written) == config_hash(cfg) and config_hash(cfg) in card
     with tarfile.open(folder / "val-000000.tar") as tf:
         meta = json.loads(next(tf.extractfile(m).read() for m in tf if m.name.endswith(".json")))
     assert meta["config_hash"] in card
     listing = sorted(p.name for p in folder.iterdir())
-    assert [n for n in listing if not n.startswith(".")] == ["README.md", "config.toml", "train-000000.tar",
-                                                             "val-000000.tar"]
+    assert [n for n in listing if not n.startswith(".")] == (
+        ["README.md", "config.toml"] + [f"train-{i:06d}.tar" for i in range(8)] + [f"val-{i:06d}.tar" for i in range(4)])
     assert {".train-shardindex.json", ".val-stats.json", ".train-000000.tar.json"} <= set(listing)
 
 
@@ -61,6 +64,23 @@ def test_rebuild_from_the_written_config_is_a_no_op_and_byte_stable(rp_shards):
         assert after[name] == before[name], name
 
 
+def test_config_beside_a_set_alone_rebuilds_that_set_byte_for_byte(rp_shards, tmp_path):
+    """Issue 22 item 4: `--config <set>/config.toml` (no --technique) plans the set it sits beside,
+    not the file's default technique: rebuilt into another folder, every tar and index is md5-identical."""
+    _, folder = rp_shards
+    out = tmp_path / "again"
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(folder / CONFIG_NAME),
+                                  "--set", f"shards.out_dir={json.dumps(str(out))}"])
+    assert r.exit_code == 0, r.output
+    rebuilt = out / "random_phoneme"
+    assert rebuilt.is_dir(), f"{sorted(p.name for p in out.iterdir())}: the rebuild planned another set"
+    assert md5s(rebuilt) == md5s(folder) and md5s(folder), (md5s(rebuilt), md5s(folder))
+    for name in (".train-shardindex.json", ".val-shardindex.json"):
+        assert (rebuilt / name).read_bytes() == (folder / name).read_bytes(), name
+    again = tomllib.loads((rebuilt / CONFIG_NAME).read_text())
+    assert again["simulate"]["technique"] == "random_phoneme"
+
+
 def test_test_set_card(toy_models, toy_root):
     cfg_path = toy_models["auto"][0]
     r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--set", "test"])
@@ -68,7 +88,7 @@ def test_test_set_card(toy_models, toy_root):
     card = (toy_root / "shards" / "auto" / "test" / CARD_NAME).read_text()
     assert "  - split: test" in front_matter(card) and "validation" not in "".join(front_matter(card))
     assert "fixed: −10 dB, −5 dB, 0 dB, 5 dB, 10 dB" in card and "--set test" in card
-    assert "| `test` | `test` | 1 | 10 |" in card and "paired recordings" in card
+    assert "| `test` | `test` | 8 | 10 |" in card and "paired recordings" in card
 
 
 def test_older_visible_layout_verifies_and_is_cleaned_up(rp_shards, tmp_path):

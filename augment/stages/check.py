@@ -47,6 +47,11 @@ class CheckReport:
         return "\n".join(out)
 
 
+def plural(n: int, word: str) -> str:
+    """``"1 shard"``, ``"2 shards"``: a count with its noun in the right number (``word`` + s)."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds:.1f} s"
 
@@ -366,7 +371,7 @@ def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     per = shard_bytes_per_sample(m.segment_seconds, sh.format, len(sh.fields))
     count = samples_per_shard(sh.max_count, sh.max_bytes, int(round(m.segment_seconds * AUDIO_FS)), sh.format,
                               len(sh.fields))
-    shards = sum(-(-n // count) for n in splits.values())
+    shards = sum(max(-(-n // count), min(int(sh.min_shards), n)) for n in splits.values())  # balanced_shards
     n = len(specs)
     if speech and not splits.get("train"):
         rep.problems.append(f"{cfg.corpus.speech}: no train samples (check the manifest's split values)")
@@ -376,7 +381,7 @@ def _plan(cfg: Config, speech, rep: CheckReport) -> None:
     rep.sections.append(("shards (per technique, train + val)", [
         f"{n} samples ({', '.join(f'{c} {s}' for s, c in sorted(splits.items())) or 'none'}) of "
         f"{m.segment_seconds:g} s = {_hours(n * m.segment_seconds)}, "
-        f"{shards} shards of ≤ {count} samples, ≤ {n * per / 1e6:.1f} MB ({sh.format})",
+        f"{plural(shards, 'shard')} of ≤ {plural(count, 'sample')}, ≤ {n * per / 1e6:.1f} MB ({sh.format})",
         f"SNR uniform in [{m.snr_min_db:g}, {m.snr_max_db:g}] dB; test set at {', '.join(f'{x:g}' for x in m.test_snrs_db)} dB",
     ]))
 
@@ -418,14 +423,93 @@ def _stand_in_rtfs(cfg: Config):
 
     n_labels = len(inventory_for(cfg).symbols)
     hb = np.full(HB_BINS, 0.01, complex) if cfg.simulate.high_band else None
-    return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb), n_labels
+    inc = None
+    if cfg.simulate.coherence_matched:  # the incoherent part costs what the real one costs (issue 22)
+        from augment.dsp.coherence import incoherent_model
+
+        inc = incoherent_model(np.full((n_labels, N_BINS), 0.1), np.ones(n_labels), np.full(n_labels, 100),
+                               np.full(N_BINS, 0.1), np.full(HB_BINS, 0.1) if hb is not None else None,
+                               1.0 if hb is not None else None)
+    return ModelRTFs(np.full(N_BINS, 0.5, complex), np.full((n_labels, N_BINS), 0.5, complex), hb, inc), n_labels
+
+
+def process_start_seconds() -> tuple[float, float]:
+    """``(worker, command)``: seconds a fresh interpreter takes to import what a shard job imports,
+    and what ``ovaug shards build`` itself imports (the pipeline: models, stamps, card), measured on
+    one child interpreter started and timed here (wall clock; ``(0, 0)`` if it cannot start)."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import time; import numpy, scipy.signal, soundfile, h5py, joblib; import augment.stages.shards, "
+            "augment.dsp.recipe, augment.io.shards.write, augment.io.model_store; print(time.time()); "
+            "import augment.cli, augment.stages.pipeline, augment.stages.card, augment.io.shards.index; "
+            "print(time.time())")
+    t0 = time.time()
+    try:
+        r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)
+        worker, command = (float(x) - t0 for x in r.stdout.split()[:2])
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return 0.0, 0.0
+    return max(0.0, worker), max(0.0, command)
+
+
+def _import_shard_modules(_: int) -> int:
+    """In a worker: import what a shard job needs (the shards stage's own dependencies; the stage
+    itself is only ``stages/pipeline``'s to import)."""
+    import augment.dsp.recipe  # noqa: F401
+    import augment.dsp.simulate  # noqa: F401
+    import augment.io.audio  # noqa: F401
+    import augment.io.model_store  # noqa: F401
+    import augment.io.shards.write  # noqa: F401
+    import augment.stages.common  # noqa: F401
+    import augment.stages.shard_plan  # noqa: F401
+
+    return os.getpid()
+
+
+def worker_pool_seconds(workers: int) -> float:
+    """Seconds to start ``workers`` loky worker processes the way ``ovaug shards build`` does
+    (:func:`augment.stages.common._loky_parallel`) and import a shard job's modules in each:
+    measured by doing it (the workers compute nothing and write nothing)."""
+    import time
+
+    from augment.stages.common import _loky_parallel
+
+    t0 = time.perf_counter()
+    try:
+        list(_loky_parallel(workers)(__import__("joblib").delayed(_import_shard_modules)(i) for i in range(workers)))
+    except Exception:  # noqa: BLE001 - an estimate only: no pool, no figure
+        return 0.0
+    return time.perf_counter() - t0
+
+
+def build_seconds(per_sample: float, first_extra: float, start: float, shard_sizes: list[int], workers: int,
+                  command_start: float | None = None) -> float:
+    """Estimated seconds of ``ovaug shards build`` (models and resampled corpus current): the
+    command's own start and up-to-date checks (``command_start``, default ``start``;
+    :func:`process_start_seconds`), then, shards being the jobs, ``w = min(workers, shards)``
+    worker processes (started side by side: ``start`` once when w > 1), each paying
+    ``first_extra`` (its caches: model file, SOFA set, noise) once, the shards' samples dealt to
+    them greedily, largest first: the busiest worker's seconds."""
+    import heapq
+
+    if not shard_sizes:
+        return 0.0
+    w = max(1, min(int(workers), len(shard_sizes)))
+    load = [0.0] * w
+    for size in sorted(shard_sizes, reverse=True):
+        heapq.heapreplace(load, load[0] + size * per_sample)
+    return (start if command_start is None else command_start) + (start if w > 1 else 0.0) + first_extra + max(load)
 
 
 def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default",
-                  technique: str = "lowpass") -> float | None:
-    """Seconds per sample of a small in-memory render (read, resample, simulate with flat stand-in
-    RTFs of the models' shapes, spatialize, mix, encode), or None when no input can be read.
-    Writes nothing."""
+                  technique: str = "lowpass") -> tuple[float, float] | None:
+    """``(seconds per sample, extra seconds of the first)`` of a small in-memory render (the
+    source read and resampled untimed, as the downsample stage does once; then simulate with flat stand-in RTFs of the models' shapes and the incoherent part,
+    spatialize, mix, encode): the median of :data:`N_TIMED_SAMPLES` renders after a first one,
+    whose surplus is what a fresh worker's caches cost; None when no input can be read. Writes
+    nothing."""
     import time
 
     import numpy as np
@@ -462,8 +546,10 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
         sp = cfg.spatial
         seg_len = int(round(cfg.mix.segment_seconds * AUDIO_FS))
         times = []
-        for r in list(records)[:N_TIMED_SAMPLES]:
-            t0 = time.perf_counter()
+        chosen = list(records)[:N_TIMED_SAMPLES]
+        for r in chosen[:1] + chosen:  # the first twice: once with cold caches
+            # reading and resampling the source is the downsample stage's work, once per utterance
+            # (not per sample): outside the timed part, which is what a shard worker does per sample
             if kind == "recorded":
                 paths = r.paths()
                 xo, fo = head(paths["outer"])
@@ -474,6 +560,7 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
             else:
                 x, f = head(resolve(r.source, r.origin.dir) if r.origin else r.path(), downmix=bool(cfg.corpus.downmix))
                 speech, inear = resample(x, f, AUDIO_FS), None
+            t0 = time.perf_counter()
             talker = r.speaker if kind == "recorded" else model_talker
             device = load_device(str(hrtf_file_for(cfg.corpus.hrtf, talker)), str(sp.outer_receiver),
                                  str(sp.inear_receiver), str(sp.derived_inear))
@@ -493,10 +580,14 @@ def _timed_render(cfg: Config, records, kind: str, model_talker: str = "default"
             times.append(time.perf_counter() - t0)
     except (OvaugError, IndexError, OSError):
         return None
-    return min(times) if times else None
+    if len(times) < 2:
+        return None
+    per = float(np.median(times[1:]))
+    return per, max(0.0, times[0] - per)
 
 
-def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = False) -> CheckReport:
+def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = False,
+                   workers: int | None = None) -> CheckReport:
     """``ovaug shards plan``: per split the samples, hours of audio, shards and bytes a set will
     have, and an estimate of the time (from a small measured render); builds no models and
     writes nothing."""
@@ -524,12 +615,13 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
         return rep
     m, sh = cfg.mix, cfg.shards
     seg_len = int(round(m.segment_seconds * AUDIO_FS))
-    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(sh.fields))
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(sh.fields),
+                              min_shards=int(sh.min_shards), seed=int(cfg.pipeline.seed))
     per = shard_bytes_per_sample(m.segment_seconds, sh.format, len(sh.fields))
     lines = []
     for split, groups in shards.items():
         n = sum(len(g) for g in groups)
-        lines.append(f"{split}: {n} samples, {_hours(n * m.segment_seconds)} of audio, {len(groups)} shards, "
+        lines.append(f"{split}: {plural(n, 'sample')}, {_hours(n * m.segment_seconds)} of audio, {plural(len(groups), 'shard')}, "
                      f"≤ {n * per / 1e6:.1f} MB")
     out = Path(sh.out_dir) / ("test" if test_set else technique + ("" if technique == "recorded" else subset_suffix(cfg)))
     rep.sections.append((f"{out}/ ({technique})", lines or ["no samples"]))
@@ -537,14 +629,25 @@ def plan_shard_set(cfg: Config, technique: str | None = None, test_set: bool = F
     train_talkers = sorted({r.speaker for r in recordings if r.split == "train"}) or ["default"]
     t = _timed_render(cfg, [r for r in sources if not test_set or r.split == "test"],
                       "recorded" if technique == "recorded" else "speech", train_talkers[0], technique)
-    workers = int(cfg.pipeline.workers)
-    w = (os.cpu_count() or 1) if workers == -1 else workers
+    from augment.stages.common import cpu_cores, worker_processes
+
+    requested = int(cfg.pipeline.workers if workers is None else workers)
+    sizes = [len(g) for groups in shards.values() for g in groups]
+    w = worker_processes(requested, len(sizes), cores=cpu_cores())
     if t is not None and specs:
-        total = t * len(specs) / max(1, w)
+        per, first = t
+        start, command = process_start_seconds()
+        if w > 1:
+            start = max(start, worker_pool_seconds(w))
+        total = build_seconds(per, first, start, sizes, w, command)
+        n_timed = min(N_TIMED_SAMPLES, len(sources))
         rep.sections.append(("time (estimate)", [
-            f"{1e3 * t:.0f} ms per sample measured on {min(N_TIMED_SAMPLES, len(sources))} in-memory renders "
-            f"(resampling, simulating with stand-in RTFs of the models' shapes, spatializing, mixing, encoding); "
-            f"{len(specs)} samples on {w} worker(s): about {total:.0f} s",
+            f"{1e3 * per:.0f} ms per sample (median of {plural(n_timed, 'in-memory render')}: "
+            f"simulating with stand-in RTFs of the models' shapes, spatializing, mixing, encoding), "
+            f"{first:.1f} s more for each worker's first, {start:.1f} s to start a worker, {command:.1f} s for "
+            f"the command's own start; "
+            f"{plural(len(specs), 'sample')} in {plural(len(sizes), 'shard')} on "
+            f"{w} worker process{'' if w == 1 else 'es'}: about {total:.0f} s",
             "not included: building the models, downsampling the corpus and aligning it "
             "(forced alignment runs at about 30× real time per core)" if technique in ("speech_dependent_individual",
                                                                                     "speech_dependent_averaged") else

@@ -278,12 +278,31 @@ def prepare_noise(cfg: Config, workers) -> tuple[tuple[str, str], ...]:
         raise StageError(f"{root}: no usable noise file")
     return out
 
+def set_config(cfg: Config, technique: str | None = None, test_set: bool = False) -> Config:
+    """The configuration of one set: ``cfg`` with ``[simulate] technique`` set to the set's technique
+    (``--technique`` wins over the file; the test set keeps the file's value, its samples are
+    recorded pairs), so the ``config.toml`` written beside a set, its configuration hash and the
+    samples' ``config_hash`` name the technique the set was made with, and ``--config
+    <set>/config.toml`` alone rebuilds exactly that set."""
+    t = technique or cfg.simulate.technique
+    if test_set or t == cfg.simulate.technique:
+        return cfg
+    if t not in SHARD_TECHNIQUES:
+        raise StageError(f"unknown technique {t!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
+    from .common import run_id_of
+
+    run_id_of(cfg)  # made now, so the copy shares this run's id (its failures.jsonl lines, the closing note)
+    return cfg.replace(simulate={"technique": t})
+
+
 def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, echo=print,
              overwrite: bool = False) -> ShardPlan:
-    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples."""
+    """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples
+    (``cfg`` taken as :func:`set_config` makes it)."""
     from ..io.model_store import load_models
 
-    technique = technique or cfg.simulate.technique
+    cfg = set_config(cfg, technique, test_set)
+    technique = cfg.simulate.technique
     if test_set:
         technique = "recorded"
     if technique not in SHARD_TECHNIQUES:
@@ -345,7 +364,8 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     hrtf_sets(cfg.corpus.hrtf, {s.hrtf_talker for s in specs if s.hrtf_talker is not None}
               | (set() if technique == "recorded" else set(models.talkers)))
     sh = cfg.shards
-    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields))
+    shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields),
+                              min_shards=int(sh.min_shards), seed=seed)
     out_dir = set_folder(cfg, technique, test_set)
     # the noise hash of the sidecars written before issue #18 (absolute paths): still current
     legacy_noise = stable_hash([(n[0], file_fingerprint(n[1])) for n in noise])
@@ -382,7 +402,8 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
 
     from ..io.origin import claim_folder, output_origin
 
-    t = "recorded" if test_set else (technique or cfg.simulate.technique)
+    cfg = set_config(cfg, technique, test_set)
+    t = "recorded" if test_set else cfg.simulate.technique
     # the user's files are named before any model is built; again under the lock before writing
     claim_folder(set_folder(cfg, t, test_set), output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
                  writes=SHARD_WRITES, check_only=True)
