@@ -40,7 +40,8 @@ def read_back(paths):
 @pytest.fixture(scope="module")
 def reduced_shards(toy_models, toy_root):
     cfg_path = write_config(toy_root / "fields.toml", toy_root, "auto",
-                            shards={"out_dir": str(toy_root / "shards" / "fields"), "fields": REDUCED})
+                            shards={"out_dir": str(toy_root / "shards" / "fields"), "fields": REDUCED,
+                                    "min_shards": 1})  # shards of several samples
     r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg_path), "--technique", "random_phoneme"])
     assert r.exit_code == 0, r.output
     return cfg_path, toy_root / "shards" / "fields" / "random_phoneme"
@@ -63,9 +64,14 @@ def test_reduced_field_set_builds_and_reads_back_with_plain_webdataset(reduced_s
         assert f["meta"]["audio_fields"] == ["outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear"]
         for k in ("snr_db", "measured_snr_db", "gains", "normalization", "spatial", "noise_offset"):
             assert s["meta"][k] == f["meta"][k], k
-    with tarfile.open(tars[0]) as a, tarfile.open(rp_shards[1] / tars[0].name) as b:
-        ma = {m.name: a.extractfile(m).read() for m in a.getmembers()}
-        mb = {m.name: b.extractfile(m).read() for m in b.getmembers()}
+    def members_of(paths):  # {member name: bytes} over every tar (the sets group samples differently)
+        out = {}
+        for p in paths:
+            with tarfile.open(p) as t:
+                out.update({m.name: t.extractfile(m).read() for m in t.getmembers()})
+        return out
+
+    ma, mb = members_of(tars), members_of(sorted(rp_shards[1].glob("*.tar")))
     audio = [n for n in ma if not n.endswith(".json")]
     assert audio and all(ma[n] == mb[n] for n in audio)  # byte-identical audio of the stored fields
 

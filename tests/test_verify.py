@@ -36,8 +36,9 @@ def built_set(toy_root) -> Path:
     from augment.stages.pipeline import build_shards
 
     # a small model subset and ground-truth labels keep the build quick; the shards are real ones
+    # min_shards = 1: shards of several samples, so truncations can fall between two of them
     cfg_path = write_config(toy_root / "verify.toml", toy_root, "verify", estimate={"talkers": 1, "utterances": 1},
-                            align={"backend": "manifest"})
+                            align={"backend": "manifest"}, shards={"min_shards": 1})
     rep = build_shards(load_config(cfg_path), "random_phoneme", echo=lambda *a: None)
     assert rep.failures == 0
     return Path(rep.out_dir)
