@@ -40,7 +40,7 @@ test: $(OVAUG)
 
 # ruff with the small rule set of pyproject.toml ([tool.ruff.lint]); run by .ci/run before the tests
 lint: $(OVAUG)
-	$(BIN)/ruff check augment tests trainer bench
+	$(BIN)/ruff check augment tests ovaug_train bench
 
 # The documentation site: docs/*.md and the API reference from the docstrings, into site/ (any
 # warning fails); installs the docs extra (mkdocs, mkdocstrings) once
@@ -99,13 +99,13 @@ bench: $(OVAUG)
 	$(BIN)/python bench/long_inputs.py --out bench/long_inputs.json
 	$(BIN)/python bench/online_throughput.py --out bench/online.json
 
-# Reference trainer (trainer/, README "Train a model on the shards"). install-train adds the
+# Reference trainer (ovaug_train/, README "Train a model on the shards"). install-train adds the
 # 'train' extra (torch, pesq, pystoi, tqdm); torch itself only if it is missing (TORCH= picks the
 # requirement, e.g. TORCH=torch==2.13.0, or a CPU build with PIP_INDEX_URL).
 TORCH  ?= torch
 install-train: $(OVAUG)
 	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install -q '$(TORCH)'
-	$(BIN)/python -c "import torch, pesq, pystoi, tqdm, matplotlib, trainer" 2>/dev/null && test -x $(BIN)/ovaug-train \
+	$(BIN)/python -c "import torch, pesq, pystoi, tqdm, matplotlib, ovaug_train" 2>/dev/null && test -x $(BIN)/ovaug-train \
 	  || $(BIN)/pip install -q -e '.[train]'
 
 # make train TECHNIQUE=random_phoneme [PRESET=small|paper] [SHARDS=shards/toy/<technique>] [RUN=...]
@@ -116,7 +116,7 @@ train: install-train
 	$(BIN)/ovaug-train train $(SHARDS) --out $(RUN) --preset $(PRESET) $(if $(SEED),--seed $(SEED))
 
 # The paper's downstream comparison: shards of every condition from pipelines/compare.toml, then
-# small models per condition and seed (python -m trainer compare --help), one table in runs/compare/
+# small models per condition and seed (python -m ovaug_train compare --help), one table in runs/compare/
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_OUT        ?= runs/compare
 COMPARE_OPTS       ?=

@@ -8,7 +8,7 @@ their ratio (median over rounds), and the process's peak RSS with the models and
 (torch imported when it is installed).
 
 Against what the trainer consumes (torch installed): the time of one optimizer step of the
-reference FT-JNF (trainer/model.py) on this CPU for the ``small`` and ``paper`` presets (batch 4
+reference FT-JNF (ovaug_train/model.py) on this CPU for the ``small`` and ``paper`` presets (batch 4
 of 3 s samples, the shards' length), so samples per second consumed per CPU trainer, and the
 floating-point operations of one step counted by ``torch.utils.flop_counter``, from which the
 samples per second a GPU trainer would ask for is estimated at an assumed sustained rate
@@ -98,8 +98,8 @@ def trainer_consumption(gpu_tflops: float, steps: int = 2) -> dict:
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
-    from trainer.model import FTJNF, ModelConfig, TimeFreqL1
-    from trainer.presets import PRESETS
+    from ovaug_train.model import FTJNF, ModelConfig, TimeFreqL1
+    from ovaug_train.presets import PRESETS
 
     out = {}
     x, t = torch.randn(4, 2, 48000), torch.randn(4, 48000)

@@ -1,4 +1,4 @@
-"""The reference trainer (trainer/, README "Train a model on the shards") on toy shards.
+"""The reference trainer (ovaug_train/, README "Train a model on the shards") on toy shards.
 
 Skipped, with the reason, where torch (or pesq / pystoi for the evaluation tests) cannot be
 imported: CI installs the on-disk CPU build of torch when it can (.ci/run) and the rest from
@@ -22,9 +22,9 @@ torch = pytest.importorskip("torch", reason="torch is not installed (optional: p
 
 from conftest import REPO  # noqa: E402
 
-from trainer.data import ShardSet, batches, make_example  # noqa: E402
-from trainer.model import FTJNF, STFT, ModelConfig, count_parameters  # noqa: E402
-from trainer.train import TrainConfig, load_checkpoint, train  # noqa: E402
+from ovaug_train.data import ShardSet, batches, make_example  # noqa: E402
+from ovaug_train.model import FTJNF, STFT, ModelConfig, count_parameters  # noqa: E402
+from ovaug_train.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
 TINY = dict(preset="small", f_hidden=12, t_hidden=12, batch_size=4, crop_seconds=0.5, lr=3e-3)
 
@@ -206,7 +206,7 @@ def test_epochs_shuffle_across_shards_deterministically(tmp_path):
 def test_evaluation_of_a_known_pair_matches_pesq_and_pystoi(test_shards):
     pesq = pytest.importorskip("pesq", reason="pesq is not installed (optional: pip install -e '.[train]')")
     pystoi = pytest.importorskip("pystoi", reason="pystoi is not installed (optional: pip install -e '.[train]')")
-    from trainer.evaluate import scores
+    from ovaug_train.evaluate import scores
 
     ex = next(iter(ShardSet(test_shards, "test").ordered()))
     ref, deg = ex.clean.astype(np.float64), ex.noisy[0].astype(np.float64)
@@ -226,7 +226,7 @@ def test_evaluate_command_writes_json_markdown_png(rp_shards, test_shards, tmp_p
 
     _, shards = rp_shards
     train(_cfg(shards, tmp_path / "run", epochs=1), device="cpu", threads=1, progress=False, log=_quiet)
-    from trainer.cli import main
+    from ovaug_train.cli import main
 
     rc = main(["evaluate", str(tmp_path / "run" / "best.pt"), str(test_shards), "--out", str(tmp_path / "ev"),
                "--device", "cpu", "--max-samples", "5", "--threads", "1"])
@@ -248,7 +248,7 @@ def test_evaluate_command_writes_json_markdown_png(rp_shards, test_shards, tmp_p
 
 
 def test_train_command_line_and_errors(rp_shards, tmp_path, capsys):
-    from trainer.cli import main
+    from ovaug_train.cli import main
 
     _, shards = rp_shards
     rc = main(["train", str(shards), "--out", str(tmp_path / "cli"), "--f-hidden", "8", "--t-hidden", "8",
@@ -263,12 +263,12 @@ def test_train_command_line_and_errors(rp_shards, tmp_path, capsys):
     assert main(["train", str(shards), "--out", str(tmp_path / "cli"), "--device", "cpu", "--resume"]) == 0
     assert "already finished" in capsys.readouterr().err
     # the console script is installed with the package
-    r = subprocess.run([sys.executable, "-m", "trainer", "--help"], capture_output=True, text=True, cwd=REPO)
+    r = subprocess.run([sys.executable, "-m", "ovaug_train", "--help"], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0 and "evaluate" in r.stdout and "compare" in r.stdout
 
 
 def test_compare_claims_and_spread():
-    from trainer.compare import claims
+    from ovaug_train.compare import claims
 
     def cond(vals):
         v = np.array(vals)
@@ -283,8 +283,8 @@ def test_compare_claims_and_spread():
 
 def test_compare_table_from_finished_runs(tmp_path, capsys):
     """--table-only: the table, JSON and PNG from the runs' eval.json files (synthetic scores)."""
-    from trainer.cli import main
-    from trainer.compare import CONDITIONS
+    from ovaug_train.cli import main
+    from ovaug_train.compare import CONDITIONS
 
     root = tmp_path / "shards"
     for folder in {c[2] for c in CONDITIONS} | {"test"}:
@@ -317,7 +317,7 @@ def test_compare_table_from_finished_runs(tmp_path, capsys):
 # -- on the fly (--on-the-fly PIPELINE) -----------------------------------------------------------
 
 def test_on_the_fly_epoch_zero_is_the_shard_set_and_later_epochs_differ(rp_shards):
-    from trainer.online import OnTheFlySet
+    from ovaug_train.online import OnTheFlySet
 
     cfg_path, shards = rp_shards
     otf, stored = OnTheFlySet(str(cfg_path), "random_phoneme", "train"), ShardSet(shards, "train")
@@ -335,7 +335,7 @@ def test_on_the_fly_epoch_zero_is_the_shard_set_and_later_epochs_differ(rp_shard
 
 
 def test_train_on_the_fly_from_the_cli(rp_shards, tmp_path):
-    from trainer.cli import main as train_main
+    from ovaug_train.cli import main as train_main
 
     cfg_path, _ = rp_shards
     out = tmp_path / "otf"

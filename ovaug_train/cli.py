@@ -1,4 +1,4 @@
-"""Command line: ``ovaug-train train | evaluate | compare`` (also ``python -m trainer``)."""
+"""Command line: ``ovaug-train train | evaluate | compare`` (also ``python -m ovaug_train``)."""
 
 from __future__ import annotations
 

@@ -148,7 +148,7 @@ def make_example(sample: dict) -> Example:
 
 def example_from_signals(key: str, sig: dict, meta: dict) -> Example:
     """An :class:`Example` from decoded ``outer``, ``inear`` and ``clean`` arrays and the recipe
-    (from a shard sample, or rendered on the fly: trainer/online.py)."""
+    (from a shard sample, or rendered on the fly: ovaug_train/online.py)."""
     n = min(len(sig[f]) for f in TRAIN_FIELDS)
     sig = {k: np.asarray(sig[k], dtype=np.float64)[:n] for k in TRAIN_FIELDS}
     mean, std, scale = normalization(meta, sig)

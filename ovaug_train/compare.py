@@ -6,7 +6,7 @@ writes one table of ΔPESQ / ΔSTOI / ΔESTOI over the noisy outer signal (mean 
 seed spread) plus a PNG. The shards come first (``make compare`` builds them with ``ovaug``
 from ``pipelines/compare.toml``); this command only reads ``<shard root>/<technique>/``.
 
-Every job is a subprocess (``python -m trainer train|evaluate``, one torch thread each, ``--jobs``
+Every job is a subprocess (``python -m ovaug_train train|evaluate``, one torch thread each, ``--jobs``
 at a time) writing into ``<out>/<condition>/seed<k>/``; a rerun skips what is done and resumes
 what was interrupted, and redoes a job whose inputs (shard index, options) changed.
 """
@@ -179,13 +179,13 @@ def run_compare(args) -> int:
     if missing:
         log("compare: shards missing (make compare builds them): " + ", ".join(missing))
         return 2
-    py = [sys.executable, "-m", "trainer"]
+    py = [sys.executable, "-m", "ovaug_train"]
     test_hash = _index_hash(test, "test")
     t_start = time.perf_counter()
     jobs: list[Job] = []
     if not args.table_only:
         unproc = out / "unprocessed.json"
-        jobs.append(Job("unprocessed", py[:1] + ["-c", "import sys; from trainer.evaluate import unprocessed_rows; "
+        jobs.append(Job("unprocessed", py[:1] + ["-c", "import sys; from ovaug_train.evaluate import unprocessed_rows; "
                                                  "unprocessed_rows(sys.argv[1], 'test', sys.argv[2], int(sys.argv[3]))",
                                                  str(test), str(unproc), str(args.max_test_samples)],
                         out / "unprocessed.log", done=lambda: _unprocessed_ok(unproc, test_hash, args.max_test_samples)))

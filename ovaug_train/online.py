@@ -1,8 +1,8 @@
 """Training data rendered on the fly (``ovaug-train train --on-the-fly PIPELINE``): the same
-interface as :class:`trainer.data.ShardSet` (``len``, ``ordered``, ``epoch``), with samples from
+interface as :class:`ovaug_train.data.ShardSet` (``len``, ``ordered``, ``epoch``), with samples from
 :class:`augment.online.OnTheFly` instead of tar shards.
 
-This is the one part of the trainer that imports ``augment``: the shard path (trainer/data.py)
+This is the one part of the trainer that imports ``augment``: the shard path (ovaug_train/data.py)
 imports nothing of it, which is its proof that any trainer can read the shards. Training epoch
 ``e`` renders epoch ``e`` of the set (epoch 0: the shard set's samples; later epochs: new crop,
 noise, SNR, direction and talker a for every utterance); validation is always epoch 0, in order,

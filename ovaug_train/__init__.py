@@ -2,7 +2,7 @@
 
 A separate package (``pip install -e '.[train]'``) that reads the shards the way any trainer
 would (webdataset + the wids shard index + soundfile/numpy + the sample's JSON recipe) and
-imports nothing from ``augment``. Commands: ``python -m trainer train | evaluate | compare``
+imports nothing from ``augment``. Commands: ``python -m ovaug_train train | evaluate | compare``
 (console script ``ovaug-train``).
 """
 
