@@ -101,3 +101,24 @@ def test_ensure_toy_corpus_finds_a_corpus_made_while_waiting(tmp_path, monkeypat
     monkeypatch.setattr(toy, "generate_toy_corpus", lambda *a, **k: calls.append(a))
     assert generate_toy_locked(tmp_path / "toy", 0, 2, echo=lambda m: None) is False
     assert calls == [] and not (tmp_path / "toy" / LOCK_NAME).exists()
+
+
+def test_shards_build_on_a_fresh_toy_folder_generates_the_corpus_first(tmp_path):
+    """The README's first command on a fresh clone: no data/toy yet (it was refused once, because the
+    speech files' headers were checked before the toy corpus existed)."""
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    (tmp_path / "p.toml").write_text('[pipeline]\nname = "p"\nseed = 0\nworkers = 1\n[corpus]\ntoy = true\n'
+                                     'toy_dir = "fresh/toy"\n[estimate]\nselect = "off"\n[shards]\nmin_shards = 1\n')
+    import os
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        r = CliRunner().invoke(main, ["-q", "shards", "build", "--config", "p.toml", "--technique", "lowpass"])
+    finally:
+        os.chdir(cwd)
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "fresh" / "toy" / "speech.jsonl").is_file()
+    assert sorted(p.name for p in (tmp_path / "shards" / "p" / "lowpass").glob("*.tar"))

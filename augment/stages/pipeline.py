@@ -318,7 +318,8 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
     if technique != "recorded" and not cfg.pipeline.fault_tolerant:
         # a stereo or odd-rate speech file stops the run now, not after the models (fault-tolerant
-        # runs skip and log it in the downsample stage instead)
+        # runs skip and log it in the downsample stage instead); the toy corpus is made first
+        ensure_toy_corpus(cfg, echo, overwrite)
         _, items, work = speech_items(cfg)
         check_headers(items, work, "speech files")
     rep = build_models(cfg, echo, overwrite=overwrite)  # up to date: no work
