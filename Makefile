@@ -14,7 +14,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
-.PHONY: install-train train compare golden golden-variants
+.PHONY: install-train train compare compare-shards golden golden-variants
 
 all: models
 
@@ -108,17 +108,35 @@ RUN    ?= runs/toy/$(TECHNIQUE)-$(PRESET)
 train: install-train
 	$(BIN)/ovaug-train train $(SHARDS) --out $(RUN) --preset $(PRESET) $(if $(SEED),--seed $(SEED))
 
-# The paper's downstream comparison: shards of every condition from pipelines/compare.toml, then
-# small models per condition and seed (python -m trainer compare --help), one table in runs/compare/
+# The paper's downstream comparison (issue 19, README "The downstream comparison"): the comparison
+# world (augment/recipes/compare_world.py) -> per replicate R the shards of every technique with
+# pipeline seed R (other crops, noise, SNRs, directions, talkers a) and the positive control's
+# (pipelines/compare_oracle.toml) -> the test set once (held-out noise/test) -> models of
+# COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
+# make compare COMPARE_PRESET=paper COMPARE_OPTS="--device cuda --jobs 4" on a GPU machine.
 COMPARE_CONFIG     ?= pipelines/compare.toml
+COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
+COMPARE_WORLD      ?= data/compare_world
+COMPARE_WORLD_OPTS ?=
+COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
+COMPARE_PRESET     ?= medium
+REPLICATES         ?= 0 1 2
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
-compare: install-train
-	for t in $(COMPARE_TECHNIQUES); do $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t || exit 1; done
-	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test
-	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --out $(COMPARE_OUT) $(COMPARE_OPTS)
+compare-shards: $(OVAUG)
+	$(BIN)/python -m augment.recipes.compare_world --out $(COMPARE_WORLD) $(COMPARE_WORLD_OPTS)
+	for r in $(REPLICATES); do \
+	  for t in $(COMPARE_TECHNIQUES); do \
+	    $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r || exit 1; done; \
+	  $(OVAUG) shards build --config $(COMPARE_ORACLE) --technique recorded --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r/oracle || exit 1; \
+	done
+	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_WORLD)/noise/test --out-dir $(COMPARE_SHARDS)
+
+compare: install-train compare-shards
+	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
+	  --preset $(COMPARE_PRESET) --replicates $(REPLICATES) $(COMPARE_OPTS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)

@@ -1,13 +1,19 @@
-"""``ovaug-train compare``: the paper's downstream comparison (Sec. V, Figs. 3-4) on one corpus.
+"""``ovaug-train compare``: the paper's downstream comparison (Sec. V, Figs. 3-4) that can decide.
 
-Trains models of one preset (``small`` by default) for every condition and seed, fine-tunes the
-SD-individual models on the recorded shards, evaluates every model on the test shards and
-writes one table of ΔPESQ / ΔSTOI / ΔESTOI over the noisy outer signal (mean over seeds and the
-seed spread) plus a PNG. The shards come first (``make compare`` builds them with ``ovaug``
-from ``pipelines/compare.toml``); this command only reads ``<shard root>/<technique>/``.
+Trains models of one preset (``medium`` by default, the paper's schedule: halve the lr after 3
+epochs without validation improvement, stop after 6) for every condition and replicate, fine-tunes
+the SD-individual models on the recorded shards, evaluates every model on the held-out test set and
+writes one table: per condition Δ over the noisy outer signal with 95 % bootstrap intervals, the
+floors (noisy outer, in-ear passthrough; the lowpass condition), and every predeclared contrast as a
+paired per-test-sample difference with its interval (:data:`CONTRASTS`), plus the training curves.
+
+A replicate ``R`` redraws the simulated data and the trainer's initialization and order: its shards
+are ``<root>/r<R>/<technique>/`` (``ovaug shards build --seed R``, ``make compare-shards``), its
+trainer seed is ``R``, and the on-the-fly condition renders from the pipeline with seed ``R``. The
+intervals resample test utterances (all SNRs of one together) and replicates with replacement.
 
 Every job is a subprocess (``python -m trainer train|evaluate``, one torch thread each, ``--jobs``
-at a time) writing into ``<out>/<condition>/seed<k>/``; a rerun skips what is done and resumes
+at a time) writing into ``<out>/<condition>/r<R>/``; a rerun skips what is done and resumes
 what was interrupted, and redoes a job whose inputs (shard index, options) changed.
 """
 
@@ -27,7 +33,7 @@ import numpy as np
 
 from .data import has_split
 
-# (name, label, shard folder, initialized from) in the order of the table
+# (name, label, shard folder below <root>/r<R>/ (None: on the fly), initialized from) in table order
 CONDITIONS = (
     ("recorded", "recorded only (direct training)", "recorded", None),
     ("si_ind", "SI individual", "speech_independent_individual", None),
@@ -36,20 +42,30 @@ CONDITIONS = (
     ("sd_avg", "SD averaged", "speech_dependent_averaged", None),
     ("random_phoneme", "random phoneme (individual)", "random_phoneme", None),
     ("lowpass", "lowpass baseline", "lowpass", None),
+    ("oracle", "positive control (the world's true channel)", "oracle/recorded", None),
+    ("sd_ind_otf", "SD individual, on the fly", None, None),
     ("sd_ind_ft", "SD individual + fine-tuning on recorded", "recorded", "sd_ind"),
 )
-# The paper's findings as pairs (better, worse), Sec. VI-A/B
-PAPER_CLAIMS = (
+OTF_TECHNIQUE = "speech_dependent_individual"  # the technique of the on-the-fly condition
+# Floors: the unprocessed signals (scores of the test set itself), named like conditions
+FLOORS = {"outer": "noisy outer (unprocessed)", "inear": "in-ear passthrough (unprocessed)"}
+# Predeclared contrasts (a, b, what a > b means): the paper's findings (Sec. VI-A/B), the floors
+# and the positive control. Each is a paired per-test-sample difference a - b with a bootstrap
+# interval over test utterances and replicates (:func:`contrast`).
+CONTRASTS = (
+    ("sd_ind", "recorded", "SD individual > recorded only"),
     ("sd_ind", "si_ind", "speech-dependent > speech-independent (individual)"),
     ("sd_avg", "si_avg", "speech-dependent > speech-independent (averaged)"),
-    ("sd_ind", "sd_avg", "individual > talker-averaged (SD)"),
-    ("si_ind", "si_avg", "individual > talker-averaged (SI)"),
-    ("random_phoneme", "si_ind", "random phoneme > SI individual"),
     ("sd_ind", "random_phoneme", "SD individual > random phoneme"),
-    ("sd_ind", "recorded", "SD individual > recorded only"),
     ("sd_ind_ft", "sd_ind", "fine-tuning on recorded > SD individual alone"),
-    ("sd_ind_ft", "recorded", "SD individual + fine-tuning > recorded only"),
+    ("sd_ind_otf", "sd_ind", "SD individual on the fly > fixed shards"),
+    ("oracle", "recorded", "positive control > recorded only (must hold)"),
+    *((c, "oracle", f"{lab} vs positive control") for c, lab, _, _ in CONDITIONS[:7] + CONDITIONS[8:]
+      if c not in ("oracle",)),
+    *((c, "inear", f"{lab} > in-ear passthrough") for c, lab, _, _ in CONDITIONS),
+    *((c, "lowpass", f"{lab} > lowpass baseline") for c, lab, _, _ in CONDITIONS if c != "lowpass"),
 )
+BOOTSTRAP = 2000  # resamples of the bootstrap intervals
 METRICS = ("pesq", "stoi", "estoi")
 
 
@@ -66,22 +82,44 @@ def shard_root_from_config(path: str | Path) -> Path:
 def add_compare_parser(sub) -> None:
     c = sub.add_parser("compare", help="train and evaluate every condition (make compare)",
                        description=__doc__.split("\n\n")[0])
-    c.add_argument("--config", default="pipelines/compare.toml", help="ovaug pipeline file whose shards are used")
-    c.add_argument("--shards", default="", help="shard root [from --config: shards/<name>]")
+    c.add_argument("--config", default="pipelines/compare.toml",
+                   help="ovaug pipeline file whose shards are used (and rendered for the on-the-fly condition)")
+    c.add_argument("--shards", default="", help="shard root with r<R>/<technique>/ and test/ [from --config: shards/<name>]")
     c.add_argument("--out", default="runs/compare", help="output folder [runs/compare]")
-    c.add_argument("--preset", default="small")
-    c.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    c.add_argument("--max-steps", type=int, default=500, help="optimizer steps per training run [500]")
-    c.add_argument("--ft-steps", type=int, default=200, help="optimizer steps of the fine-tuning [200]")
-    c.add_argument("--epochs", type=int, default=1000,
-                   help="epoch cap of every run [1000: the step budget and early stopping end the runs]")
+    c.add_argument("--preset", default="medium")
+    c.add_argument("--replicates", "--seeds", dest="replicates", type=int, nargs="+", default=[0, 1, 2],
+                   help="replicate R: the shards <root>/r<R>/ (pipeline seed R) and trainer seed R [0 1 2]")
+    c.add_argument("--max-steps", type=int, default=0, help="optimizer steps per training run at most [0: no cap]")
+    c.add_argument("--ft-steps", type=int, default=0, help="optimizer steps of the fine-tuning at most [0: no cap]")
+    c.add_argument("--epochs", type=int, default=0,
+                   help="epoch cap of every run [0: the preset's; the paper's schedule ends the runs: halve the lr "
+                        "after 3 epochs without improvement, stop after 6]")
     c.add_argument("--ft-part", choices=("all", "dense", "t_lstm", "f_lstm"), default="all")
     c.add_argument("--conditions", nargs="+", default=[c[0] for c in CONDITIONS],
                    choices=[c[0] for c in CONDITIONS], metavar="NAME", help="a subset of: %(choices)s")
     c.add_argument("--jobs", type=int, default=2, help="parallel jobs, one torch thread each [2]")
     c.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     c.add_argument("--max-test-samples", type=int, default=0, help="evaluate on the first N test samples only")
+    c.add_argument("--bootstrap", type=int, default=BOOTSTRAP, help=f"bootstrap resamples [{BOOTSTRAP}]")
     c.add_argument("--table-only", action="store_true", help="only (re)write the table from finished runs")
+
+
+def replicate_pipeline(config: str | Path, replicate: int, out: Path) -> Path:
+    """A copy of the pipeline file with ``[pipeline] seed = replicate`` (for the on-the-fly
+    condition: the draws of replicate R are those of ``ovaug shards build --seed R``)."""
+    import re
+
+    text = Path(config).read_text()
+    new, n = re.subn(r"(?m)^(\s*seed\s*=\s*)\d+", lambda m: f"{m.group(1)}{int(replicate)}", text, count=1)
+    if n == 0:
+        new = re.sub(r"(?m)^\[pipeline\]\s*$", f"[pipeline]\nseed = {int(replicate)}", text, count=1)
+    if new == text and f"seed = {int(replicate)}" not in text:
+        raise ValueError(f"{config}: no [pipeline] table to set the replicate's seed in")
+    p = out / "pipelines" / f"{Path(config).stem}_r{int(replicate)}.toml"
+    p.parent.mkdir(parents=True, exist_ok=True)
+    if not p.is_file() or p.read_text() != new:
+        p.write_text(new)
+    return p
 
 
 @dataclass
@@ -168,68 +206,84 @@ def run_compare(args) -> int:
     root = Path(args.shards) if args.shards else shard_root_from_config(args.config)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    conds = [c for c in CONDITIONS if c[0] in args.conditions]
-    if any(c[3] for c in conds):  # fine-tuning needs its source condition
-        need = {c[3] for c in conds if c[3]}
-        conds = [c for c in CONDITIONS if c[0] in set(args.conditions) | need]
+    want = set(args.conditions) | {c[3] for c in CONDITIONS if c[0] in args.conditions and c[3]}
+    conds = [c for c in CONDITIONS if c[0] in want]
     test = root / "test"
-    missing = [str(root / c[2]) for c in conds if not has_split(root / c[2], "train")]
+    reps = list(args.replicates)
+    missing = [str(root / f"r{r}" / c[2]) for c in conds if c[2] for r in reps
+               if not has_split(root / f"r{r}" / c[2], "train")]
+    if any(c[2] is None for c in conds):  # on the fly: validation on the replicate's SD-individual shards
+        missing += [str(root / f"r{r}" / OTF_TECHNIQUE) for r in reps
+                    if not has_split(root / f"r{r}" / OTF_TECHNIQUE, "val")]
     if not has_split(test, "test"):
         missing.append(str(test))
     if missing:
-        log("compare: shards missing (make compare builds them): " + ", ".join(missing))
+        log("compare: shards missing (make compare-shards builds them): " + ", ".join(sorted(set(missing))))
         return 2
     py = [sys.executable, "-m", "trainer"]
     test_hash = _index_hash(test, "test")
     t_start = time.perf_counter()
     jobs: list[Job] = []
+    unproc = out / "unprocessed.json"
     if not args.table_only:
-        unproc = out / "unprocessed.json"
         jobs.append(Job("unprocessed", py[:1] + ["-c", "import sys; from trainer.evaluate import unprocessed_rows; "
                                                  "unprocessed_rows(sys.argv[1], 'test', sys.argv[2], int(sys.argv[3]))",
                                                  str(test), str(unproc), str(args.max_test_samples)],
                         out / "unprocessed.log", done=lambda: _unprocessed_ok(unproc, test_hash, args.max_test_samples)))
         for name, _, folder, init in conds:
-            for seed in args.seeds:
-                run = out / name / f"seed{seed}"
+            for rep in reps:
+                rroot = root / f"r{rep}"
+                run = out / name / f"r{rep}"
                 steps = args.ft_steps if init else args.max_steps
-                stamp = {"train": str(root / folder), "train_index": _index_hash(root / folder, "train"),
-                         "val_index": _index_hash(root / folder, "val"), "preset": args.preset, "seed": seed,
-                         "max_steps": steps, "epochs": args.epochs, "init": init, "ft_part": args.ft_part if init else None,
-                         "device": args.device}
+                if folder is None:
+                    pipe = replicate_pipeline(args.config, rep, out)
+                    val = rroot / OTF_TECHNIQUE
+                    src = {"on_the_fly": str(pipe), "pipeline_text": pipe.read_text(), "technique": OTF_TECHNIQUE,
+                           "val_index": _index_hash(val, "val")}
+                    data_args = ["--on-the-fly", str(pipe), "--technique", OTF_TECHNIQUE, "--val", str(val)]
+                else:
+                    src = {"train": str(rroot / folder), "train_index": _index_hash(rroot / folder, "train"),
+                           "val_index": _index_hash(rroot / folder, "val")}
+                    data_args = [str(rroot / folder)]
+                stamp = {**src, "preset": args.preset, "seed": rep, "max_steps": steps, "epochs": args.epochs,
+                         "init": init, "ft_part": args.ft_part if init else None, "device": args.device}
                 fresh = not _stamp_ok(run, stamp)
-                cmd = py + ["train", str(root / folder), "--out", str(run), "--preset", args.preset, "--seed", str(seed),
-                            "--max-steps", str(steps), "--epochs", str(args.epochs), "--threads", "1", "--device", args.device,
-                            "--no-progress", "--resume"]
+                cmd = py + ["train", *data_args, "--out", str(run), "--preset", args.preset, "--seed", str(rep),
+                            "--threads", "1", "--device", args.device, "--no-progress", "--resume"]
+                if steps:
+                    cmd += ["--max-steps", str(steps)]
+                if args.epochs:
+                    cmd += ["--epochs", str(args.epochs)]
                 deps = []
                 if init:
-                    src = out / init / f"seed{seed}"
-                    cmd += ["--init", str(src / "best.pt"), "--finetune", args.ft_part]
-                    deps.append(f"train {init} seed{seed}")
-                    if fresh is False and (src / "best.pt").is_file() and (run / "config.json").is_file() and \
-                            (src / "best.pt").stat().st_mtime > (run / "config.json").stat().st_mtime:
+                    srun = out / init / f"r{rep}"
+                    cmd += ["--init", str(srun / "best.pt"), "--finetune", args.ft_part]
+                    deps.append(f"train {init} r{rep}")
+                    if fresh is False and (srun / "best.pt").is_file() and (run / "config.json").is_file() and \
+                            (srun / "best.pt").stat().st_mtime > (run / "config.json").stat().st_mtime:
                         shutil.rmtree(run)  # its source model was retrained since
                         _stamp_ok(run, stamp)
-                jobs.append(Job(f"train {name} seed{seed}", cmd, run / "train.log", deps, done=lambda r=run: _finished(r)))
-                jobs.append(Job(f"eval {name} seed{seed}",
+                jobs.append(Job(f"train {name} r{rep}", cmd, run / "train.log", deps, done=lambda r=run: _finished(r)))
+                jobs.append(Job(f"eval {name} r{rep}",
                                 py + ["evaluate", str(run / "best.pt"), str(test), "--out", str(run), "--threads", "1",
                                       "--device", args.device, "--unprocessed-cache", str(unproc), "--no-plot",
                                       "--max-samples", str(args.max_test_samples)],
-                                run / "eval.log", [f"train {name} seed{seed}", "unprocessed"],
+                                run / "eval.log", [f"train {name} r{rep}", "unprocessed"],
                                 done=lambda r=run: _evaluated(r, test_hash)))
-        # fine-tuning can only start after its source: put the sources first
-        jobs.sort(key=lambda j: (0 if j.name == "unprocessed" else 1 if "sd_ind seed" in j.name else 2))
+        # fine-tuning can only start after its source: put the sources first, the long runs next
+        jobs.sort(key=lambda j: (0 if j.name == "unprocessed" else 1 if j.name.startswith("train sd_ind r") else
+                                 3 if " recorded " in j.name or "_ft " in j.name else 2))
         log(f"compare: {len([j for j in jobs if j.name.startswith('train')])} training runs, preset {args.preset}, "
-            f"seeds {args.seeds}, {args.max_steps} steps ({args.ft_steps} fine-tuning), {args.jobs} parallel jobs; "
-            f"shards {root}, output {out}")
+            f"replicates {reps}, epochs {args.epochs or 'preset'}, steps {args.max_steps or 'no cap'} "
+            f"(fine-tuning {args.ft_steps or 'no cap'}), {args.jobs} parallel jobs; shards {root}, output {out}")
         _schedule(jobs, args.jobs, log)
     wall = time.perf_counter() - t_start
     failed = [j.name for j in jobs if j.status in ("failed", "skipped")]
-    table = collect(out, conds, args.seeds)
+    table = collect(out, conds, reps, unproc, n_boot=args.bootstrap)
     table["wall_seconds_this_invocation"] = round(wall, 1)
-    table["settings"] = {"preset": args.preset, "seeds": args.seeds, "max_steps": args.max_steps, "epochs": args.epochs,
-                         "ft_steps": args.ft_steps, "ft_part": args.ft_part, "shards": str(root),
-                         "device": args.device, "jobs": args.jobs}
+    table["settings"] = {"preset": args.preset, "replicates": reps, "max_steps": args.max_steps, "epochs": args.epochs,
+                         "ft_steps": args.ft_steps, "ft_part": args.ft_part, "shards": str(root), "config": str(args.config),
+                         "device": args.device, "jobs": args.jobs, "bootstrap": args.bootstrap}
     table["job_seconds"] = {j.name: round(j.seconds, 1) for j in jobs if j.seconds}
     table["machine"] = _machine()
     (out / "compare.json").write_text(json.dumps(table, indent=1) + "\n")
@@ -237,10 +291,11 @@ def run_compare(args) -> int:
     (out / "compare.md").write_text(md)
     try:
         plot_compare(table, out / "compare.png")
+        plot_curves_of_runs(table, out / "curves.png")
     except Exception as e:  # matplotlib missing: table only
         log(f"compare: no plot ({e})")
     log(md)
-    log(f"compare: {out}/compare.md, compare.json, compare.png; {wall / 60:.1f} min")
+    log(f"compare: {out}/compare.md, compare.json, compare.png, curves.png; {wall / 60:.1f} min")
     if failed:
         log("compare: failed or skipped: " + ", ".join(failed))
         return 1
@@ -272,101 +327,167 @@ def _unprocessed_ok(path: Path, test_hash: str, max_samples: int) -> bool:
     return c.get("index_hash") == test_hash and c.get("max_samples") == max_samples
 
 
-def collect(out: Path, conds, seeds) -> dict:
-    """Per condition and seed the overall scores and deltas; mean, std and range over seeds."""
-    res = {"conditions": {}, "unprocessed": None}
+def utterance_of(key: str) -> str:
+    """The recorded utterance of a test sample key (``x00_u03_snrm5`` -> ``x00_u03``)."""
+    i = key.rfind("_snr")
+    return key[:i] if i > 0 else key
+
+
+def score_matrix(rows_by_rep: dict, metric: str, signal: str = "enhanced") -> tuple[np.ndarray, list, list]:
+    """Scores ``(R, N)`` of ``signal`` per replicate and test sample (samples in the first
+    replicate's order, matched by key), the keys, and each key's utterance."""
+    reps = sorted(rows_by_rep)
+    keys = [r["key"] for r in rows_by_rep[reps[0]]]
+    out = np.full((len(reps), len(keys)), np.nan)
+    for i, rep in enumerate(reps):
+        by = {r["key"]: r for r in rows_by_rep[rep]}
+        if set(by) != set(keys):
+            raise ValueError(f"replicate {rep}: other test samples than replicate {reps[0]}")
+        out[i] = [by[k][signal][metric] for k in keys]
+    return out, keys, [utterance_of(k) for k in keys]
+
+
+def bootstrap_interval(diff: np.ndarray, groups: list, n_boot: int = BOOTSTRAP, seed: int = 0,
+                       level: float = 0.95) -> dict:
+    """Mean of the paired differences ``diff`` (R replicates, N test samples) and its percentile
+    bootstrap interval, resampling replicates and test utterances (``groups``: the utterance of
+    each sample; all SNRs of an utterance move together) with replacement. NaNs (no PESQ) are
+    left out of every mean. Draws from ``default_rng(seed)`` only."""
+    d = np.asarray(diff, np.float64)
+    if d.ndim == 1:
+        d = d[None]
+    R = d.shape[0]
+    uniq = sorted(set(groups))
+    gi = np.array([uniq.index(g) for g in groups])
+    # per replicate and utterance: sum and count of the finite differences
+    ok = np.isfinite(d)
+    S = np.zeros((R, len(uniq)))
+    C = np.zeros((R, len(uniq)))
+    for j in range(len(uniq)):
+        m = gi == j
+        S[:, j] = np.where(ok[:, m], d[:, m], 0.0).sum(axis=1)
+        C[:, j] = ok[:, m].sum(axis=1)
+    mean = float(S.sum() / max(C.sum(), 1))
+    rng = np.random.default_rng(seed)
+    rr = rng.integers(R, size=(n_boot, R))
+    uu = rng.integers(len(uniq), size=(n_boot, len(uniq)))
+    s = np.array([S[rr[b]][:, uu[b]].sum() for b in range(n_boot)])
+    c = np.array([C[rr[b]][:, uu[b]].sum() for b in range(n_boot)])
+    boots = s / np.maximum(c, 1)
+    lo, hi = np.quantile(boots, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return {"mean": mean, "lo": float(lo), "hi": float(hi), "n_replicates": int(R), "n_utterances": len(uniq),
+            "n_samples": int(d.shape[1]), "excludes_zero": bool(lo > 0 or hi < 0)}
+
+
+def _rows(out: Path, name: str, reps) -> dict:
+    got = {}
+    for rep in reps:
+        f = out / name / f"r{rep}" / "eval.json"
+        if f.is_file():
+            got[rep] = json.loads(f.read_text())["rows"]
+    return got
+
+
+def _history(run: Path) -> list:
+    f = run / "history.jsonl"
+    return [json.loads(ln) for ln in f.read_text().splitlines() if ln.strip()] if f.is_file() else []
+
+
+def collect(out: Path, conds, reps, unprocessed: Path | None = None, n_boot: int = BOOTSTRAP) -> dict:
+    """Per condition: scores and Δ over the noisy outer signal with bootstrap intervals, the
+    training curves and how each run ended; the floors; every predeclared contrast."""
+    res = {"conditions": {}, "floors": {}, "unprocessed": None}
+    rows = {name: _rows(out, name, reps) for name, *_ in conds}
+    base = None
+    if unprocessed is not None and Path(unprocessed).is_file():
+        base = json.loads(Path(unprocessed).read_text())["rows"]
+    elif any(rows.values()):
+        base = next(iter(next(r for r in rows.values() if r).values()))
+    if base is None:
+        res["contrasts"] = []
+        return res
+    keys = [r["key"] for r in base]
+    groups = [utterance_of(k) for k in keys]
+    by_key = {r["key"]: r for r in base}
+    floor = {sig: {m: np.array([by_key[k][sig][m] for k in keys]) for m in METRICS} for sig in FLOORS}
+    res["n_test"] = len(keys)
+    res["n_test_utterances"] = len(set(groups))
+    res["unprocessed"] = {sig: {m: float(np.nanmean(floor[sig][m])) for m in METRICS} for sig in FLOORS}
+    for sig, lab in FLOORS.items():
+        res["floors"][sig] = {"label": lab, "score": {m: float(np.nanmean(floor[sig][m])) for m in METRICS},
+                              "delta": {m: bootstrap_interval(floor[sig][m] - floor["outer"][m], groups, n_boot)
+                                        for m in METRICS}}
+    mats = {}
     for name, label, folder, init in conds:
-        per_seed = {}
-        curves = {}
-        for seed in seeds:
-            f = out / name / f"seed{seed}" / "eval.json"
-            if not f.is_file():
-                continue
-            ev = json.loads(f.read_text())
-            s = ev["summary"]
-            per_seed[seed] = {"delta": {m: s["overall"]["delta"][m]["mean"] for m in METRICS},
-                              "enhanced": {m: s["overall"]["enhanced"][m]["mean"] for m in METRICS}}
-            curves[seed] = {snr: {m: b["delta"][m]["mean"] for m in METRICS} for snr, b in s["per_snr"].items()}
-            done = out / name / f"seed{seed}" / "done.json"
-            if done.is_file():
-                per_seed[seed]["train"] = json.loads(done.read_text())
-            if res["unprocessed"] is None:
-                res["unprocessed"] = {sig: {m: s["overall"][sig][m]["mean"] for m in METRICS} for sig in ("outer", "inear")}
-                res["unprocessed_per_snr"] = {snr: {sig: {m: b[sig][m]["mean"] for m in METRICS} for sig in ("outer", "inear")}
-                                              for snr, b in s["per_snr"].items()}
-                res["n_test"] = s["n"]
-        agg = {}
-        for kind in ("delta", "enhanced"):
-            agg[kind] = {}
+        c = {"label": label, "shards": folder if folder else f"on the fly ({OTF_TECHNIQUE})", "init": init,
+             "replicates": sorted(rows[name]), "runs": {}}
+        for rep in reps:
+            run = out / name / f"r{rep}"
+            h = _history(run)
+            done = json.loads((run / "done.json").read_text()) if (run / "done.json").is_file() else {}
+            c["runs"][str(rep)] = {"history": h, "done": done,
+                                   "epochs": len(h), "best_epoch": (min(h, key=lambda e: e["val_loss"])["epoch"] if h else None),
+                                   "stopped_early": bool(done.get("early_stopped", done.get("status") == "early stop"))}
+        if rows[name]:
+            c["score"], c["delta"] = {}, {}
             for m in METRICS:
-                v = np.array([per_seed[k][kind][m] for k in per_seed], np.float64)
-                agg[kind][m] = {"mean": float(v.mean()) if v.size else math.nan,
-                                "std": float(v.std(ddof=1)) if v.size > 1 else math.nan,
-                                "min": float(v.min()) if v.size else math.nan,
-                                "max": float(v.max()) if v.size else math.nan, "n": int(v.size)}
-        per_snr = {}
-        if curves:
-            for snr in next(iter(curves.values())):
-                per_snr[snr] = {m: float(np.mean([curves[k][snr][m] for k in curves])) for m in METRICS}
-        res["conditions"][name] = {"label": label, "shards": folder, "init": init, "seeds": per_seed, **agg,
-                                   "delta_per_snr": per_snr}
-    res["claims"] = claims(res["conditions"])
+                M, k2, _ = score_matrix(rows[name], m)
+                order = [k2.index(k) for k in keys]
+                M = M[:, order]
+                mats[(name, m)] = M
+                c["score"][m] = float(np.nanmean(M))
+                c["delta"][m] = bootstrap_interval(M - floor["outer"][m][None], groups, n_boot)
+        res["conditions"][name] = c
+    res["contrasts"] = []
+    for a, b, text in CONTRASTS:
+        r = {"contrast": text, "a": a, "b": b}
+        for m in METRICS:
+            A = mats.get((a, m))
+            B = floor[b][m][None] if b in FLOORS else mats.get((b, m))
+            if A is None or B is None:
+                continue
+            if B.shape[0] != A.shape[0] and B.shape[0] != 1:
+                continue
+            r[m] = bootstrap_interval(A - B, groups, n_boot)
+        if any(m in r for m in METRICS):
+            res["contrasts"].append(r)
     return res
 
 
-def claims(conds: dict) -> list[dict]:
-    """Each paper finding: does it hold here, and is the difference beyond the seed spread
-    (the two conditions' seed ranges [min, max] do not overlap)?"""
-    out = []
-    for a, b, text in PAPER_CLAIMS:
-        if a not in conds or b not in conds:
-            continue
-        r = {"claim": text, "better": a, "worse": b}
-        for m in ("pesq", "stoi"):
-            A, B = conds[a]["delta"][m], conds[b]["delta"][m]
-            if not A["n"] or not B["n"]:
-                continue
-            diff = A["mean"] - B["mean"]
-            beyond = A["min"] > B["max"] or B["min"] > A["max"]
-            r[m] = {"difference": float(diff), "holds": bool(diff > 0), "beyond_spread": bool(beyond)}
-        out.append(r)
-    return out
-
-
-def _fmt(v: dict, digits: int = 3) -> str:
-    if not v["n"]:
+def _ci(v: dict | None, digits: int = 3) -> str:
+    if not v:
         return "–"
-    s = f"{v['mean']:+.{digits}f}"
-    if v["n"] > 1:
-        s += f" ± {v['std']:.{digits}f} [{v['min']:+.{digits}f}, {v['max']:+.{digits}f}]"
-    return s
+    return f"{v['mean']:+.{digits}f} [{v['lo']:+.{digits}f}, {v['hi']:+.{digits}f}]"
 
 
 def table_markdown(t: dict) -> str:
     st = t.get("settings", {})
-    n_seeds = max((c["delta"]["pesq"]["n"] for c in t["conditions"].values()), default=0)
-    lines = [f"Own-voice reconstruction on the test talker ({t.get('n_test', '?')} test samples), preset "
-             f"`{st.get('preset')}`, {n_seeds} seeds; Δ = enhanced − noisy outer (paired, averaged over the test "
-             "samples); mean over seeds ± standard deviation over seeds [min, max over seeds].", "",
-             "| condition | ΔPESQ | ΔSTOI | ΔESTOI | PESQ | STOI |", "|---|---|---|---|---:|---:|"]
+    reps = st.get("replicates", [])
+    lines = [f"Own-voice reconstruction on the held-out test talkers ({t.get('n_test', '?')} test samples = "
+             f"{t.get('n_test_utterances', '?')} utterances x SNRs), preset `{st.get('preset')}`, {len(reps)} replicates "
+             "(a replicate redraws the simulated data, pipeline seed R, and the trainer seed R). Δ = enhanced − noisy "
+             "outer, paired per test sample; mean [95 % bootstrap interval over test utterances and replicates].", "",
+             "| condition | ΔPESQ | ΔSTOI | ΔESTOI | PESQ | STOI | epochs (best) per replicate |",
+             "|---|---|---|---|---:|---:|---|"]
     for name, c in t["conditions"].items():
-        lines.append(f"| {c['label']} | {_fmt(c['delta']['pesq'])} | {_fmt(c['delta']['stoi'])} | "
-                     f"{_fmt(c['delta']['estoi'])} | {c['enhanced']['pesq']['mean']:.3f} | {c['enhanced']['stoi']['mean']:.3f} |")
-    u = t.get("unprocessed")
-    if u:
-        for sig, lab in (("outer", "noisy outer (unprocessed)"), ("inear", "noisy in-ear (unprocessed)")):
-            lines.append(f"| {lab} | | | | {u[sig]['pesq']:.3f} | {u[sig]['stoi']:.3f} |")
-    lines += ["", "| paper finding | ΔPESQ difference | beyond seed spread | ΔSTOI difference | beyond seed spread |",
-              "|---|---:|---|---:|---|"]
-    for r in t.get("claims", []):
-        cells = []
-        for m in ("pesq", "stoi"):
-            if m not in r:
-                cells += ["–", "–"]
-                continue
-            x = r[m]
-            cells += [f"{x['difference']:+.3f}" + ("" if x["holds"] else " (reversed)"), "yes" if x["beyond_spread"] else "no"]
-        lines.append(f"| {r['claim']} | " + " | ".join(cells) + " |")
+        d = c.get("delta", {})
+        sc = c.get("score", {})
+        ep = ", ".join(f"{r['epochs']} ({r['best_epoch']}){'*' if r['stopped_early'] else ''}" for r in c["runs"].values())
+        lines.append(f"| {c['label']} | {_ci(d.get('pesq'))} | {_ci(d.get('stoi'))} | {_ci(d.get('estoi'))} | "
+                     f"{sc.get('pesq', math.nan):.3f} | {sc.get('stoi', math.nan):.3f} | {ep} |")
+    for sig, f in t.get("floors", {}).items():
+        d = f["delta"]
+        lines.append(f"| {f['label']} | {_ci(d['pesq']) if sig != 'outer' else '0'} | "
+                     f"{_ci(d['stoi']) if sig != 'outer' else '0'} | {_ci(d['estoi']) if sig != 'outer' else '0'} | "
+                     f"{f['score']['pesq']:.3f} | {f['score']['stoi']:.3f} | |")
+    lines += ["", "\\* stopped early by the paper's schedule (6 epochs without validation improvement); otherwise the "
+              "epoch cap ended the run.", "",
+              "| predeclared contrast (a > b) | ΔPESQ a − b | ΔSTOI a − b | ΔESTOI a − b | interval excludes 0 (PESQ) |",
+              "|---|---|---|---|---|"]
+    for r in t.get("contrasts", []):
+        p = r.get("pesq")
+        verdict = "–" if not p else ("yes, a > b" if p["lo"] > 0 else "yes, a < b" if p["hi"] < 0 else "no")
+        lines.append(f"| {r['contrast']} | {_ci(r.get('pesq'))} | {_ci(r.get('stoi'))} | {_ci(r.get('estoi'))} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
@@ -376,30 +497,52 @@ def plot_compare(t: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(t["conditions"])
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), constrained_layout=True)
-    for ax, m in zip(axes[:2], ("pesq", "stoi")):
+    names = [n for n, c in t["conditions"].items() if "delta" in c]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    for ax, m in zip(axes, ("pesq", "stoi")):
         for j, name in enumerate(names):
-            c = t["conditions"][name]
-            vals = [c["seeds"][k]["delta"][m] for k in c["seeds"]]
-            ax.scatter([j] * len(vals), vals, s=14, color="C0", zorder=3)
-            if vals:
-                ax.plot([j - 0.25, j + 0.25], [np.mean(vals)] * 2, color="C3", lw=2)
+            d = t["conditions"][name]["delta"][m]
+            ax.errorbar([j], [d["mean"]], yerr=[[d["mean"] - d["lo"]], [d["hi"] - d["mean"]]], fmt="o", capsize=3,
+                        color="C3" if name == "oracle" else "C0")
+        f = t["floors"]["inear"]["delta"][m]
+        ax.axhspan(f["lo"], f["hi"], color="C2", alpha=0.25, label="in-ear passthrough (95 % interval)")
         ax.set_xticks(range(len(names)))
         ax.set_xticklabels([t["conditions"][n]["label"].replace(" (", "\n(").replace(" + ", "\n+ ") for n in names],
                            rotation=60, ha="right", fontsize=7)
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylabel(f"Δ{'PESQ' if m == 'pesq' else 'STOI'} over noisy outer")
         ax.grid(alpha=0.3, axis="y")
-        ax.set_title("dots: seeds, bar: mean", fontsize=8)
-    ax = axes[2]
-    for name in names:
-        per = t["conditions"][name]["delta_per_snr"]
-        if per:
-            ax.plot([float(s) for s in per], [per[s]["pesq"] for s in per], marker="o", ms=3, label=t["conditions"][name]["label"])
-    ax.set_xlabel("SNR / dB")
-    ax.set_ylabel("ΔPESQ (mean over seeds)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6)
+        ax.legend(fontsize=7)
+        ax.set_title("mean and 95 % bootstrap interval", fontsize=8)
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_curves_of_runs(t: dict, path: Path) -> None:
+    """Validation (solid) and training (dashed) loss per epoch of every run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(t["conditions"])
+    cols = 4
+    rows = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.8 * rows), constrained_layout=True, squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for k, (rep, r) in enumerate(t["conditions"][name]["runs"].items()):
+            h = r["history"]
+            if not h:
+                continue
+            ep = [e["epoch"] for e in h]
+            ax.plot(ep, [e["val_loss"] for e in h], color=f"C{k}", label=f"r{rep} val")
+            ax.plot(ep, [e["train_loss"] for e in h], color=f"C{k}", ls="--", lw=0.8)
+        ax.set_title(t["conditions"][name]["label"], fontsize=7)
+        ax.set_xlabel("epoch", fontsize=7)
+        ax.set_ylabel("loss", fontsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -6,6 +6,10 @@
 PRESETS: dict[str, dict] = {
     "paper": dict(f_hidden=512, t_hidden=128, lr=1e-4, finetune_lr=1e-5, batch_size=4, epochs=100,
                   crop_seconds=0.0, lr_patience=3, stop_patience=6),
+    # `medium`: between the two (40,004 parameters, 3x small), the paper's schedule (lr halving
+    # after 3 epochs without improvement, stop after 6) within 30 epochs: make compare's default
+    "medium": dict(f_hidden=64, t_hidden=48, lr=1e-3, finetune_lr=1e-4, batch_size=4, epochs=30,
+                   crop_seconds=1.0, lr_patience=3, stop_patience=6),
     "small": dict(f_hidden=32, t_hidden=32, lr=1e-3, finetune_lr=1e-4, batch_size=4, epochs=30,
                   crop_seconds=1.0, lr_patience=3, stop_patience=6),
 }
