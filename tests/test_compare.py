@@ -1,0 +1,181 @@
+"""The comparison of issue 19: the world's held-out splits and realism, the evaluation's metrics
+(they can fail), the bootstrap intervals and the replicate pipelines of trainer/compare.py."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from augment.dsp.fidelity import octave_coherence
+from augment.recipes.compare_world import generate_compare_world, sentences
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    out = tmp_path_factory.mktemp("world")
+    rec = generate_compare_world(out, seed=3, train_talkers=2, val_talkers=1, test_talkers=1, corpus_talkers=2,
+                                 corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2,
+                                 log=lambda s: None)
+    return out, rec
+
+
+def _rows(path):
+    return [json.loads(ln) for ln in path.read_text().splitlines()]
+
+
+def test_test_talkers_and_sentences_are_in_no_training_set(world):
+    out, rec = world
+    recs, speech, oracle = (_rows(out / f) for f in ("recordings.jsonl", "speech.jsonl", "oracle.jsonl"))
+    test = [r for r in recs if r["split"] == "test"]
+    assert test, "no test recordings"
+    train_texts = {r["text"] for r in recs + speech + oracle if r["split"] in ("train", "val")}
+    train_talkers = {r["speaker"] for r in recs + speech + oracle if r["split"] in ("train", "val")}
+    leaked = [r["id"] for r in test if r["text"] in train_texts]
+    assert not leaked, f"test sentences also in a training set: {leaked}"
+    assert not {r["speaker"] for r in test} & train_talkers, "a test talker is in a training set"
+    texts = [r["text"] for r in recs + speech]
+    assert len(texts) == len(set(texts)), "two utterances share a sentence"
+
+
+def test_noise_files_are_split_and_the_ratio_is_recorded(world):
+    out, rec = world
+    tr = {p.name for p in (out / "noise" / "train").iterdir()}
+    te = {p.name for p in (out / "noise" / "test").iterdir()}
+    assert tr and te and len(tr) == len(rec["noise"]["train"]) and len(te) == len(rec["noise"]["test"])
+    a = {sf.read(out / "noise" / "test" / n)[0].tobytes() for n in te}
+    b = {sf.read(out / "noise" / "train" / n)[0].tobytes() for n in tr}
+    assert not a & b, "a test noise file is a copy of a train one"
+    s = rec["seconds"]
+    assert rec["corpus_to_recorded_ratio"] == pytest.approx(s["corpus_train"] / s["recorded_train"], abs=0.01)
+
+
+def test_a_corpus_below_the_ratio_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match=r"fewer than 20x: raise corpus_per_talker"):
+        generate_compare_world(tmp_path, train_talkers=1, val_talkers=1, test_talkers=1, corpus_talkers=1,
+                               corpus_val_talkers=1, corpus_per_talker=1, min_ratio=20.0, test_per_talker=1,
+                               log=lambda s: None)
+    assert not (tmp_path / "world.json").exists() and not (tmp_path / "DONE").exists()
+
+
+def test_the_in_ear_channel_is_partially_coherent_and_has_energy_above_2500_hz(world):
+    out, _ = world
+    r = [x for x in _rows(out / "recordings.jsonl") if x["split"] == "train"][0]
+    o = sf.read(out / r["sources"]["outer"])[0]
+    i = sf.read(out / r["sources"]["inear"])[0]
+    msc = octave_coherence(o, i, o)
+    for c in (250.0, 500.0, 1000.0, 2000.0):
+        assert 0.05 < msc[c] < 0.85, f"{r['id']}: MSC {msc[c]:.2f} at {c:g} Hz, not partial"
+    assert msc[2000.0] < msc[500.0], f"{r['id']}: coherence does not fall with frequency: {msc}"
+    f = np.fft.rfftfreq(len(o), 1 / 16000)
+    O, I = np.abs(np.fft.rfft(o)) ** 2, np.abs(np.fft.rfft(i)) ** 2
+    hb = 10 * np.log10(I[f > 2500].sum() / O[f > 2500].sum())
+    assert -35.0 < hb < -3.0, f"{r['id']}: in-ear level above 2.5 kHz {hb:.1f} dB re outer"
+
+
+def test_the_world_is_deterministic(world, tmp_path):
+    out, rec = world
+    again = generate_compare_world(tmp_path, seed=3, train_talkers=2, val_talkers=1, test_talkers=1, corpus_talkers=2,
+                                   corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2,
+                                   log=lambda s: None)
+    assert again == rec
+    for rel in ("recordings/r00/r00_u00_inear.flac", "oracle.jsonl", "speech.jsonl"):
+        assert (tmp_path / rel).read_bytes() == (out / rel).read_bytes(), rel
+    assert sentences(5, 1) != sentences(5, 2)
+
+
+# --- the evaluation can fail --------------------------------------------------------------------
+
+def _speech():
+    from augment.align.espeak import synthesize
+    from augment.dsp.resample import resample
+
+    r = synthesize("Die junge Frau kauft am Morgen einen roten Ball.", voice="de+f2")
+    return resample(r.audio, r.fs, 16000).astype(np.float64)
+
+
+def test_clean_against_clean_scores_the_ceiling_and_swapping_changes_the_score():
+    pytest.importorskip("pesq", reason="the trainer's extra (pip install -e '.[train]') is not installed")
+    pytest.importorskip("pystoi", reason="the trainer's extra (pip install -e '.[train]') is not installed")
+    from trainer.evaluate import scores
+
+    s = _speech()
+    top = scores(s, s)
+    assert top["pesq"] == pytest.approx(4.64, abs=0.05), top
+    assert top["stoi"] == pytest.approx(1.0, abs=1e-3) and top["estoi"] == pytest.approx(1.0, abs=1e-3), top
+    rng = np.random.default_rng(0)
+    deg = s + 0.05 * rng.standard_normal(len(s))  # added noise: PESQ weighs it unlike missing energy
+    fwd, rev = scores(s, deg), scores(deg, s)
+    assert fwd["pesq"] < 2.0 and fwd["stoi"] < 0.97, fwd
+    assert abs(fwd["pesq"] - rev["pesq"]) > 0.05, f"PESQ symmetric in its arguments: {fwd['pesq']} {rev['pesq']}"
+    assert abs(fwd["stoi"] - rev["stoi"]) > 1e-3 and abs(fwd["estoi"] - rev["estoi"]) > 1e-3, f"ESTOI symmetric: {fwd['estoi']} {rev['estoi']}"
+
+
+def test_an_identity_model_gives_a_delta_of_about_zero():
+    pytest.importorskip("pesq", reason="the trainer's extra (pip install -e '.[train]') is not installed")
+    torch = pytest.importorskip("torch", reason="the trainer's extra is not installed")
+    from trainer.data import example_from_signals
+    from trainer.evaluate import enhance, scores
+
+    s = _speech()
+    rng = np.random.default_rng(1)
+    noisy = s + 0.05 * rng.standard_normal(len(s))
+    ex = example_from_signals("x", {"outer": noisy, "inear": 0.3 * s, "clean": s}, {})
+
+    class Identity(torch.nn.Module):  # passes the normalized noisy outer input through
+        def forward(self, y):
+            return y[:, 0]
+
+    est = enhance(Identity(), ex.x, ex.scale)
+    d = scores(s, est)["pesq"] - scores(s, noisy)["pesq"]
+    assert abs(d) < 0.02, f"identity model: ΔPESQ {d:+.3f}"
+
+
+# --- statistics ----------------------------------------------------------------------------------
+
+def test_bootstrap_interval_covers_zero_without_a_difference_and_excludes_it_with_one():
+    from trainer.compare import bootstrap_interval, utterance_of
+
+    rng = np.random.default_rng(0)
+    groups = [f"u{i // 5}" for i in range(60)]  # 12 utterances x 5 SNRs
+    null = rng.normal(0.0, 0.2, (3, 60))
+    r0 = bootstrap_interval(null, groups, 500)
+    assert r0["lo"] < 0 < r0["hi"] and not r0["excludes_zero"], r0
+    r1 = bootstrap_interval(null + 0.3, groups, 500)
+    assert r1["lo"] > 0 and r1["excludes_zero"], r1
+    assert r1["mean"] == pytest.approx(r0["mean"] + 0.3)
+    assert bootstrap_interval(null, groups, 500) == r0  # seeded
+    assert (r0["n_replicates"], r0["n_utterances"], r0["n_samples"]) == (3, 12, 60)
+    assert utterance_of("x00_u03_snrm5") == "x00_u03" and utterance_of("x00_u03_snrp10") == "x00_u03"
+
+
+def test_bootstrap_resamples_utterances_not_samples():
+    """Five SNR copies of each utterance are not five independent samples: the interval of
+    perfectly correlated copies is as wide as that of the utterances alone."""
+    from trainer.compare import bootstrap_interval
+
+    rng = np.random.default_rng(2)
+    per_utt = rng.normal(0.0, 0.2, (1, 12))
+    copies = np.repeat(per_utt, 5, axis=1)
+    a = bootstrap_interval(per_utt, [f"u{i}" for i in range(12)], 800)
+    b = bootstrap_interval(copies, [f"u{i // 5}" for i in range(60)], 800)
+    assert b["hi"] - b["lo"] == pytest.approx(a["hi"] - a["lo"], rel=0.2), (a, b)
+
+
+def test_replicate_pipeline_sets_the_seed_and_nothing_else(tmp_path):
+    from trainer.compare import replicate_pipeline
+
+    src = tmp_path / "p.toml"
+    src.write_text('[pipeline]\nname = "compare"\nseed = 0\n\n[shards]\nsamples_per_utterance = 1\n')
+    p = replicate_pipeline(src, 2, tmp_path / "out")
+    import tomllib
+
+    got, want = tomllib.loads(p.read_text()), tomllib.loads(src.read_text())
+    assert got["pipeline"]["seed"] == 2
+    got["pipeline"]["seed"] = 0
+    assert got == want
+    bare = tmp_path / "q.toml"
+    bare.write_text('[pipeline]\nname = "x"\n')
+    assert tomllib.loads(replicate_pipeline(bare, 1, tmp_path / "o").read_text())["pipeline"]["seed"] == 1
