@@ -267,51 +267,57 @@ def test_train_command_line_and_errors(rp_shards, tmp_path, capsys):
     assert r.returncode == 0 and "evaluate" in r.stdout and "compare" in r.stdout
 
 
-def test_compare_claims_and_spread():
-    from trainer.compare import claims
-
-    def cond(vals):
-        v = np.array(vals)
-        return {"delta": {m: {"mean": v.mean(), "min": v.min(), "max": v.max(), "n": len(v)} for m in ("pesq", "stoi")}}
-
-    c = claims({"sd_ind": cond([0.30, 0.32]), "si_ind": cond([0.10, 0.12]), "sd_avg": cond([0.31, 0.40])})
-    by = {(r["better"], r["worse"]): r for r in c}
-    assert by[("sd_ind", "si_ind")]["pesq"] == {"difference": pytest.approx(0.2), "holds": True, "beyond_spread": True}
-    r = by[("sd_ind", "sd_avg")]["pesq"]
-    assert r["holds"] is False and r["beyond_spread"] is False
-
-
 def test_compare_table_from_finished_runs(tmp_path, capsys):
-    """--table-only: the table, JSON and PNG from the runs' eval.json files (synthetic scores)."""
+    """--table-only: table, JSON and PNGs from the runs' eval.json rows (synthetic scores): Δ and
+    contrasts are paired per test sample with bootstrap intervals; no 'beyond seed spread'."""
     from trainer.cli import main
-    from trainer.compare import CONDITIONS
+    from trainer.compare import CONDITIONS, OTF_TECHNIQUE
 
     root = tmp_path / "shards"
-    for folder in {c[2] for c in CONDITIONS} | {"test"}:
-        split = "test" if folder == "test" else "train"
+    folders = {f"r{r}/{c[2]}" for c in CONDITIONS if c[2] for r in (0, 1)} | {f"r{r}/{OTF_TECHNIQUE}" for r in (0, 1)}
+    for folder in folders | {"test"}:
         (root / folder).mkdir(parents=True, exist_ok=True)
-        (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
+        for split in (("test",) if folder == "test" else ("train", "val")):
+            (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
     out = tmp_path / "runs"
-    for i, (name, *_rest) in enumerate(CONDITIONS):
-        for seed in (0, 1):
-            d = out / name / f"seed{seed}"
+    rng = np.random.default_rng(0)
+    keys = [f"x{t:02d}_u{u:02d}_snr{s}" for t in range(2) for u in range(4) for s in ("m5", "p0", "p5")]
+    base = [{"key": k, "snr_db": 0.0, "outer": {m: 1.0 + 0.01 * i for m in ("pesq", "stoi", "estoi")},
+             "inear": {m: 1.5 for m in ("pesq", "stoi", "estoi")}} for i, k in enumerate(keys)]
+    out.mkdir()
+    (out / "unprocessed.json").write_text(json.dumps({"index_hash": "missing", "max_samples": 0, "rows": base}))
+    gain = {c[0]: 0.1 * i for i, c in enumerate(CONDITIONS)}
+    gain["oracle"] = 1.0
+    for name, *_rest in CONDITIONS:
+        for rep in (0, 1):
+            d = out / name / f"r{rep}"
             d.mkdir(parents=True)
-            blk = lambda v: {m: {"mean": v, "std": 0.1, "n": 5} for m in ("pesq", "stoi", "estoi")}  # noqa: E731
-            summ = {"outer": blk(1.0), "inear": blk(1.5), "enhanced": blk(1.0 + 0.1 * i + 0.01 * seed),
-                    "delta": blk(0.1 * i + 0.01 * seed)}
-            ev = {"summary": {"n": 5, "overall": summ, "per_snr": {"-10": summ, "10": summ}}}
-            (d / "eval.json").write_text(json.dumps(ev))
-    rc = main(["compare", "--shards", str(root), "--out", str(out), "--table-only"])
-    assert rc == 0
+            rows = [{**b, "enhanced": {m: b["outer"][m] + gain[name] + rng.normal(0, 0.02)
+                                       for m in ("pesq", "stoi", "estoi")}} for b in base]
+            (d / "eval.json").write_text(json.dumps({"rows": rows}))
+            (d / "history.jsonl").write_text("".join(json.dumps({"epoch": e, "val_loss": 1.0 / e, "train_loss": 1.1 / e})
+                                                     + "\n" for e in (1, 2, 3)))
+    rc = main(["compare", "--shards", str(root), "--out", str(out), "--table-only", "--replicates", "0", "1",
+               "--bootstrap", "300"])
+    assert rc == 0, capsys.readouterr()
     md = (out / "compare.md").read_text()
     t = json.loads((out / "compare.json").read_text())
-    assert md.count("\n| ") >= 2 + len(CONDITIONS) + 2
+    assert "beyond seed spread" not in md and "95 % bootstrap interval" in md
     sd = t["conditions"]["sd_ind"]["delta"]["pesq"]
-    assert sd["mean"] == pytest.approx(0.305) and sd["min"] == pytest.approx(0.3) and sd["n"] == 2
-    claims = {(c["better"], c["worse"]): c for c in t["claims"]}
-    assert claims[("sd_ind", "si_ind")]["pesq"]["beyond_spread"] is True
+    assert sd["mean"] == pytest.approx(gain["sd_ind"], abs=0.01) and sd["lo"] < sd["mean"] < sd["hi"]
+    assert (sd["n_replicates"], sd["n_utterances"], sd["n_samples"]) == (2, 8, 24)
+    con = {(c["a"], c["b"]): c for c in t["contrasts"]}
+    pc = con[("oracle", "recorded")]["pesq"]
+    assert pc["lo"] > 0 and pc["mean"] == pytest.approx(1.0, abs=0.02), pc
+    assert con[("sd_ind", "inear")]["pesq"]["mean"] == pytest.approx(gain["sd_ind"] - 0.5 + 0.115, abs=0.02)
+    line = next(ln for ln in md.splitlines() if ln.startswith("| positive control > recorded only (must hold) |"))
+    assert line.endswith("| yes, a > b |"), line
+    assert t["conditions"]["sd_ind"]["runs"]["0"]["best_epoch"] == 3
     pytest.importorskip("matplotlib", reason="matplotlib is not installed")
-    assert (out / "compare.png").stat().st_size > 10_000
+    assert (out / "compare.png").stat().st_size > 10_000 and (out / "curves.png").stat().st_size > 10_000
+    # shards missing: a one-line refusal naming them, nothing trained
+    rc = main(["compare", "--shards", str(tmp_path / "none"), "--out", str(tmp_path / "o2"), "--replicates", "0"])
+    assert rc == 2 and "shards missing" in capsys.readouterr().out and not any((tmp_path / "o2").iterdir())
 
 
 # -- on the fly (--on-the-fly PIPELINE) -----------------------------------------------------------

@@ -271,8 +271,11 @@ def run_compare(args) -> int:
                                 run / "eval.log", [f"train {name} r{rep}", "unprocessed"],
                                 done=lambda r=run: _evaluated(r, test_hash)))
         # fine-tuning can only start after its source: put the sources first, the long runs next
-        jobs.sort(key=lambda j: (0 if j.name == "unprocessed" else 1 if j.name.startswith("train sd_ind r") else
-                                 3 if " recorded " in j.name or "_ft " in j.name else 2))
+        # (and the cheap recorded-only runs and the decisive positive control early)
+        first = ("train recorded ", "train sd_ind r", "train oracle ")
+        jobs.sort(key=lambda j: (0 if j.name == "unprocessed" else 1 if j.name.startswith(first) else
+                                 2 if j.name.startswith("eval ") and any(f" {n} " in j.name for n in ("recorded", "sd_ind", "oracle"))
+                                 else 3))
         log(f"compare: {len([j for j in jobs if j.name.startswith('train')])} training runs, preset {args.preset}, "
             f"replicates {reps}, epochs {args.epochs or 'preset'}, steps {args.max_steps or 'no cap'} "
             f"(fine-tuning {args.ft_steps or 'no cap'}), {args.jobs} parallel jobs; shards {root}, output {out}")
