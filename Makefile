@@ -111,13 +111,16 @@ train: install-train
 # The paper's downstream comparison (issue 19, README "The downstream comparison"): the comparison
 # world (augment/recipes/compare_world.py) -> per replicate R the shards of every technique with
 # pipeline seed R (other crops, noise, SNRs, directions, talkers a) and the positive control's
-# (pipelines/compare_oracle.toml) -> the test set once (held-out noise/test) -> models of
-# COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
-# make compare COMPARE_PRESET=paper COMPARE_OPTS="--device cuda --jobs 4" on a GPU machine.
+# (pipelines/compare_oracle.toml) -> the test set once (held-out noise COMPARE_TEST_NOISE) ->
+# models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
+# The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
+#   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
+#   COMPARE_OPTS="--device cuda --jobs 4 --conditions recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
 COMPARE_WORLD_OPTS ?=
+COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
 COMPARE_PRESET     ?= medium
@@ -126,13 +129,13 @@ COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
 compare-shards: $(OVAUG)
-	$(BIN)/python -m augment.recipes.compare_world --out $(COMPARE_WORLD) $(COMPARE_WORLD_OPTS)
+	$(if $(COMPARE_WORLD),$(BIN)/python -m augment.recipes.compare_world --out $(COMPARE_WORLD) $(COMPARE_WORLD_OPTS))
 	for r in $(REPLICATES); do \
 	  for t in $(COMPARE_TECHNIQUES); do \
 	    $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r || exit 1; done; \
-	  $(OVAUG) shards build --config $(COMPARE_ORACLE) --technique recorded --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r/oracle || exit 1; \
+	  $(if $(COMPARE_ORACLE),$(OVAUG) shards build --config $(COMPARE_ORACLE) --technique recorded --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r/oracle || exit 1;) \
 	done
-	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_WORLD)/noise/test --out-dir $(COMPARE_SHARDS)
+	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_TEST_NOISE) --out-dir $(COMPARE_SHARDS)
 
 compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \

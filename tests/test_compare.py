@@ -179,3 +179,40 @@ def test_replicate_pipeline_sets_the_seed_and_nothing_else(tmp_path):
     bare = tmp_path / "q.toml"
     bare.write_text('[pipeline]\nname = "x"\n')
     assert tomllib.loads(replicate_pipeline(bare, 1, tmp_path / "o").read_text())["pipeline"]["seed"] == 1
+
+
+# --- the paper's own data: the recipe, dry run ---------------------------------------------------
+
+def _make_n(*overrides):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    if shutil.which("make") is None:
+        pytest.skip("make is not installed")
+    repo = Path(__file__).resolve().parents[1]
+    # OVAUG/install-train point at existing files so that -n prints only the compare recipe
+    r = subprocess.run(["make", "-n", "-W", "pyproject.toml", "compare", *overrides, "BIN=/bin", "OVAUG=/bin/true"],
+                       cwd=repo, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_noise():
+    out = _make_n()
+    assert "augment.recipes.compare_world --out data/compare_world" in out
+    assert "--config pipelines/compare_oracle.toml --technique recorded --seed $r --out-dir shards/compare/r$r/oracle" in out
+    assert "--set test --set corpus.noise=data/compare_world/noise/test --out-dir shards/compare" in out
+    assert "compare --config pipelines/compare.toml --shards shards/compare" in out and "--replicates 0 1 2" in out
+
+
+def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_preset_on_cuda():
+    from augment.config import load_config
+
+    cfg = load_config("pipelines/hearpiece_compare.toml")
+    assert (cfg.corpus.toy, cfg.spatial.outer_receiver, cfg.spatial.inear_receiver) == (False, "outer", "inear")
+    out = _make_n("COMPARE_CONFIG=pipelines/hearpiece_compare.toml", "COMPARE_WORLD=", "COMPARE_ORACLE=",
+                  "COMPARE_TEST_NOISE=/data/dns5/noise_test", "COMPARE_PRESET=paper", "COMPARE_OPTS=--device cuda")
+    assert "compare_world" not in out and "compare_oracle" not in out
+    assert "--config pipelines/hearpiece_compare.toml --set test --set corpus.noise=/data/dns5/noise_test" in out
+    assert "--preset paper" in out and "--device cuda" in out
