@@ -115,16 +115,21 @@ train: install-train
 # models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
 # The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
 #   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
-#   COMPARE_OPTS="--device cuda --jobs 4 --conditions recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
+#   COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_OPTS="--device cuda --jobs 4 --conditions recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
-COMPARE_WORLD_OPTS ?=
+# the measured run (README): 3 recorded train talkers, 2 x 6 test utterances, 12 + 3 corpus talkers
+COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 2 --test-per-talker 6 --corpus-talkers 12 --corpus-val-talkers 3
 COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
-COMPARE_PRESET     ?= medium
-REPLICATES         ?= 0 1 2
+# small, 4 epochs, 2 replicates: what fits 2 CPU cores (README); the converged variant:
+# COMPARE_PRESET=medium COMPARE_EPOCHS=30 REPLICATES="0 1 2" COMPARE_FT_STEPS=0 COMPARE_WORLD_OPTS=
+COMPARE_PRESET     ?= small
+COMPARE_EPOCHS     ?= 4
+COMPARE_FT_STEPS   ?= 30
+REPLICATES         ?= 0 1
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
@@ -139,7 +144,7 @@ compare-shards: $(OVAUG)
 
 compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
-	  --preset $(COMPARE_PRESET) --replicates $(REPLICATES) $(COMPARE_OPTS)
+	  --preset $(COMPARE_PRESET) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --replicates $(REPLICATES) $(COMPARE_OPTS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)
