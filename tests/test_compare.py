@@ -217,3 +217,51 @@ def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_
     assert "compare_world" not in out and "compare_oracle" not in out
     assert "--config pipelines/hearpiece_compare.toml --set test --set corpus.noise=/data/dns5/noise_test" in out
     assert "--preset paper --epochs 100" in out and "--device cuda" in out
+
+
+def test_a_few_hundred_steps_on_a_tiny_set_beat_the_noisy_input():
+    """The trainer's network and loss learn something a comparison could measure: 200 steps on
+    three utterances (noisy outer at 0 dB, a clean low-passed in-ear channel) raise PESQ on an
+    unseen one above the noisy outer's."""
+    pytest.importorskip("pesq", reason="the trainer's extra (pip install -e '.[train]') is not installed")
+    torch = pytest.importorskip("torch", reason="the trainer's extra is not installed")
+    from scipy.signal import butter, sosfilt
+
+    from augment.align.espeak import synthesize
+    from augment.dsp.resample import resample
+    from trainer.data import example_from_signals
+    from trainer.evaluate import enhance, scores
+    from trainer.model import FTJNF, ModelConfig, TimeFreqL1
+
+    texts = sentences(4, 7)
+    sos = butter(4, 2000, fs=16000, output="sos")
+    exs = []
+    for j, text in enumerate(texts):
+        r = synthesize(text, voice="de+m3")
+        s = resample(r.audio, r.fs, 16000).astype(np.float64)
+        rng = np.random.default_rng(j)
+        noisy = s + np.std(s) * rng.standard_normal(len(s))
+        inear = sosfilt(sos, s) + 0.01 * np.std(s) * rng.standard_normal(len(s))
+        exs.append(example_from_signals(f"u{j}", {"outer": noisy, "inear": inear, "clean": s}, {}))
+    train, test = exs[:3], exs[3]
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    model = FTJNF(ModelConfig(16, 16))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    loss_fn = TimeFreqL1()
+    rng = np.random.default_rng(0)
+    n = 8000
+    for _ in range(200):
+        xs, ts = [], []
+        for e in (train[int(i)] for i in rng.integers(3, size=4)):
+            a = int(rng.integers(e.x.shape[1] - n))
+            xs.append(e.x[:, a:a + n])
+            ts.append(e.target[a:a + n])
+        loss = loss_fn(model(torch.from_numpy(np.stack(xs))), torch.from_numpy(np.stack(ts)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    est = enhance(model, test.x, test.scale)
+    got, noisy = scores(test.clean, est)["pesq"], scores(test.clean, test.noisy[0])["pesq"]
+    assert got > noisy + 0.2, f"after 200 steps PESQ {got:.2f}, the noisy outer {noisy:.2f}"
