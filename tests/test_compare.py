@@ -265,3 +265,25 @@ def test_a_few_hundred_steps_on_a_tiny_set_beat_the_noisy_input():
     est = enhance(model, test.x, test.scale)
     got, noisy = scores(test.clean, est)["pesq"], scores(test.clean, test.noisy[0])["pesq"]
     assert got > noisy + 0.2, f"after 200 steps PESQ {got:.2f}, the noisy outer {noisy:.2f}"
+
+
+def test_a_larger_epoch_cap_extends_a_capped_run_and_redoes_anything_else(tmp_path):
+    from trainer.compare import _stamp_ok
+
+    def run(status, epochs=4):
+        d = tmp_path / f"{status.replace(' ', '_')}{epochs}"
+        d.mkdir()
+        (d / "job.json").write_text(json.dumps({"train": "x", "epochs": epochs, "seed": 0}))
+        (d / "done.json").write_text(json.dumps({"status": status}))
+        (d / "last.pt").write_bytes(b"state")
+        return d
+
+    d = run("max epochs")
+    assert _stamp_ok(d, {"train": "x", "epochs": 10, "seed": 0}) is True
+    assert (d / "last.pt").is_file() and not (d / "done.json").exists(), "the capped run was not kept to be extended"
+    assert json.loads((d / "job.json").read_text())["epochs"] == 10
+    for d, stamp in ((run("early stop"), {"train": "x", "epochs": 10, "seed": 0}),  # it ended by itself
+                     (run("max epochs", 5), {"train": "x", "epochs": 4, "seed": 0}),  # a smaller cap
+                     (run("max epochs", 6), {"train": "y", "epochs": 10, "seed": 0})):  # other shards
+        assert _stamp_ok(d, stamp) is False
+        assert not (d / "last.pt").exists() and json.loads((d / "job.json").read_text()) == stamp, d

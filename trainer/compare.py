@@ -143,10 +143,21 @@ def _index_hash(folder: Path, split: str) -> str:
 
 
 def _stamp_ok(run: Path, stamp: dict) -> bool:
-    """The run folder was made for these inputs; a folder made for others is cleared."""
+    """The run folder was made for these inputs; a folder made for others is cleared. A run that
+    the epoch cap ended is extended, not redone, when only the cap grew (``--epochs 4`` then
+    ``--epochs 10``: the trainer resumes it, as an uninterrupted 10-epoch run would have gone)."""
     f = run / "job.json"
-    if f.is_file() and json.loads(f.read_text()) == stamp:
+    old = json.loads(f.read_text()) if f.is_file() else None
+    if old == stamp:
         return True
+    if old is not None and {k: v for k, v in old.items() if k != "epochs"} == \
+            {k: v for k, v in stamp.items() if k != "epochs"} and 0 < old.get("epochs", 0) < stamp["epochs"]:
+        done = run / "done.json"
+        status = json.loads(done.read_text()).get("status") if done.is_file() else "max epochs"
+        if status == "max epochs":
+            done.unlink(missing_ok=True)
+            f.write_text(json.dumps(stamp, indent=1, sort_keys=True) + "\n")
+            return True
     if run.exists():
         shutil.rmtree(run)
     run.mkdir(parents=True)
