@@ -56,7 +56,7 @@ from augment.io.hashing import digest_hex
 
 WORLD_VERSION = 1
 RECORDED_PER_TALKER = 3  # utterances per recorded train / val talker
-TEST_PER_TALKER = 10  # utterances per test talker
+TEST_PER_TALKER = 10  # utterances per test talker (default of generate_compare_world)
 MIN_CORPUS_RATIO = 20.0  # speech corpus duration / recorded train duration, at least
 NOISE_SECONDS = 10.0  # s per noise file
 PEAK_LEVEL = 0.9
@@ -195,7 +195,8 @@ def _noise(out: Path, seed: int, speech_specs: list) -> dict:
 
 def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers: int = 6, val_talkers: int = 1,
                            test_talkers: int = 2, corpus_talkers: int = 20, corpus_val_talkers: int = 4,
-                           corpus_per_talker: int = 0, min_ratio: float = MIN_CORPUS_RATIO, log=print) -> dict:
+                           corpus_per_talker: int = 0, min_ratio: float = MIN_CORPUS_RATIO,
+                           test_per_talker: int = TEST_PER_TALKER, log=print) -> dict:
     """Write the world below ``out`` (module docstring); returns the ``world.json`` record.
 
     ``corpus_per_talker`` 0: as many utterances per corpus talker as make the corpus at least
@@ -214,17 +215,17 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
         shutil.rmtree(out / sub, ignore_errors=True)
     rec_talkers = [(f"r{i:02d}", "train") for i in range(train_talkers)] + \
                   [(f"v{i:02d}", "val") for i in range(val_talkers)] + [(f"x{i:02d}", "test") for i in range(test_talkers)]
-    n_rec = sum(RECORDED_PER_TALKER if s != "test" else TEST_PER_TALKER for _, s in rec_talkers)
+    n_rec = sum(RECORDED_PER_TALKER if s != "test" else test_per_talker for _, s in rec_talkers)
     # corpus size: from the expected utterance length (~3.6 s with the pads), checked after synthesis
-    per = corpus_per_talker or max(1, int(np.ceil(min_ratio * train_talkers * RECORDED_PER_TALKER * 1.15
-                                                 / (corpus_talkers + corpus_val_talkers))))
+    per = corpus_per_talker or max(1, int(np.ceil(min_ratio * train_talkers * RECORDED_PER_TALKER * 1.12
+                                                 / corpus_talkers)))
     n_corpus = (corpus_talkers + corpus_val_talkers) * per
     texts = iter(sentences(n_rec + n_corpus, seed))
     params = {t: draw_world_talker(_rng(seed, "channel", t)) for t, _ in rec_talkers}
     rec_rows, sp_rows, or_rows = [], [], []
     for talker, split in rec_talkers:
         spec = voice_of(talker, seed)
-        for j in range(RECORDED_PER_TALKER if split != "test" else TEST_PER_TALKER):
+        for j in range(RECORDED_PER_TALKER if split != "test" else test_per_talker):
             uid, text = f"{talker}_u{j:02d}", next(texts)
             x, segs = _synth(text, spec)
             o, i, n = _pair(out, f"recordings/{talker}", uid, x, segs, params[talker], _rng(seed, "recording", uid))
@@ -274,7 +275,7 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
     }
     (out / "world.json").write_text(json.dumps(world, indent=1, sort_keys=True) + "\n")
     (out / "DONE").write_text(json.dumps(done_record(seed, train_talkers, val_talkers, test_talkers, corpus_talkers,
-                                                     corpus_val_talkers, corpus_per_talker, min_ratio)))
+                                                     corpus_val_talkers, corpus_per_talker, min_ratio, test_per_talker)))
     return world
 
 
@@ -298,10 +299,11 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus-val-talkers", type=int, default=4)
     ap.add_argument("--corpus-per-talker", type=int, default=0, help="0 = enough for --min-ratio")
     ap.add_argument("--min-ratio", type=float, default=MIN_CORPUS_RATIO)
+    ap.add_argument("--test-per-talker", type=int, default=TEST_PER_TALKER)
     ap.add_argument("--force", action="store_true", help="regenerate even if DONE says it is there")
     a = ap.parse_args(argv)
     args = (a.seed, a.train_talkers, 1, a.test_talkers, a.corpus_talkers, a.corpus_val_talkers, a.corpus_per_talker,
-            a.min_ratio)
+            a.min_ratio, a.test_per_talker)
     done = Path(a.out) / "DONE"
     try:
         same = json.loads(done.read_text()) == done_record(*args)
@@ -311,7 +313,7 @@ def main(argv=None) -> int:
         print(f"{a.out}: world already there (--force regenerates)")
         return 0
     try:
-        generate_compare_world(a.out, *args[:7], min_ratio=a.min_ratio)
+        generate_compare_world(a.out, *args[:7], min_ratio=a.min_ratio, test_per_talker=a.test_per_talker)
     except ValueError as e:
         print(f"compare_world: error: {e}")
         return 2
