@@ -276,11 +276,13 @@ def test_a_larger_epoch_cap_extends_a_capped_run_and_redoes_anything_else(tmp_pa
         (d / "job.json").write_text(json.dumps({"train": "x", "epochs": epochs, "seed": 0}))
         (d / "done.json").write_text(json.dumps({"status": status}))
         (d / "last.pt").write_bytes(b"state")
+        (d / "eval.json").write_text("{}")
         return d
 
     d = run("max epochs")
     assert _stamp_ok(d, {"train": "x", "epochs": 10, "seed": 0}) is True
     assert (d / "last.pt").is_file() and not (d / "done.json").exists(), "the capped run was not kept to be extended"
+    assert not (d / "eval.json").exists(), "the shorter run's evaluation would count as the extended run's"
     assert json.loads((d / "job.json").read_text())["epochs"] == 10
     for d, stamp in ((run("early stop"), {"train": "x", "epochs": 10, "seed": 0}),  # it ended by itself
                      (run("max epochs", 5), {"train": "x", "epochs": 4, "seed": 0}),  # a smaller cap

@@ -156,6 +156,7 @@ def _stamp_ok(run: Path, stamp: dict) -> bool:
         status = json.loads(done.read_text()).get("status") if done.is_file() else "max epochs"
         if status == "max epochs":
             done.unlink(missing_ok=True)
+            (run / "eval.json").unlink(missing_ok=True)  # of the shorter run: redone after the extension
             f.write_text(json.dumps(stamp, indent=1, sort_keys=True) + "\n")
             return True
     if run.exists():
