@@ -15,7 +15,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: docs all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
-.PHONY: install-train train compare golden golden-variants
+.PHONY: install-train train compare compare-shards golden golden-variants
 
 all: models
 
@@ -115,17 +115,43 @@ RUN    ?= runs/toy/$(TECHNIQUE)-$(PRESET)
 train: install-train
 	$(BIN)/ovaug-train train $(SHARDS) --out $(RUN) --preset $(PRESET) $(if $(SEED),--seed $(SEED))
 
-# The paper's downstream comparison: shards of every condition from pipelines/compare.toml, then
-# small models per condition and seed (python -m ovaug_train compare --help), one table in runs/compare/
+# The paper's downstream comparison (issue 19, README "The downstream comparison"): the comparison
+# world (augment/recipes/compare_world.py) -> per replicate R the shards of every technique with
+# pipeline seed R (other crops, noise, SNRs, directions, talkers a) and the positive control's
+# (pipelines/compare_oracle.toml) -> the test set once (held-out noise COMPARE_TEST_NOISE) ->
+# models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
+# The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
+#   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
+#   COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_OPTS="--device cuda --jobs 4 --conditions recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
+COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
+COMPARE_WORLD      ?= data/compare_world
+# the measured run (README): 3 recorded train talkers, 2 x 6 test utterances, 12 + 3 corpus talkers
+COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 2 --test-per-talker 6 --corpus-talkers 12 --corpus-val-talkers 3
+COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
+COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
+# small, 4 epochs, 2 replicates: what fits 2 CPU cores (README); the converged variant:
+# COMPARE_PRESET=medium COMPARE_EPOCHS=30 REPLICATES="0 1 2" COMPARE_FT_STEPS=0 COMPARE_WORLD_OPTS=
+COMPARE_PRESET     ?= small
+COMPARE_EPOCHS     ?= 4
+COMPARE_FT_STEPS   ?= 30
+REPLICATES         ?= 0 1
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
-compare: install-train
-	for t in $(COMPARE_TECHNIQUES); do $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t || exit 1; done
-	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test
-	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --out $(COMPARE_OUT) $(COMPARE_OPTS)
+compare-shards: $(OVAUG)
+	$(if $(COMPARE_WORLD),$(BIN)/python -m augment.recipes.compare_world --out $(COMPARE_WORLD) $(COMPARE_WORLD_OPTS))
+	for r in $(REPLICATES); do \
+	  for t in $(COMPARE_TECHNIQUES); do \
+	    $(OVAUG) shards build --config $(COMPARE_CONFIG) --technique $$t --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r || exit 1; done; \
+	  $(if $(COMPARE_ORACLE),$(OVAUG) shards build --config $(COMPARE_ORACLE) --technique recorded --seed $$r --out-dir $(COMPARE_SHARDS)/r$$r/oracle || exit 1;) \
+	done
+	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_TEST_NOISE) --out-dir $(COMPARE_SHARDS)
+
+compare: install-train compare-shards
+	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
+	  --preset $(COMPARE_PRESET) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --replicates $(REPLICATES) $(COMPARE_OPTS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)
