@@ -235,7 +235,8 @@ def test_evaluate_command_writes_json_markdown_png(rp_shards, test_shards, tmp_p
     assert (tmp_path / "ev" / "eval.png").stat().st_size > 10_000
     assert "| **all** |" in (tmp_path / "ev" / "eval.md").read_text()
     s = res["summary"]
-    assert s["n"] == 5 and set(s["per_snr"]) == {"-10", "-5", "0", "5", "10"}
+    # the first 5 samples in index order (shards are in a shuffled order: any of the test SNRs)
+    assert s["n"] == 5 and set(s["per_snr"]) <= {"-10", "-5", "0", "5", "10"} and s["per_snr"]
     assert set(s["overall"]) == {"enhanced", "outer", "inear", "delta"}
     # the unprocessed outer score of a sample is pesq on the stored signals, called directly
     ex = next(iter(ShardSet(test_shards, "test").ordered()))
