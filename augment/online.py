@@ -32,7 +32,6 @@ iteration.
 
 from __future__ import annotations
 
-import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -166,21 +165,11 @@ class OnTheFly(EpochState):
         return out
 
     def __getitem__(self, k: int) -> dict:
-        k = int(k)
-        if k < 0:
-            k += self.num_samples
-        if not 0 <= k < self.num_samples:
-            raise IndexError(f"sample {k} out of range for {self.num_samples} samples")
-        return self.sample(k)
+        return self.sample(self._checked_index(k))
 
     def __iter__(self) -> Iterator[dict]:
         """The rest of this rank's epoch (this DataLoader worker's runs when run in one)."""
-        worker, num_workers = 0, 1
-        tud = sys.modules.get("torch.utils.data")
-        info = tud.get_worker_info() if tud is not None else None
-        if info is not None:
-            worker, num_workers = info.id, info.num_workers
-        for k in self.positions(worker, num_workers):
+        for k in self.positions(*self._worker()):
             yield self.sample(int(k))
 
     def torch(self) -> "OnTheFly":

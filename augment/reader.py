@@ -171,6 +171,22 @@ class EpochState:
         """Samples this rank gets per epoch (equal on every rank)."""
         return per_rank_length(self.num_samples, self._dist()[1], self.drop_last)
 
+    def _checked_index(self, i: int) -> int:
+        """``i`` as an index in ``[0, num_samples)`` (negative from the end), else IndexError."""
+        i = int(i)
+        if i < 0:
+            i += self.num_samples
+        if not 0 <= i < self.num_samples:
+            raise IndexError(f"sample {i} out of range for {self.num_samples} samples")
+        return i
+
+    @staticmethod
+    def _worker() -> tuple[int, int]:
+        """``(worker id, number of workers)`` of the DataLoader worker running this, else ``(0, 1)``."""
+        tud = sys.modules.get("torch.utils.data")
+        info = tud.get_worker_info() if tud is not None else None
+        return (info.id, info.num_workers) if info is not None else (0, 1)
+
     def set_epoch(self, epoch: int) -> None:
         """Choose the epoch the next iteration gives, from its first sample (call before each
         epoch, on every rank)."""
@@ -300,21 +316,13 @@ class ShardSet(EpochState):
 
     def __getitem__(self, i: int) -> dict:
         """Sample ``i`` of the split in index order (random access; ``0 <= i < num_samples``)."""
-        i = int(i)
-        if i < 0:
-            i += self.num_samples
-        if not 0 <= i < self.num_samples:
-            raise IndexError(f"sample {i} out of range for {self.num_samples} samples")
+        i = self._checked_index(i)
         shard = int(np.searchsorted(self._starts, i, side="right") - 1)
         return self.read(shard, i - int(self._starts[shard]))
 
     def __iter__(self) -> Iterator[dict]:
         """One epoch of this rank (this DataLoader worker's part when run in one)."""
-        worker, num_workers = 0, 1
-        tud = sys.modules.get("torch.utils.data")
-        info = tud.get_worker_info() if tud is not None else None
-        if info is not None:
-            worker, num_workers = info.id, info.num_workers
+        worker, num_workers = self._worker()
         for i in self.epoch_indices(worker=worker, num_workers=num_workers):
             yield self[int(i)]
 
