@@ -33,7 +33,6 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--gpu-tflops", type=float, default=10.0, help="assumed sustained GPU rate for the estimate")
     a = ap.parse_args(argv)
     try:
         import torch  # noqa: F401  (so the RSS below includes it, as in a DataLoader worker)
@@ -79,12 +78,10 @@ def main(argv=None) -> int:
            "read_over_generate": statistics.median(r / g for r, g in zip(read, gen)),
            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if torch is not None:
-        res["trainer"] = trainer_consumption(a.gpu_tflops)
+        res["trainer"] = trainer_consumption()
         for name, t in res["trainer"].items():
-            print(f"trainer {name}: {t['step_ms']:.0f} ms per CPU step of 4 x 3 s ({t['samples_per_s_cpu']:.1f} "
-                  f"samples/s), {t['gflop_per_step']:.1f} GFLOP per step; at {a.gpu_tflops:g} TFLOP/s a GPU "
-                  f"trainer takes ~{t['samples_per_s_gpu_est']:.0f} samples/s = "
-                  f"{t['samples_per_s_gpu_est'] / res['generate_samples_per_s']:.1f} generator workers")
+            print(f"trainer {name}: {t['step_ms']:.0f} ms per CPU step of 4 x 3 s ({t['samples_per_s_cpu']:.2f} "
+                  f"samples/s): one generator worker feeds {res['generate_samples_per_s'] / t['samples_per_s_cpu']:.0f}")
     print(f"on the fly: {res['generate_samples_per_s']:.1f} samples/s per worker; reading shards: "
           f"{res['read_shards_samples_per_s']:.1f} samples/s ({res['read_over_generate']:.2f}x); "
           f"peak RSS {res['peak_rss_mib']:.0f} MiB ({n} samples x {a.rounds} rounds)")
@@ -93,10 +90,9 @@ def main(argv=None) -> int:
     return 0
 
 
-def trainer_consumption(gpu_tflops: float, steps: int = 2) -> dict:
-    """Per preset: CPU ms per optimizer step (batch 4 x 3 s), GFLOP per step, samples per second."""
+def trainer_consumption(steps: int = 2) -> dict:
+    """Per preset: CPU ms per optimizer step (batch 4 x 3 s) and samples per second consumed."""
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
     from ovaug_train.model import FTJNF, ModelConfig, TimeFreqL1
     from ovaug_train.presets import PRESETS
@@ -114,17 +110,14 @@ def trainer_consumption(gpu_tflops: float, steps: int = 2) -> dict:
             loss.backward()
             opt.step()
 
-        with FlopCounterMode(display=False) as fc:
-            step()
+        step()  # warm-up
         times = []
         for _ in range(steps if name == "small" else 1):  # one paper-size CPU step takes seconds
             t0 = time.perf_counter()
             step()
             times.append(time.perf_counter() - t0)
         ms = 1000 * statistics.median(times)
-        gflop = fc.get_total_flops() / 1e9
-        out[name] = {"step_ms": ms, "samples_per_s_cpu": 4 / (ms / 1000), "gflop_per_step": gflop,
-                     "samples_per_s_gpu_est": 4 / (gflop / (gpu_tflops * 1e3))}
+        out[name] = {"step_ms": ms, "samples_per_s_cpu": 4 / (ms / 1000)}
     return out
 
 
