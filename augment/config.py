@@ -475,12 +475,17 @@ def _check_fields(v, origin: str) -> None:
     if unknown:
         raise ConfigError(f"{what} names unknown field(s) {', '.join(map(repr, unknown))}; known: "
                           f"{', '.join(AUDIO_FIELDS)}")
-    dup = sorted({x for x in v if v.count(x) > 1})
-    if dup:
-        raise ConfigError(f"{what} lists {', '.join(map(repr, dup))} more than once")
+    _no_duplicates(v, what)
     lack = [x for x in REQUIRED_AUDIO_FIELDS if x not in v]
     if lack:
         raise ConfigError(f"{what} lacks {', '.join(map(repr, lack))}; every sample stores outer and inear")
+
+
+def _no_duplicates(v: list, what: str) -> None:
+    """A ConfigError naming the entries ``v`` lists more than once (``what``: the key and value)."""
+    dup = sorted({x for x in v if v.count(x) > 1})
+    if dup:
+        raise ConfigError(f"{what} lists {', '.join(map(repr, dup))} more than once")
 
 
 def _check_flac16_fields(sh: dict, origin: str) -> None:
@@ -493,9 +498,7 @@ def _check_flac16_fields(sh: dict, origin: str) -> None:
     if unknown:
         raise ConfigError(f"{what} names field(s) {', '.join(map(repr, unknown))} the set does not store; "
                           f"stored ([shards] fields): {', '.join(sh['fields'])}")
-    dup = sorted({x for x in v if v.count(x) > 1})
-    if dup:
-        raise ConfigError(f"{what} lists {', '.join(map(repr, dup))} more than once")
+    _no_duplicates(v, what)
     if v and sh["format"] != "flac24":
         raise ConfigError(f"{what} applies to FLAC only, not to [shards] format = {sh['format']!r} "
                           "(float32, no bits to choose)")
