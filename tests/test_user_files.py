@@ -321,3 +321,64 @@ def test_a_shard_copied_without_its_mtime_is_kept_on_its_md5(toy_models, tmp_pat
     assert r.exit_code == 0 and "0 shards written, 12 up to date" in r.output, r.output
     side = json.loads((tmp_path / "lowpass" / ".train-000000.tar.json").read_text())
     assert side["mtime_ns"] == tar.stat().st_mtime_ns  # refreshed: the next run trusts size and mtime again
+
+
+# --- --log-file -------------------------------------------------------------------------------
+
+
+def _close_log_handlers():
+    import logging
+
+    for name in ("ovaug", "ovaug.progress", "ovaug.progress.file"):
+        lg = logging.getLogger(name)
+        for h in list(lg.handlers):
+            if isinstance(h, logging.FileHandler):
+                lg.removeHandler(h)
+                h.close()
+
+
+def test_log_file_over_a_file_of_the_user_is_refused(tmp_path):
+    """``--log-file`` appends; given a manifest, a configuration or notes by mistake, it refuses
+    with one line and leaves the file as it was (bytes and mtime), whatever the command."""
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    cfg = write_config(tmp_path / "mine.toml", tmp_path, "mine")
+    manifest = tmp_path / "recordings.jsonl"
+    manifest.write_text('{"id": "a", "speaker": "s"}\n')
+    for path in (notes, cfg, manifest):
+        before = state(path)
+        for cmd in (["manifest", "--help"], ["toy", "--out", str(tmp_path / "toy")]):
+            refused(run(["--log-file", path, *cmd]), path, "--log-file", "not a log ovaug wrote")
+            assert state(path) == before
+    assert not (tmp_path / "toy").exists()
+    r = run(["--log-file", tmp_path, "manifest", "--help"])  # a folder: click's usage error
+    assert r.exit_code == 2 and "is a directory" in r.output, r.output
+
+
+def test_log_file_of_ovaug_is_appended_to(tmp_path):
+    """A log ovaug wrote (its own line format) is appended to by the next run; an empty or
+    missing file is written."""
+    import logging
+
+    from augment.stages.progress import configure_logging
+
+    log = tmp_path / "run.log"
+    configure_logging(log_file=str(log))
+    logging.getLogger("ovaug").warning("first run")
+    _close_log_handlers()
+    first = log.read_text()
+    assert first.strip().endswith("WARNING first run"), first
+    try:
+        r = run(["--log-file", log, "manifest", "--help"])
+        assert r.exit_code == 0, r.output
+        logging.getLogger("ovaug").warning("second run")
+    finally:
+        _close_log_handlers()
+    text = log.read_text()
+    assert text.startswith(first) and text.strip().endswith("WARNING second run"), text
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    try:
+        assert run(["--log-file", empty, "manifest", "--help"]).exit_code == 0
+    finally:
+        _close_log_handlers()

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -41,7 +42,8 @@ log = logging.getLogger("ovaug")
 
 PathLike = str | os.PathLike
 
-__all__ = ["RunInputs", "claim_file", "file_sidecar", "may_write", "owned_file", "refuse_input", "stamp_file"]
+__all__ = ["RunInputs", "claim_file", "file_sidecar", "may_append_log", "may_write", "owned_file", "refuse_input",
+           "stamp_file"]
 
 
 def _real(path: PathLike) -> str:
@@ -211,3 +213,37 @@ def stamp_file(path: PathLike) -> None:
     except OSError as e:
         raise output_error(e, p) from None
     write_json_atomic(file_sidecar(p), rec)
+
+
+#: the first line of a log file ovaug wrote (``--log-file``: ``%(asctime)s %(levelname)s ...``)
+LOG_LINE = re.compile(rb"^\d{4}-\d{2}-\d{2} \d{2}:\d{2}:\d{2},\d{3} (DEBUG|INFO|WARNING|ERROR|CRITICAL) ")
+
+
+def may_append_log(path: PathLike) -> None:
+    """Refuse (:class:`OutputExistsError`) to append ``--log-file`` lines to ``path`` unless it is
+    missing, empty, or a log ovaug wrote (its first line is one of ovaug's log lines): logs are
+    appended to, so a rerun keeps the earlier runs' lines, but a manifest, a configuration or a
+    recording given there by mistake is never touched.
+
+    >>> import tempfile; d = tempfile.mkdtemp(); f = os.path.join(d, "notes.txt")
+    >>> _ = open(f, "w").write("my notes\\n")
+    >>> may_append_log(f)
+    Traceback (most recent call last):
+    ...
+    augment.errors.OutputExistsError: ...notes.txt: --log-file exists and is not a log ovaug wrote (it begins 'my notes'); choose another log file
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise OutputExistsError(f"{path}: --log-file is a folder; give a file name")
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(256)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise OutputExistsError(f"{path}: --log-file cannot be read ({e.strerror or e}); choose another log file") from None
+    if not head or LOG_LINE.match(head):
+        return
+    first = head.split(b"\n", 1)[0][:40].decode("utf-8", "replace")
+    raise OutputExistsError(f"{path}: --log-file exists and is not a log ovaug wrote (it begins {first!r}); "
+                            "choose another log file")
