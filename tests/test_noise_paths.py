@@ -112,6 +112,24 @@ def test_measured_inear_receiver_is_used_as_it_is(toy_root):
         np.testing.assert_array_equal(dev.outer, ref.outer)
 
 
+def test_a_set_naming_its_outer_and_inear_receivers_needs_no_receiver_setting(toy_root, tmp_path):
+    """Receivers unset (the default of ``toy = false``) and a SOFA file whose receivers are named
+    ``outer`` and ``inear``: its measured in-ear path is used, not one derived from receiver 0;
+    a head set's receivers (other names) still get the derived path."""
+    from augment.io.sofa import read_sofa, write_sofa
+    from augment.stages.shard_plan import load_device
+
+    path = toy_root / "toy" / "hrtf" / "t02.sofa"
+    dev = load_device(str(path), "", "", "leakage")
+    ref = device_from_receivers(read_sofa(path), outer="outer", inear="inear")
+    assert not dev.inear_derived
+    np.testing.assert_array_equal(dev.inear, ref.inear)
+    np.testing.assert_array_equal(dev.outer, ref.outer)
+    head_path = tmp_path / "head.sofa"
+    write_sofa(head_path, synthetic_head_hrirs())
+    assert load_device(str(head_path), "", "", "leakage").inear_derived
+
+
 # ------------------------------------------------------------------ item 5: copies from the file
 
 

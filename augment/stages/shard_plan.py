@@ -113,8 +113,9 @@ def hrtf_sets(hrtf: str, talkers) -> dict[str, Path]:
 def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_inear: str = "leakage"):
     """Device HRIRs at 16 kHz for the 8 directions, from a SOFA file (cached per process).
 
-    A set with an in-ear receiver (``[spatial] inear_receiver``) is used as it is; a head-only set
-    gets a derived in-ear path, ``derived_inear`` (``[spatial] derived_inear``) naming the model
+    A set with an in-ear receiver (``[spatial] inear_receiver``, or, with both receivers unset,
+    receivers named ``outer`` and ``inear`` in the file) is used as it is; a head-only set gets a
+    derived in-ear path, ``derived_inear`` (``[spatial] derived_inear``) naming the model
     (:func:`augment.dsp.hrir.device_from_head_hrirs`)."""
     from augment.dsp.hrir import device_from_head_hrirs, device_from_receivers
 
@@ -127,6 +128,10 @@ def load_device(path: str, outer_receiver: str, inear_receiver: str, derived_ine
 
     if outer_receiver and inear_receiver:
         return device_from_receivers(hrirs, outer=rec(outer_receiver), inear=rec(inear_receiver))
+    if not outer_receiver and not inear_receiver and {"outer", "inear"} <= set(hrirs.receivers):
+        # a device set that names its microphones (the toy sets, or a user's set made like them):
+        # its own in-ear receiver, never a derived one
+        return device_from_receivers(hrirs, outer="outer", inear="inear")
     return device_from_head_hrirs(hrirs, outer_receiver=rec(outer_receiver) if outer_receiver else 0,
                                   model=derived_inear)
 
