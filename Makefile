@@ -35,8 +35,11 @@ toy: $(OVAUG)
 models: $(OVAUG)
 	$(OVAUG) models build $(OPTS) $(EFFORT)
 
+# the suite in parallel processes (pytest-xdist), one test file per process at a time so each
+# file's fixtures are built once; TEST_WORKERS=0 runs it in this process alone
+TEST_WORKERS ?= auto
 test: $(OVAUG)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --maxprocesses 4 --dist loadfile
 
 # ruff with the small rule set of pyproject.toml ([tool.ruff.lint]); run by .ci/run before the tests
 lint: $(OVAUG)
