@@ -137,7 +137,7 @@ class ShardsConfig:
     # the codec's cost (format flac24 only): fields stored as 16-bit FLAC instead of 24-bit (e.g.
     # ["noise_outer", "noise_inear"]: a remixing trainer's noise; the training targets should stay
     # 24-bit), and the FLAC compression level 0-8 (5: libFLAC's default; 0 encodes faster, a few %
-    # more bytes, the same values). README "Determinism, resume, failures, scale"; make bench.
+    # more bytes, the same values). docs/determinism.md; make bench.
     flac16_fields: list = field(default_factory=list)
     flac_level: int = 5
 

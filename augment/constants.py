@@ -14,7 +14,7 @@ N_BINS = FRAME_LENGTH // 2 + 1  # 65 one-sided frequency bins, 0 ... 2.5 kHz
 # --- Audio domain of the training data (paper Sec. V-B) -------------------------------------
 AUDIO_FS = 16000  # Hz, sampling rate of stored signals and of the aligner input (paper)
 
-# --- Inputs the pipeline accepts (choices, documented in README "Bad input") ---------------
+# --- Inputs the pipeline accepts (choices, documented in docs/determinism.md, "Bad input")
 MIN_FS = 8000  # Hz, lowest input sampling rate accepted (downsample stage, manifest validate)
 MAX_FS = 48000  # Hz, highest input sampling rate accepted (downsample stage, manifest validate)
 # Minimum durations: shorter files carry too few 12.8 ms model frames (0.5 s = 39 frames at
@@ -45,7 +45,7 @@ DIRECTION_STEP_DEG = 45.0  # degrees between directions (paper)
 P_POINT_SOURCE = 0.5  # probability of point-source noise, else pseudo-diffuse (paper)
 WHITE_NOISE_MAX_DB = -60.0  # dB re in-ear noise power, upper end of the white-noise level (paper)
 
-# --- Choices where the paper is open (documented in README) ---------------------------------
+# --- Choices where the paper is open (documented in docs/stages.md) --------------------------
 SMOOTHING_ALPHA = 0.5  # recursive RTF smoothing constant, eq. (11); not given in the paper
 SEED = 0  # default run seed
 
@@ -67,7 +67,7 @@ MAX_PAIR_LENGTH_DIFF_S = 0.010  # s, outer and in-ear lengths of a pair may diff
 #: the audio fields a shard sample can store, in their canonical order ([shards] fields picks)
 AUDIO_FIELDS = ("outer", "inear", "clean", "clean_inear", "noise_outer", "noise_inear")
 
-# --- Plausibility of a paired recording (augment/dsp/plausibility.py; README "Bad input") ------
+# --- Plausibility of a paired recording (augment/dsp/plausibility.py; docs/determinism.md) ----
 # Derived from the real pairs in ../shared/data/paired_body (TAPS air/throat, EBEN reference/in-ear)
 # and the toy corpus, against swapped, copied and delayed variants (bench/pair_plausibility.py).
 PAIR_LOW_BAND_HZ = (50.0, 2000.0)  # Hz, the band where an in-ear microphone carries own voice

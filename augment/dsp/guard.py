@@ -29,7 +29,7 @@ The guarded estimate keeps the paper's ratio where the data carries it and a pri
 
 With ``MIN_FRAMES = 1``, ``MIN_ENERGY_FRAMES = 0`` and no bound (``max_gain_db = inf``) this is the
 paper's estimate for every label with frames. How the thresholds were chosen (measured on the
-TAPS pairs): README, "Guarded estimation".
+TAPS pairs): docs/stages.md, "Guarded estimation".
 """
 
 from __future__ import annotations

@@ -251,7 +251,7 @@ def device_from_head_hrirs(
       curve divided by the diffuse-field gain of ``o + g c``, ``sqrt(sum_d |o_d + g c_d|^2 /
       sum_d |o_d|^2)`` over the selected directions, so that the in-ear level of diffuse noise
       follows the insertion-loss curve (point sources deviate from it by direction).
-      Calibration of g (README "Spatialize", ``bench/noise_coherence.py``): with 0.5, a fixed
+      Calibration of g (docs/stages.md "Spatialize", ``bench/noise_coherence.py``): with 0.5, a fixed
       outer -> in-ear filter fitted for the ipsilateral direction cancels >= 10 dB of the in-ear
       noise (100 Hz - 2 kHz) from -65 to +55 degrees around it, one fitted for diffuse noise from
       -100 to +85 degrees (ARI nh898; KU100 and KEMAR: +-60 and +-85 degrees), close to what was

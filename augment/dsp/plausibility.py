@@ -1,8 +1,8 @@
 """Plausibility of a paired recording: is the in-ear channel really an in-ear microphone of the
 same take as the outer channel? Pure arrays in, a :class:`PairPlausibility` out (no file I/O).
 
-The rules and their thresholds (``augment/constants.py``, ``PAIR_*``; derived in README "Bad
-input" from the real pairs of ``../shared/data/paired_body`` and the toy corpus against swapped,
+The rules and their thresholds (``augment/constants.py``, ``PAIR_*``; derived in docs/determinism.md,
+"Bad input", from the real pairs of ``../shared/data/paired_body`` and the toy corpus against swapped,
 copied and delayed variants, ``bench/pair_plausibility.py``):
 
 * **band limitation** (swapped files, a band-limited outer): the in-ear's energy share above 2 kHz,

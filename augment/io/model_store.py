@@ -1,6 +1,6 @@
 """HDF5 store of an :class:`~augment.dsp.models.RTFModelSet` (one file per model set).
 
-Layout (schema version 3; documented in the README):
+Layout (schema version 3; documented in docs/model-file.md):
 
 ``/`` attributes
     ``format`` = "ovaug-rtf-models", ``schema_version`` = 3, ``fs`` (Hz), ``frame_length``,

@@ -5,7 +5,7 @@ reads five) and then cast every other sample to it: a field that is ``null`` in 
 sample and a list in a diffuse one makes them fail ("Couldn't cast array of type list<int64> to
 null"). So a value that does not apply to a sample is written as a sentinel of the field's own
 type (:data:`ABSENT`); a ``None`` anywhere else is a bug and raises :class:`ValueError` naming the
-field (declare its sentinel here and in README.md, "Shards").
+field (declare its sentinel here and in docs/shards.md).
 
 Lists that can be empty in one sample and filled in another of the same set would still be
 inferred as ``list<null>`` from the first samples, so ``spatial.shifts_samples`` of a point source
@@ -49,7 +49,7 @@ ABSENT: dict[str, Any] = {
     "inear_snr_db": -999.0,  # not finite (no in-ear noise or no in-ear speech)
 }
 
-#: what each sentinel means, for the dataset card and README
+#: what each sentinel means, for the dataset card and docs/shards.md
 ABSENT_MEANING: dict[str, str] = {
     "alpha": "technique without frame-RTF smoothing (speech-independent, lowpass, recorded)",
     "text": "no transcript",

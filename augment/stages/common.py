@@ -288,7 +288,7 @@ def progress_map(
 def inventory_for(cfg: Config):
     """The label inventory of a pipeline: the German inventory whatever ``[align] language``
     says (espeak-ng's G2P takes the language; the labels, the phone loop's phone set and the
-    model files' label axis are the German 65, README "Alignment")."""
+    model files' label axis are the German 65, docs/stages.md "Align")."""
     from ..align.inventory import GERMAN_INVENTORY
 
     return GERMAN_INVENTORY
