@@ -2,7 +2,7 @@
 same take as the outer channel? Pure arrays in, a :class:`PairPlausibility` out (no file I/O).
 
 The rules and their thresholds (``augment/constants.py``, ``PAIR_*``; derived in docs/determinism.md,
-"Bad input", from the real pairs of ``../shared/data/paired_body`` and the toy corpus against swapped,
+"Implausible pairs", from the real pairs of ``../shared/data/paired_body`` and the toy corpus against swapped,
 copied and delayed variants, ``bench/pair_plausibility.py``):
 
 * **band limitation** (swapped files, a band-limited outer): the in-ear's energy share above 2 kHz,
