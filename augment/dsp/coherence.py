@@ -202,9 +202,48 @@ def precompensate(q: np.ndarray, C: np.ndarray) -> np.ndarray:
     return out.reshape(q.shape)
 
 
+#: how a label's incoherent ratio is formed (:func:`incoherent_model`'s ``label_model``)
+LABEL_MODELS = ("pooled-fallback", "label-shrinkage")
+
+
+def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray,
+                        n0: float = MIN_FRAMES) -> np.ndarray:
+    """Per-label residual power per unit outer energy, shrunk toward the talker's pooled ratio by
+    the label's frame count (issue #20)::
+
+        q̃_p(k) = w_p R_p(k) / E_p + (1 − w_p) q̄(k),   w_p = n_p / (n_p + n0),
+        q̄(k) = Σ_p R_p(k) / Σ_p E_p
+
+    ``n_p`` the label's frames, ``n0`` the prior's weight in frames (default
+    :data:`~augment.dsp.guard.MIN_FRAMES`, the count below which the hard-threshold model takes
+    ``q̄`` outright); a label without frames or outer energy takes ``q̄``.
+
+    Args:
+        residual: ``R_p``, shape (P, K). energy: ``E_p``, shape (P,). frames: ``n_p``, shape (P,).
+    Returns:
+        ``q̃``, shape (P, K).
+
+    >>> r = np.array([[4.0, 0.0], [0.0, 0.0]]); e = np.array([2.0, 0.0])
+    >>> shrunk_label_ratios(r, e, np.array([8, 0]), n0=8).tolist()
+    [[1.5, 0.0], [2.0, 0.0]]
+    """
+    residual = np.asarray(residual, float)
+    energy = np.asarray(energy, float)
+    n = np.asarray(frames, float)
+    total = float(energy[n > 0].sum())
+    if not total > 0:
+        raise ValueError("the model has no outer energy: no incoherent ratio can be formed")
+    pooled = residual[n > 0].sum(axis=0) / total
+    has = (n > 0) & (energy > 0)
+    w = np.where(has, n / (n + float(n0)), 0.0)
+    own = residual / np.where(has, energy, 1.0)[:, None]
+    return w[:, None] * own + (1.0 - w[:, None]) * pooled[None, :]
+
+
 def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray, si_residual: np.ndarray,
                      hb_residual: np.ndarray | None = None, hb_energy: float | None = None,
-                     min_frames: int = MIN_FRAMES, si_source: str = "si_residual") -> IncoherentModel:
+                     min_frames: int = MIN_FRAMES, si_source: str = "si_residual",
+                     label_model: str = "pooled-fallback") -> IncoherentModel:
     """Coefficient variances of a model from its residuals (module docstring).
 
     Args:
@@ -215,6 +254,8 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
             ``"sd_residual"`` (the speech-dependent transfers' residual pooled over the labels,
             ``Σ_p R_p / E``: the in-ear power no transfer explains, so the SI technique's missing
             speech dependence is not filled in as noise; issue #20).
+        label_model: ``"pooled-fallback"`` (a label's own ratio from ``min_frames`` frames, else the
+            pooled one) or ``"label-shrinkage"`` (:func:`shrunk_label_ratios` with ``n0 = min_frames``).
     Returns:
         :class:`IncoherentModel`.
     """
@@ -228,6 +269,11 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     own = (frames >= max(int(min_frames), 1)) & (energy > 0)
     q_sd = np.where(own[:, None], residual / np.where(own, energy, 1.0)[:, None], pooled[None, :])
     C = leakage_matrix(FRAME_LENGTH, HOP)
+    if label_model == "label-shrinkage":
+        q_sd = shrunk_label_ratios(residual, energy, frames, max(int(min_frames), 1))
+        own = (frames > 0) & (energy > 0)
+    elif label_model != "pooled-fallback":
+        raise ValueError(f"label_model {label_model!r}: use one of {', '.join(LABEL_MODELS)}")
     v_sd = np.tile(precompensate(pooled, C), (len(q_sd), 1))  # labels without their own ratio
     v_sd[own] = precompensate(q_sd[own], C)
     v_hb = None
