@@ -50,10 +50,48 @@ VARIANTS = {
     "pooled-fallback": {"label_model": "pooled-fallback", "si_source": "si_residual"},
     "label-shrinkage": {"label_model": "label-shrinkage", "si_source": "si_residual"},
     "label-shrinkage-si-pooled": {"label_model": "label-shrinkage", "si_source": "sd_residual"},
+    "label-shrinkage, prior w/o sil": {"label_model": "label-shrinkage", "si_source": "si_residual", "no_sil": True},
+    "label-shrinkage n0=64": {"label_model": "label-shrinkage", "si_source": "si_residual", "min_frames": 64},
+    "label-shrinkage n0=2": {"label_model": "label-shrinkage", "si_source": "si_residual", "min_frames": 2},
+    "pooled-fallback min 2 frames": {"label_model": "pooled-fallback", "si_source": "si_residual", "min_frames": 2},
+    "pooled only (n0=inf), SI pooled": {"label_model": "label-shrinkage", "si_source": "sd_residual", "min_frames": 10**9},
     # diagnostic: the same model with unit-modulus coefficients (random phase, |Z| = 1), to see how
     # much of the gap the draws' own log-power spread takes away (not a model on offer)
+    "bin-scaled (R_p(k)/A_p(k), |So(k,l)|^2)": {"bin": 0},
+    "band-scaled, +-2 bins": {"bin": 2},
+    "band-scaled, +-8 bins": {"bin": 8},
     "pooled-fallback, |Z| = 1": {"label_model": "pooled-fallback", "si_source": "si_residual", "unit": True},
 }
+
+
+_INCOHERENT_SPECTRUM = coherence.incoherent_spectrum
+
+
+_HALF = [0]
+
+
+def _band(a: np.ndarray) -> np.ndarray:
+    """Sum over +-h bins along the last axis (h = _HALF[0])."""
+    h = _HALF[0]
+    if h == 0:
+        return a
+    c = np.cumsum(np.pad(a, [(0, 0)] * (a.ndim - 1) + [(h + 1, h)]), axis=-1)
+    return c[..., 2 * h + 1:] - c[..., : -2 * h - 1]
+
+
+def _bin_spectrum(So, v, z):
+    vt = v[None, :] if v.ndim == 1 else v
+    return (np.sqrt(vt * _band(np.abs(So.T) ** 2)) * z).T
+
+
+def _bin_model(m, auto, min_frames=8):
+    from augment.dsp.coherence import IncoherentModel
+
+    auto = _band(auto)
+    ok = (m.frames >= min_frames)[:, None] & (auto > 0)
+    pooled = m.residual[m.frames > 0].sum(0) / np.maximum(auto[m.frames > 0].sum(0), 1e-30)
+    v_sd = np.where(ok, m.residual / np.where(auto > 0, auto, 1.0), pooled[None, :])
+    return IncoherentModel(m.si_residual / np.maximum(auto.sum(0), 1e-30), v_sd, None)
 
 
 def _unit_modulus(rng, n_frames, n_bins, real_dc=True):
@@ -69,7 +107,7 @@ def _se(x: np.ndarray) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", required=True)
-    ap.add_argument("--estimator", default="guarded", choices=("least-squares", "guarded"))
+    ap.add_argument("--estimator", default="guarded", choices=("least-squares", "guarded", "power-matched"))
     ap.add_argument("--high-band", action="store_true")
     ap.add_argument("--alpha", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
@@ -96,7 +134,8 @@ def main() -> None:
     folds = folds_of(utts)
     for fid, kind, held in folds:
         base, who = _fold_models(kind, held, utts, talker_of, sums, hb, inv.symbols)
-        mset = base if args.estimator == "least-squares" else base.with_estimator("guarded", prior="speech_independent")
+        mset = (base if args.estimator == "least-squares" else base.with_estimator(args.estimator, prior="speech_independent")
+                if args.estimator == "guarded" else base.with_estimator(args.estimator))
         m = mset.model(who)
         for u in held:
             xo, _ = read_mono(audio_paths(work, u, "outer", "16k"), AUDIO_FS)
@@ -108,9 +147,17 @@ def main() -> None:
             shuf = shuffled_segments(lab, rng_for(args.seed, f"shuffle/{u}"))
             for vname, v in VARIANTS.items():
                 v = dict(v or {})
+                if v.pop("no_sil", False):
+                    v["prior_labels"] = np.array([p != "sil" for p in inv.symbols])
                 coherence.complex_normals = _unit_modulus if v.pop("unit", False) else _COMPLEX_NORMALS
-                inc = None if vname == "none" else incoherent_model(
-                    m.residual, m.energy, m.frames, m.si_residual, m.hb_residual, m.hb_energy, **v)
+                binned = "bin" in v
+                _HALF[0] = v.pop("bin", 0)
+                coherence.incoherent_spectrum = _bin_spectrum if binned else _INCOHERENT_SPECTRUM
+                if binned:
+                    inc = _bin_model(m, mset.sums_of(who).auto)
+                else:
+                    inc = None if vname == "none" else incoherent_model(
+                        m.residual, m.energy, m.frames, m.si_residual, m.hb_residual, m.hb_energy, **v)
                 for tech, key, lb in (("speech_independent_individual", "si", lab),
                                       ("speech_dependent_individual", "sd", lab),
                                       ("speech_dependent_individual", "shuf", shuf)):

@@ -207,7 +207,7 @@ LABEL_MODELS = ("pooled-fallback", "label-shrinkage")
 
 
 def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray,
-                        n0: float = MIN_FRAMES) -> np.ndarray:
+                        n0: float = MIN_FRAMES, prior_labels: np.ndarray | None = None) -> np.ndarray:
     """Per-label residual power per unit outer energy, shrunk toward the talker's pooled ratio by
     the label's frame count (issue #20)::
 
@@ -216,7 +216,10 @@ def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.nda
 
     ``n_p`` the label's frames, ``n0`` the prior's weight in frames (default
     :data:`~augment.dsp.guard.MIN_FRAMES`, the count below which the hard-threshold model takes
-    ``q̄`` outright); a label without frames or outer energy takes ``q̄``.
+    ``q̄`` outright); a label without frames or outer energy takes ``q̄``. ``prior_labels`` (bool,
+    (P,)) restricts the sums of ``q̄`` to those labels (e.g. all but ``sil``: the pauses' residual,
+    ambient and sensor noise that does not scale with the voice, then does not set the prior of
+    the speech labels); None: every label with frames.
 
     Args:
         residual: ``R_p``, shape (P, K). energy: ``E_p``, shape (P,). frames: ``n_p``, shape (P,).
@@ -230,10 +233,13 @@ def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.nda
     residual = np.asarray(residual, float)
     energy = np.asarray(energy, float)
     n = np.asarray(frames, float)
-    total = float(energy[n > 0].sum())
+    use = n > 0
+    if prior_labels is not None and (use & np.asarray(prior_labels, bool) & (energy > 0)).any():
+        use = use & np.asarray(prior_labels, bool)
+    total = float(energy[use].sum())
     if not total > 0:
         raise ValueError("the model has no outer energy: no incoherent ratio can be formed")
-    pooled = residual[n > 0].sum(axis=0) / total
+    pooled = residual[use].sum(axis=0) / total
     has = (n > 0) & (energy > 0)
     w = np.where(has, n / (n + float(n0)), 0.0)
     own = residual / np.where(has, energy, 1.0)[:, None]
@@ -243,7 +249,7 @@ def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.nda
 def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray, si_residual: np.ndarray,
                      hb_residual: np.ndarray | None = None, hb_energy: float | None = None,
                      min_frames: int = MIN_FRAMES, si_source: str = "si_residual",
-                     label_model: str = "pooled-fallback") -> IncoherentModel:
+                     label_model: str = "pooled-fallback", prior_labels: np.ndarray | None = None) -> IncoherentModel:
     """Coefficient variances of a model from its residuals (module docstring).
 
     Args:
@@ -255,7 +261,9 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
             ``Σ_p R_p / E``: the in-ear power no transfer explains, so the SI technique's missing
             speech dependence is not filled in as noise; issue #20).
         label_model: ``"pooled-fallback"`` (a label's own ratio from ``min_frames`` frames, else the
-            pooled one) or ``"label-shrinkage"`` (:func:`shrunk_label_ratios` with ``n0 = min_frames``).
+            pooled one) or ``"label-shrinkage"`` (:func:`shrunk_label_ratios` with ``n0 = min_frames``
+            and ``prior_labels``; the pooled ratio of the labels without frames too).
+        prior_labels: ``"label-shrinkage"`` only: the labels the prior is pooled over (bool, (P,)).
     Returns:
         :class:`IncoherentModel`.
     """
@@ -270,8 +278,8 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     q_sd = np.where(own[:, None], residual / np.where(own, energy, 1.0)[:, None], pooled[None, :])
     C = leakage_matrix(FRAME_LENGTH, HOP)
     if label_model == "label-shrinkage":
-        q_sd = shrunk_label_ratios(residual, energy, frames, max(int(min_frames), 1))
-        own = (frames > 0) & (energy > 0)
+        q_sd = shrunk_label_ratios(residual, energy, frames, max(int(min_frames), 1), prior_labels)
+        own = np.ones(len(q_sd), bool)  # every row set: labels without frames hold the (restricted) prior
     elif label_model != "pooled-fallback":
         raise ValueError(f"label_model {label_model!r}: use one of {', '.join(LABEL_MODELS)}")
     v_sd = np.tile(precompensate(pooled, C), (len(q_sd), 1))  # labels without their own ratio
