@@ -26,7 +26,7 @@ import numpy as np
 
 from augment.constants import AUDIO_FS, MODEL_FS
 from augment.dsp.fidelity import FRAME, HOP, active_frames
-from augment.dsp.high_band import high_band_spectra
+from augment.dsp.high_band import high_band_spectra, in_ear_transients
 from augment.dsp.models import AVERAGE, RTFModelSet
 from augment.dsp.resample import resample
 from augment.dsp.rtf import accumulate_spectra
@@ -35,7 +35,9 @@ from augment.dsp.stft import wola_analysis
 from augment.io.audio import read_mono
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "paired_body"
-BANDS_HZ = ((2500.0, 4000.0), (4000.0, 8000.0))
+#: 2.5–4 and 4–8 kHz (the earlier table), and issue #20's 4–7 kHz: the half-octaves 4–5.66 and
+#: 5.66–7 kHz and the band as a whole
+BANDS_HZ = ((2500.0, 4000.0), (4000.0, 8000.0), (4000.0, 5657.0), (5657.0, 7000.0), (4000.0, 7000.0))
 
 
 def load_pair(outer: Path, inear: Path):
@@ -58,9 +60,14 @@ def talker_sums(pairs):
     return s, hb
 
 
-def band_errors(rec, sim, outer) -> list[float]:
+def band_errors(rec, sim, outer, skip_transients: bool = False) -> list[float]:
+    """Level of ``sim`` re ``rec`` per band of :data:`BANDS_HZ`, dB, on the speech-active frames;
+    ``skip_transients``: without the frames where the recorded in-ear channel has a transient the
+    outer one does not carry (:func:`augment.dsp.high_band.in_ear_transients`: clicks, not own voice)."""
     R, S = wola_analysis(rec, FRAME, HOP), wola_analysis(sim, FRAME, HOP)
     act = active_frames(outer)
+    if skip_transients:
+        act = act & ~in_ear_transients(wola_analysis(outer, FRAME, HOP), R)
     f = np.fft.rfftfreq(FRAME, 1.0 / AUDIO_FS)
     out = []
     for lo, hi in BANDS_HZ:
@@ -77,6 +84,7 @@ def errors(models: RTFModelSet, talker, pair, seed: int = 0) -> dict:
         y, _ = simulate_inear(xo16, "speech_independent_individual", m.si, m.sd, None, 0.5,
                               np.random.default_rng(seed), hb_rtf=m.hb, incoherent=inc)
         res[name] = band_errors(xi16, y, xo16)
+        res[name + ", reference without transients"] = band_errors(xi16, y, xo16, True)
     return res
 
 
@@ -119,12 +127,14 @@ def main(argv=None) -> int:
         print(f"{DATA}: not present", file=sys.stderr)
         return 1
     res = {**eben(), **taps()}
-    print("| held-out | 2.5–4 kHz | 4–8 kHz | coherent only 2.5–4 | 4–8 |\n|---|---:|---:|---:|---:|")
+    print("| held-out | 2.5–4 kHz | 4–8 kHz | 4–5.66 kHz | 5.66–7 kHz | 4–7 kHz | same, reference without transients: 4–5.66 | 5.66–7 | coherent only 2.5–4 | 4–8 |\n"
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for k, v in res.items():
-        d, c = v["default"], v["coherent only"]
-        print(f"| {k} | {d[0]:+.1f} | {d[1]:+.1f} | {c[0]:+.1f} | {c[1]:+.1f} |")
+        d, c, t = v["default"], v["coherent only"], v["default, reference without transients"]
+        print(f"| {k} | {d[0]:+.1f} | {d[1]:+.1f} | {d[2]:+.1f} | {d[3]:+.1f} | {d[4]:+.1f} | {t[2]:+.1f} | {t[3]:+.1f} "
+              f"| {c[0]:+.1f} | {c[1]:+.1f} |")
     tp = np.array([v["default"] for k, v in res.items() if k.startswith("TAPS")])
-    print(f"TAPS mean: {tp.mean(0)[0]:+.2f} / {tp.mean(0)[1]:+.2f} dB")
+    print("TAPS mean: " + " / ".join(f"{x:+.2f}" for x in tp.mean(0)) + " dB (bands as the columns)")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     return 0

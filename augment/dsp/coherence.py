@@ -62,6 +62,9 @@ from .high_band import HB_FRAME, HB_FS, HB_HOP
 from .stft import sqrt_hann
 
 FLOOR_REL = 1e-9  # target floor re the row's largest value in the pre-compensation (≈ −90 dB)
+#: half-width in bins (39 Hz each at 5 kHz) of the outer power envelope of the envelope-following
+#: incoherent part (:func:`band_power`; ±2 bins = 195 Hz; issue #20, bench/sd_si_gap.py)
+ENVELOPE_HALF_BINS = 2
 
 
 
@@ -73,11 +76,14 @@ class IncoherentModel:
         v_si: for the speech-independent RTF, shape (K,).
         v_sd: per label for the speech-dependent RTFs, shape (P, K).
         v_hb: the high band's on the 16 kHz grid, shape (HB_BINS,), or None.
+        envelope: β of the envelope-following scaling (:func:`incoherent_spectrum`); 0: the frame
+            energy alone (issue #8's model; ``v_si``, ``v_sd`` then are per unit frame energy).
     """
 
     v_si: np.ndarray
     v_sd: np.ndarray
     v_hb: np.ndarray | None = None
+    envelope: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,7 @@ class IncoherentDraw:
         n_frames, n_bins: L (frames of the whole utterance at 5 kHz) and K.
         v_hb: the high band's variance (HB_BINS,), or None (no high band).
         n_frames_hb: frames L16 of the utterance on the 16 kHz grid, or None.
+        envelope: the model's β (:class:`IncoherentModel`).
     """
 
     v: np.ndarray
@@ -104,6 +111,7 @@ class IncoherentDraw:
     n_bins: int
     v_hb: np.ndarray | None = None
     n_frames_hb: int | None = None
+    envelope: float = 0.0
 
     def z(self, l0: int = 0, l1: int | None = None) -> np.ndarray:
         """CN(0, 1) coefficients of the 5 kHz frames ``[l0, l1)`` (clipped to ``[0, L)`` like a
@@ -296,6 +304,42 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     return IncoherentModel(v_si, v_sd, v_hb)
 
 
+def envelope_variances(model: IncoherentModel, auto: np.ndarray, energy: np.ndarray, frames: np.ndarray,
+                       envelope: float, min_frames: int = MIN_FRAMES) -> IncoherentModel:
+    """The envelope-following variant of a frame-scaled model (issue #20, beyond the paper)::
+
+        v'_p(k) = v_p(k) / b̄_p(k)^β,   b̄_p(k) = Σ_{|k'−k| ≤ 2} A_p(k') / E_p
+
+    ``A_p(k) = Σ |Yo(k)|²`` over label p's frames, ``E_p = Σ_k A_p(k)``: a frame whose envelope is
+    the label's mean envelope gets the frame-scaled power ``v_p(k) e(l)``; one with more energy
+    around bin k than the label on average gets more there (:func:`incoherent_spectrum`). So the
+    incoherent part follows the outer voice's spectral envelope frame by frame to the power β
+    (0: not at all, the model of issue #8; 1: fully, ``R_p(k) / A_p(k) · B(k,l)``). Labels without
+    their own ratio (< ``min_frames`` frames) and the SI techniques use the pooled envelope
+    ``Σ_p band(A_p) / Σ_p E_p``. The high band (``v_hb``) keeps the frame scaling.
+
+    Args:
+        model: :func:`incoherent_model`'s result (β = 0). auto: ``A_p``, shape (P, K).
+        energy: ``E_p``, shape (P,). frames: per label, shape (P,). envelope: β in (0, 1].
+    Returns:
+        :class:`IncoherentModel` with ``envelope`` = β.
+    """
+    b = float(envelope)
+    if not 0.0 < b <= 1.0:
+        raise ValueError(f"envelope exponent {envelope!r}: use a number in (0, 1]")
+    auto = np.asarray(auto, float)
+    energy = np.asarray(energy, float)
+    frames = np.asarray(frames)
+    tiny = np.finfo(float).tiny
+    has = frames > 0
+    pooled = band_power(auto[has].sum(axis=0)) / max(float(energy[has].sum()), tiny)
+    own = (frames >= max(int(min_frames), 1)) & (energy > 0)
+    ref = np.where(own[:, None], band_power(auto) / np.where(own, energy, 1.0)[:, None], pooled[None, :])
+    # bins where the reference envelope is 0 have no outer power: B(k,l)^β is ~0 there as well
+    div = np.maximum(ref, tiny) ** b
+    return IncoherentModel(model.v_si / np.maximum(pooled, tiny) ** b, model.v_sd / div, model.v_hb, b)
+
+
 def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_frames: int, alpha: float,
                     rng: np.random.Generator, n_frames_hb: int | None = None) -> IncoherentDraw:
     """The incoherent component of one whole utterance (module docstring).
@@ -324,7 +368,7 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
         raise ValueError("the coherence-matched high band needs the model's high-band residual")
     return IncoherentDraw(v, child, int(n_frames), int(model.v_sd.shape[1]),
                           model.v_hb if n_frames_hb is not None else None,
-                          int(n_frames_hb) if n_frames_hb is not None else None)
+                          int(n_frames_hb) if n_frames_hb is not None else None, float(model.envelope))
 
 
 def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_dc: bool = True) -> np.ndarray:
@@ -350,11 +394,31 @@ def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_d
     return z
 
 
-def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``sqrt(v(k,l) e(l)) Z(k,l)`` with ``e(l) = Σ_k |So(k,l)|²`` (module docstring).
+def band_power(P: np.ndarray, half: int = ENVELOPE_HALF_BINS) -> np.ndarray:
+    """``B(k) = Σ_{|k'−k| ≤ half} P(k')`` along the last axis (bins outside the grid count 0):
+    the outer power envelope the envelope-following incoherent part scales with.
+
+    >>> band_power(np.array([1.0, 2.0, 3.0, 4.0]), 1).tolist()
+    [3.0, 6.0, 9.0, 7.0]
+    """
+    P = np.asarray(P, float)
+    if half <= 0:
+        return P.copy()
+    pad = [(0, 0)] * (P.ndim - 1) + [(half + 1, half)]
+    c = np.cumsum(np.pad(P, pad), axis=-1)
+    return c[..., 2 * half + 1:] - c[..., : -2 * half - 1]
+
+
+def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray, envelope: float = 0.0) -> np.ndarray:
+    """``sqrt(v(k,l) e(l)) Z(k,l)`` with ``e(l) = Σ_k |So(k,l)|²`` (module docstring); with
+    ``envelope`` β > 0 the envelope-following part (issue #20)::
+
+        sqrt(v(k,l) e(l)^(1−β) B(k,l)^β) Z(k,l),   B(k,l) = Σ_{|k'−k| ≤ 2} |So(k',l)|²
+
+    (:func:`band_power`; ``v`` then from :func:`envelope_variances`).
 
     Args:
-        So: outer STFT, shape (K, L). v: shape (L, K) or (K,). z: shape (L, K).
+        So: outer STFT, shape (K, L). v: shape (L, K) or (K,). z: shape (L, K). envelope: β in [0, 1].
     Returns:
         shape (K, L).
     """
@@ -362,7 +426,12 @@ def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndar
     L = So.shape[1]
     if z.shape != (L, So.shape[0]):
         raise ValueError(f"{z.shape[0]} frames of incoherent coefficients for {L} frames")
-    e = np.sum(np.abs(So.T) ** 2, axis=1)  # (L,) per-frame outer energy
+    P = np.abs(So.T) ** 2
+    e = np.sum(P, axis=1)  # (L,) per-frame outer energy
     v = np.asarray(v)
     vt = v[None, :] if v.ndim == 1 else v
-    return (np.sqrt(vt * e[:, None]) * z).T
+    if not envelope:
+        return (np.sqrt(vt * e[:, None]) * z).T
+    b = float(envelope)
+    scale = e[:, None] ** (1.0 - b) * band_power(P) ** b
+    return (np.sqrt(vt * scale) * z).T

@@ -59,17 +59,30 @@ class RTFModel:
     hb_residual: np.ndarray | None = None
     hb_energy: float | None = None
     guard: object | None = None
+    auto: np.ndarray | None = None
     _incoherent: object | None = field(default=None, repr=False, compare=False)
+    _envelope_models: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def incoherent(self):
+    def incoherent(self, envelope: float = 0.0):
         """The coherence-matched model's coefficient variances (:func:`augment.dsp.coherence.incoherent_model`),
-        computed once per model."""
+        computed once per model; ``envelope`` β > 0: its envelope-following variant
+        (:func:`augment.dsp.coherence.envelope_variances`, issue #20; needs ``auto``, the outer
+        auto-spectra per label, shape (P, K))."""
         if self._incoherent is None:
             from .coherence import incoherent_model
 
             self._incoherent = incoherent_model(self.residual, self.energy, self.frames, self.si_residual,
                                                 self.hb_residual, self.hb_energy)
-        return self._incoherent
+        if not envelope:
+            return self._incoherent
+        key = float(envelope)
+        if key not in self._envelope_models:
+            from .coherence import envelope_variances
+
+            if self.auto is None:
+                raise ValueError("the envelope-following incoherent part needs the outer auto-spectra per label")
+            self._envelope_models[key] = envelope_variances(self._incoherent, self.auto, self.energy, self.frames, key)
+        return self._envelope_models[key]
 
 
 @dataclass
@@ -228,6 +241,7 @@ class RTFModelSet:
         hb = self.high_band(talker)
         m.hb = None if hb is None else hb[0]
         m.energy = s.auto.sum(axis=1)
+        m.auto = s.auto
         if talker is None or talker == AVERAGE:
             # the talkers' own residuals summed: the in-ear power a talker's own transfer leaves
             # unexplained. The residual of the pooled transfer would also count the differences

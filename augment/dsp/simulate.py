@@ -151,7 +151,7 @@ def random_label_pool(frames: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def simulate_inear_5k(x5: np.ndarray, H: np.ndarray, inc_v: np.ndarray | None = None,
-                      inc_z: np.ndarray | None = None) -> np.ndarray:
+                      inc_z: np.ndarray | None = None, inc_envelope: float = 0.0) -> np.ndarray:
     """Simulate the in-ear signal at the model rate: WOLA with per-frame or fixed RTFs.
 
     Args:
@@ -159,6 +159,7 @@ def simulate_inear_5k(x5: np.ndarray, H: np.ndarray, inc_v: np.ndarray | None = 
         H: shape (L, K) with L = n_frames(N), or (K,).
         inc_v, inc_z: the incoherent component's variances, (L, K) or (K,), and coefficients,
             (L, K) (:func:`augment.dsp.coherence.incoherent_spectrum`; beyond the paper), or None.
+        inc_envelope: its envelope exponent β (0: frame energy scaling).
     Returns:
         simulated in-ear signal at 5 kHz, shape (N,).
     """
@@ -169,7 +170,7 @@ def simulate_inear_5k(x5: np.ndarray, H: np.ndarray, inc_v: np.ndarray | None = 
     if inc_z is not None:
         from .coherence import incoherent_spectrum
 
-        Si = Si + incoherent_spectrum(So, inc_v, inc_z)
+        Si = Si + incoherent_spectrum(So, inc_v, inc_z, inc_envelope)
     return wola_synthesis(Si, len(x5))
 
 
@@ -323,7 +324,7 @@ def _low_band_range(x: np.ndarray, H: np.ndarray, s0: int, s1: int, fs: int, res
     inc_args = ()
     if inc is not None:
         v = inc.v if inc.v.ndim == 1 else inc.v[f0 : f0 + nf]
-        inc_args = (v, inc.z(f0, f0 + nf))
+        inc_args = (v, inc.z(f0, f0 + nf), inc.envelope)
     y5 = simulate_inear_5k(x5, H, *inc_args)
     return resample_range(up, y5, w0, n5, s0, s1)
 
@@ -332,7 +333,7 @@ def _low_band_whole(x: np.ndarray, H: np.ndarray, fs: int, resampler: str, inc) 
     """The 5 kHz model path for the whole utterance with ``resample_poly`` (rates without the block
     evaluation); shape (N,)."""
     x5 = resample(x, fs, MODEL_FS, method=resampler)
-    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z()) if inc is not None else ()))
+    y5 = simulate_inear_5k(x5, H, *((inc.v, inc.z(), inc.envelope) if inc is not None else ()))
     return resample(y5, MODEL_FS, fs, n_out=len(x), method=resampler)
 
 
