@@ -11,8 +11,11 @@ candidate's mean over the same outer folds (the best of them is chosen with hind
 comparison favours the fixed settings). With fewer inner folds than
 :data:`augment.constants.SELECT_MIN_FOLDS` the selection takes its documented fallback.
 
-Printed: per candidate the mean ± s.e. over the outer folds of J, LSD, mean and max |MSC
-deviation| per octave; the nested selection's choices, its held-out J and LSD, and the gap to the
+Printed: per candidate the mean ± s.e. over the outer folds of J, LSD, the mean and the largest
+(any fold, any octave) |MSC deviation|, and the largest |MSC bias| (per octave, the mean over the
+folds of MSC_sim − MSC_rec: how far the simulation is from the recordings on average, which a
+single held-out talker's own coherence does not blur); ``--envelope β`` adds every +coh candidate
+with the envelope-following incoherent part (:func:`augment.dsp.coherence.envelope_variances`); the nested selection's choices, its held-out J and LSD, and the gap to the
 best fixed candidate (acceptance: selected ≤ best + 0.3 dB).
 
     .venv/bin/python bench/selection_acceptance.py --config pipelines/taps.toml [--json out.json]
@@ -50,6 +53,8 @@ def main() -> None:
     ap.add_argument("--train-only", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--envelope", type=float, default=0.0,
+                    help="also every +coh candidate with the envelope-following incoherent part of this β")
     args = ap.parse_args()
     cfg = load_config(args.config)
     work = Path(cfg.pipeline.work_dir)
@@ -68,9 +73,15 @@ def main() -> None:
                 raise SystemExit(f"{u}: {err}")
             sums[u], hb[u] = s, h
     candidates = candidate_grid()
+    if args.envelope:
+        candidates += [dict(c, envelope=args.envelope) for c in candidate_grid() if c["coherence_matched"]]
     resampler = cfg.simulate.resampler
     outer = fold_scores(work, utts, sums, hb, inv, candidates, args.seed, resampler)
     table = candidate_table(outer, candidates)
+    for r in table:  # the MSC bias per octave: mean over the outer folds of MSC_sim − MSC_rec
+        d = np.mean([outer[f][r["name"]].msc_diff for f in outer], axis=0)
+        r["msc_bias"] = [float(x) for x in d]
+        r["msc_bias_max"] = float(np.nanmax(np.abs(d)))
     nested = {}
     for fid, kind, held in folds_of(utts):
         inner_utts = {t: [u for u in us if u not in held] for t, us in utts.items()}
@@ -80,21 +91,24 @@ def main() -> None:
         name = candidate_name(setting)
         sc = outer[fid][name]
         nested[fid] = {"chosen": name, "decided": decided, "inner_folds": len(inner),
-                       "criterion_db": sc.criterion_db, "lsd_db": sc.lsd_db, "msc_dev_max": sc.msc_dev_max}
+                       "criterion_db": sc.criterion_db, "lsd_db": sc.lsd_db, "msc_dev_max": sc.msc_dev_max,
+                       "msc_diff": list(sc.msc_diff)}
     sel_j = np.array([v["criterion_db"] for v in nested.values()])
     sel_l = np.array([v["lsd_db"] for v in nested.values()])
     best_j = min(table, key=lambda r: r["criterion_db"])
     best_l = min(table, key=lambda r: r["lsd_db"])
     print(f"{args.config}: {len(outer)} outer folds ({', '.join(outer)})")
-    print(f"| candidate | J / dB | LSD / dB | MSC dev mean | MSC dev max |\n|---|---:|---:|---:|---:|")
+    print("| candidate | J / dB | LSD / dB | MSC dev mean | MSC dev max (any fold) | MSC bias max (mean over folds) |\n"
+          "|---|---:|---:|---:|---:|---:|")
     for r in table:
         print(f"| {r['name']} | {r['criterion_db']:.2f} ± {r['criterion_se_db']:.2f} | {r['lsd_db']:.2f} ± "
-              f"{r['lsd_se_db']:.2f} | {r['msc_dev']:.3f} | {r['msc_dev_max']:.2f} |")
+              f"{r['lsd_se_db']:.2f} | {r['msc_dev']:.3f} | {r['msc_dev_max']:.2f} | {r['msc_bias_max']:.2f} |")
     for fid, v in nested.items():
         print(f"nested {fid}: {v['chosen']}{'' if v['decided'] else ' (fallback)'} from {v['inner_folds']} inner folds: "
               f"J {v['criterion_db']:.2f}, LSD {v['lsd_db']:.2f} dB, MSC dev max {v['msc_dev_max']:.2f}")
+    bias = np.nanmax(np.abs(np.mean([v["msc_diff"] for v in nested.values()], axis=0)))
     print(f"selected (nested): J {sel_j.mean():.2f} ± {standard_error(sel_j):.2f}, LSD {sel_l.mean():.2f} ± "
-          f"{standard_error(sel_l):.2f} dB")
+          f"{standard_error(sel_l):.2f} dB, MSC bias max {bias:.2f}")
     print(f"best fixed by J: {best_j['name']} J {best_j['criterion_db']:.2f}; selected − best {sel_j.mean() - best_j['criterion_db']:+.2f} dB")
     print(f"best fixed by LSD: {best_l['name']} LSD {best_l['lsd_db']:.2f}; selected − best {sel_l.mean() - best_l['lsd_db']:+.2f} dB")
     if args.json:

@@ -70,8 +70,11 @@ def candidate_grid(fixed: dict | None = None) -> list[dict]:
 
 
 def candidate_name(c: dict) -> str:
-    """Short name of a candidate, e.g. ``"guarded +coh +hb a0.5"`` (``-coh``: no coherence-matched part)."""
-    return (f"{c['estimator']} {'+' if c['coherence_matched'] else '-'}coh {'+' if c['high_band'] else '-'}hb "
+    """Short name of a candidate, e.g. ``"guarded +coh +hb a0.5"`` (``-coh``: no coherence-matched part;
+    a candidate with an ``envelope`` β > 0, the envelope-following incoherent part, which the grid
+    does not hold: ``"guarded +coh env0.5 +hb a0.5"``)."""
+    env = f" env{float(c['envelope']):g}" if c.get("envelope") else ""
+    return (f"{c['estimator']} {'+' if c['coherence_matched'] else '-'}coh{env} {'+' if c['high_band'] else '-'}hb "
             f"a{float(c['alpha']):g}")
 
 
@@ -83,6 +86,9 @@ class FoldScore:
     msc_dev: float  # mean |MSC_sim − MSC_rec| over SELECT_MSC_BANDS_HZ (outer↔in-ear coherence)
     level_db: float  # mean min(|ΔL|, cap) over SELECT_LEVEL_BANDS_HZ
     msc_dev_max: float  # the largest |MSC_sim − MSC_rec| of those bands
+    #: MSC_sim − MSC_rec per band of SELECT_MSC_BANDS_HZ (signed; NaN where a band is empty): the
+    #: mean over folds is the simulation's MSC bias per octave (issue #20's "within 0.1")
+    msc_diff: tuple = ()
 
     @property
     def criterion_db(self) -> float:
@@ -146,13 +152,17 @@ def fold_score(pair: RecordedPair, simulated: np.ndarray) -> FoldScore:
             err = 10 * np.log10((np.sum(ps[band]) + EPS) / (np.sum(pr[band]) + EPS))
             lv.append(min(abs(float(err)), SELECT_LEVEL_CAP_DB))
     dev = [abs(sim[c] - pair.msc[c]) for c in SELECT_MSC_BANDS_HZ if c in sim and c in pair.msc]
-    return FoldScore(lsd, float(np.mean(dev)), float(np.mean(lv)), float(np.max(dev)))
+    diff = tuple(float(sim[c] - pair.msc[c]) if c in sim and c in pair.msc else float("nan")
+                 for c in SELECT_MSC_BANDS_HZ)
+    return FoldScore(lsd, float(np.mean(dev)), float(np.mean(lv)), float(np.max(dev)), diff)
 
 
 def mean_score(scores: list[FoldScore]) -> FoldScore:
-    """The mean of several folds' scores (``msc_dev_max``: the largest)."""
+    """The mean of several folds' scores (``msc_dev_max``: the largest; ``msc_diff``: the mean per band)."""
+    diffs = [s.msc_diff for s in scores if s.msc_diff]
+    diff = tuple(float(x) for x in np.mean(diffs, axis=0)) if diffs and len(diffs) == len(scores) else ()
     return FoldScore(float(np.mean([s.lsd_db for s in scores])), float(np.mean([s.msc_dev for s in scores])),
-                     float(np.mean([s.level_db for s in scores])), float(np.max([s.msc_dev_max for s in scores])))
+                     float(np.mean([s.level_db for s in scores])), float(np.max([s.msc_dev_max for s in scores])), diff)
 
 
 def standard_error(values) -> float:

@@ -111,7 +111,7 @@ def _fold_job(args) -> dict[str, FoldScore]:
             for u, xo, xi, lab, pair in signals:
                 y, _ = simulate_inear(xo, "speech_dependent_individual", m.si, m.sd, lab, float(c["alpha"]),
                                       rng_for(seed, f"select/{u}"), hb_rtf=m.hb if c["high_band"] else None,
-                                      resampler=resampler, incoherent=m.incoherent() if c["coherence_matched"] else None)
+                                      resampler=resampler, incoherent=m.incoherent(c.get("envelope", 0.0)) if c["coherence_matched"] else None)
                 per_utt.setdefault(name, []).append(fold_score(pair, y))
     return {name: mean_score(sc) for name, sc in per_utt.items()}
 
