@@ -90,6 +90,9 @@ class SimulateConfig:
     resampler: str = "sharp"
     # add the incoherent in-ear part the transfers leave out (augment/dsp/coherence.py); false = the paper
     coherence_matched: bool = True
+    # with it: the incoherent part follows the outer frame's power envelope (±2 bins) to this power
+    # β (augment/dsp/coherence.py envelope_variances; 0 = the frame energy alone, issue #8's model)
+    incoherent_envelope: float = 0.5
     # random_phoneme draws from: seen (talker a's labels with frames, no sil) | all (the paper's P labels)
     random_labels: str = "seen"
 
@@ -425,6 +428,7 @@ def _schema() -> dict:
         ("spatial", "derived_inear"): _choices(*DERIVED_INEAR_MODELS),
         ("spatial", "diffuse_copies"): _choices(*DIFFUSE_COPIES),
         ("simulate", "coherence_matched"): (lambda v: isinstance(v, bool), "true or false"),
+        ("simulate", "incoherent_envelope"): _range(0, 1),
         ("simulate", "random_labels"): _choices("seen", "all"),
         ("mix", "segment_seconds"): _range(MIN_SEGMENT_SECONDS, MAX_SEGMENT_SECONDS),
         ("mix", "snr_min_db"): _range(-60, 80),

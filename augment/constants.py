@@ -104,6 +104,9 @@ SELECT_ESTIMATORS = ("least-squares", "guarded", "power-matched")
 SELECT_COHERENCE = (False, True)
 SELECT_HIGH_BAND = (False, True)
 SELECT_ALPHAS = (0.5, 0.0)  # eq. (11) smoothing constants tried (0.5: the project's default, 0: none)
+#: [simulate] incoherent_envelope β tried with the coherence-matched part (least squares and guarded;
+#: power-matched's incoherent part is ~0, so β changes nothing there): 0 = issue #8's frame scaling
+SELECT_ENVELOPES = (0.0, 0.5)
 #: criterion J = LSD + SELECT_W_MSC * mean |MSC_sim - MSC_rec| + SELECT_W_LEVEL * mean |level error|
 #: (dB): 0.1 of outer<->in-ear MSC off per band costs 1 dB, so a simulation without its incoherent
 #: part (MSC too high) and one filled with noise (MSC too low, level too high) both pay for it;
@@ -115,4 +118,5 @@ SELECT_LEVEL_BANDS_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0)  # octave 
 SELECT_LEVEL_CAP_DB = 20.0  # dB, |level error| of one band counted at most this much
 SELECT_MIN_FOLDS = 3  # held-out utterances + held-out talkers needed for a decision
 #: the setting used when the recordings are too few for a decision: the [simulate]/[estimate] defaults
-SELECT_FALLBACK = {"estimator": "guarded", "coherence_matched": True, "high_band": True, "alpha": SMOOTHING_ALPHA}
+SELECT_FALLBACK = {"estimator": "guarded", "coherence_matched": True, "high_band": True, "alpha": SMOOTHING_ALPHA,
+                   "envelope": 0.5}

@@ -165,3 +165,30 @@ def test_a_candidate_with_an_envelope_is_named_so_and_the_grid_names_are_unchang
     assert candidate_name(c) == "guarded +coh +hb a0.5"
     assert candidate_name(dict(c, envelope=0.5)) == "guarded +coh env0.5 +hb a0.5"
     assert candidate_name(dict(c, envelope=0.0)) == "guarded +coh +hb a0.5"
+
+
+def test_the_envelope_key_is_hashed_only_where_it_shapes_a_sample():
+    from augment.config import Config
+    from augment.stages.shards import shard_config_hash
+
+    base = Config()
+    paper = base.replace(simulate={"coherence_matched": False})
+    # without the coherence-matched part β changes nothing, so it changes no shard's hash (paper.toml)
+    assert shard_config_hash(paper) == shard_config_hash(paper.replace(simulate={"incoherent_envelope": 0.0}))
+    assert shard_config_hash(paper) == shard_config_hash(paper.replace(simulate={"incoherent_envelope": 0.9}))
+    on0 = base.replace(simulate={"incoherent_envelope": 0.0})
+    # with it, β is part of the sample: 0 (issue #8's model) and the default 0.5 hash differently
+    d = on0.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
+    assert "incoherent_envelope" in d["simulate"]
+    assert shard_config_hash(on0) != shard_config_hash(base)  # β = 0.5 (the default) is another sample
+    assert shard_config_hash(base) != shard_config_hash(base.replace(simulate={"incoherent_envelope": 0.7}))
+
+
+def test_an_explicit_envelope_is_held_by_the_selection():
+    from augment.config import Config
+    from augment.stages.selection import fixed_keys
+
+    cfg = Config()
+    assert "envelope" not in fixed_keys(frozenset(), cfg.estimate, cfg.simulate)
+    assert fixed_keys(frozenset({"simulate.incoherent_envelope"}), cfg.estimate,
+                      cfg.replace(simulate={"incoherent_envelope": 0.3}).simulate) == {"envelope": 0.3}

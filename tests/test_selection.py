@@ -41,10 +41,17 @@ def _pair(seed=0, n=FS * 3, noise=0.3):
 def test_candidate_grid_holds_the_papers_chain_first_and_fixed_keys_fixed():
     grid = candidate_grid()
     assert grid[0] == PAPER_CANDIDATE, grid[0]
-    assert len(grid) == len({candidate_name(c) for c in grid}) == 24, "candidates must be distinct"
+    # 3 estimators x coherence x high band x 2 alphas, and the 8 coherence-matched least-squares /
+    # guarded ones with the envelope-following incoherent part (issue #20)
+    assert len(grid) == len({candidate_name(c) for c in grid}) == 24 + 8, "candidates must be distinct"
+    assert all(c["coherence_matched"] and c["estimator"] != "power-matched" for c in grid if c.get("envelope"))
     fixed = candidate_grid({"alpha": 0.25, "estimator": "guarded"})
     assert {c["alpha"] for c in fixed} == {0.25} and {c["estimator"] for c in fixed} == {"guarded"}, fixed
-    assert len(fixed) == 4, "coherence_matched x high_band remain free"
+    assert len(fixed) == 4 + 2, "coherence_matched x high_band (x envelope with coherence) remain free"
+    one = candidate_grid({"envelope": 0.5})
+    assert len(one) == 24 and all(c.get("envelope") == 0.5 for c in one
+                                   if c["coherence_matched"] and c["estimator"] != "power-matched")
+    assert len(candidate_grid({"envelope": 0.0})) == 24 and not any(c.get("envelope") for c in candidate_grid({"envelope": 0.0}))
 
 
 def test_fold_score_equals_the_fidelity_measures():
@@ -145,7 +152,7 @@ def test_models_build_selects_prints_and_stores_the_table(selected):
     sel = selection_of(meta)
     assert sel is not None, f"{h5}: no device_selection stored"
     assert sel["decided"] and sel["fixed"] == {"alpha": 0.5}, sel["reason"]
-    assert len(sel["table"]) == 12 and all(row["setting"]["alpha"] == 0.5 for row in sel["table"]), \
+    assert len(sel["table"]) == 12 + 4 and all(row["setting"]["alpha"] == 0.5 for row in sel["table"]), \
         "the pipeline's alpha is explicit: every candidate keeps it"
     # toy: 3 train talkers x 2 utterances: 6 leave-one-utterance-out and 3 leave-one-talker-out folds
     assert len(sel["folds"]) == 9, sel["folds"]
@@ -174,6 +181,7 @@ def test_shards_use_the_selected_settings(selected):
     eff = effective_config(cfg, load_models(h5))
     assert (eff.estimate.estimator, eff.simulate.coherence_matched, eff.simulate.high_band, eff.simulate.alpha) == \
         (ch["estimator"], ch["coherence_matched"], ch["high_band"], ch["alpha"])
+    assert eff.simulate.incoherent_envelope == ch.get("envelope", 0.0), "β as chosen (absent: 0)"
     off = cfg.replace(estimate={"select": "off"})
     assert effective_config(off, load_models(h5)) is off, "select = off: the configuration as written"
 

@@ -234,4 +234,6 @@ def render_sample(
         recipe["high_band"] = {"applied": True, "crossover_hz": [CROSSOVER_LOW_HZ, CROSSOVER_HIGH_HZ]}
     if inc is not None:  # absent = not applied (shards as before issue #8)
         recipe["coherence_matched"] = {"applied": True}
+        if getattr(inc, "envelope", 0.0):  # absent = frame-energy scaling (shards as before issue #20)
+            recipe["coherence_matched"]["envelope"] = float(inc.envelope)
     return signals, recipe

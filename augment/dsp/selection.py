@@ -32,6 +32,7 @@ import numpy as np
 from augment.constants import (
     SELECT_ALPHAS,
     SELECT_COHERENCE,
+    SELECT_ENVELOPES,
     SELECT_ESTIMATORS,
     SELECT_FALLBACK,
     SELECT_HIGH_BAND,
@@ -46,6 +47,7 @@ from .fidelity import BAND_HZ, EPS, FRAME, _spectra, active_frames
 
 #: the keys a candidate sets, in the order of its name
 KEYS = ("estimator", "coherence_matched", "high_band", "alpha")
+#: (and, for some, ``envelope``: :func:`candidate_grid`)
 #: the candidate that is the paper's chain in these keys (the rest of it: resampler, random_labels)
 PAPER_CANDIDATE = {"estimator": "least-squares", "coherence_matched": False, "high_band": False, "alpha": 0.5}
 
@@ -55,8 +57,12 @@ def candidate_grid(fixed: dict | None = None) -> list[dict]:
     keys in ``fixed`` take that one value (an explicit pipeline setting). The paper's chain
     (:data:`PAPER_CANDIDATE`) is first where ``fixed`` allows it.
 
+    Coherence-matched candidates (but power-matched ones) are also tried with the envelope-following
+    incoherent part (``envelope`` β of :data:`~augment.constants.SELECT_ENVELOPES` > 0), after the
+    grid; a candidate without the key has β = 0.
+
     >>> len(candidate_grid()), len(candidate_grid({"alpha": 0.5, "high_band": True}))
-    (24, 6)
+    (32, 8)
     """
     fixed = dict(fixed or {})
     axes = {"estimator": SELECT_ESTIMATORS, "coherence_matched": SELECT_COHERENCE,
@@ -66,7 +72,14 @@ def candidate_grid(fixed: dict | None = None) -> list[dict]:
     for c in out:
         c["alpha"] = float(c["alpha"])
     out.sort(key=lambda c: c != PAPER_CANDIDATE)  # stable: the paper's chain first, the rest in grid order
-    return out
+    # the envelope-following incoherent part (issue #20): after the grid, for the coherence-matched
+    # candidates whose incoherent part it can change; the grid's own rows keep their names (β = 0)
+    envs = (fixed["envelope"],) if "envelope" in fixed else SELECT_ENVELOPES
+    extra = [dict(c, envelope=float(b)) for b in envs if b for c in out
+             if c["coherence_matched"] and c["estimator"] != "power-matched"]
+    if "envelope" in fixed and fixed["envelope"]:  # β fixed > 0: the coherence-matched rows carry it
+        out = [c for c in out if not (c["coherence_matched"] and c["estimator"] != "power-matched")]
+    return out + extra
 
 
 def candidate_name(c: dict) -> str:

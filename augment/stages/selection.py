@@ -39,15 +39,19 @@ from augment.io.workdir import audio_paths, frame_labels
 from augment.stages.common import progress_map
 
 #: the [estimate] / [simulate] keys the selection can set, and the section each belongs to
-SELECTABLE = {"estimator": "estimate", "coherence_matched": "simulate", "high_band": "simulate", "alpha": "simulate"}
+SELECTABLE = {"estimator": "estimate", "coherence_matched": "simulate", "high_band": "simulate", "alpha": "simulate",
+              "envelope": "simulate"}
+#: the config key of a selectable key where the two differ
+CONFIG_KEY = {"envelope": "incoherent_envelope"}
 
 
 def fixed_keys(explicit: set | frozenset, estimate, simulate) -> dict:
     """The selectable keys the pipeline sets itself (``explicit``: ``"section.key"`` names), with
     their values: an explicit setting always wins over the selection."""
     vals = {"estimator": estimate.estimator, "coherence_matched": bool(simulate.coherence_matched),
-            "high_band": bool(simulate.high_band), "alpha": float(simulate.alpha)}
-    return {k: vals[k] for k, sec in SELECTABLE.items() if f"{sec}.{k}" in explicit}
+            "high_band": bool(simulate.high_band), "alpha": float(simulate.alpha),
+            "envelope": float(simulate.incoherent_envelope)}
+    return {k: vals[k] for k, sec in SELECTABLE.items() if f"{sec}.{CONFIG_KEY.get(k, k)}" in explicit}
 
 
 def _estimator_params(name: str, estimate_params: dict) -> dict:
@@ -151,6 +155,8 @@ def effective_config(cfg, models):
     if cfg.estimate.select != "auto" or not sel:
         return cfg
     ch = sel["chosen"]
-    return cfg.replace(estimate={"estimator": ch["estimator"]},
-                       simulate={"coherence_matched": bool(ch["coherence_matched"]), "high_band": bool(ch["high_band"]),
-                                 "alpha": float(ch["alpha"])})
+    sim = {"coherence_matched": bool(ch["coherence_matched"]), "high_band": bool(ch["high_band"]),
+           "alpha": float(ch["alpha"])}
+    if "simulate.incoherent_envelope" not in cfg.explicit:  # a selection from before issue #20: β = 0
+        sim["incoherent_envelope"] = float(ch.get("envelope", 0.0))
+    return cfg.replace(estimate={"estimator": ch["estimator"]}, simulate=sim)

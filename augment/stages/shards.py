@@ -110,6 +110,7 @@ class Context:
     derived_inear: str = "leakage"  # [spatial] derived_inear: in-ear path of head-only sets (augment/spatial.py)
     diffuse_copies: str = "file_offsets"  # [spatial] diffuse_copies (augment/spatial.py)
     coherence_matched: bool = False  # [simulate] coherence_matched: add the incoherent part (augment/coherence.py)
+    incoherent_envelope: float = 0.0  # [simulate] incoherent_envelope (with coherence_matched; else 0)
     random_labels: str = "all"  # [simulate] random_labels: "seen" (talker a's labels with frames) | "all" (paper)
     fields: tuple[str, ...] = AUDIO_FIELDS  # [shards] fields: the audio fields stored (canonical order)
     flac_bits: tuple[tuple[str, int], ...] = ()  # [shards] flac16_fields: ((field, 16), ...); the others 24-bit
@@ -118,7 +119,7 @@ class Context:
 
 #: Context keys that are left out of a shard's inputs hash at their default, so the sidecars
 #: written before the keys existed stay current (the shard bytes are the same)
-_CTX_DEFAULTS_UNHASHED = {"flac_bits": (), "flac_level": DEFAULT_FLAC_LEVEL}
+_CTX_DEFAULTS_UNHASHED = {"flac_bits": (), "flac_level": DEFAULT_FLAC_LEVEL, "incoherent_envelope": 0.0}
 
 
 def context_identity(ctx: Context) -> dict:
@@ -167,7 +168,7 @@ def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int, epoch: int = 0) 
         if technique == "random_phoneme" and ctx.random_labels == "seen":
             pool = random_label_pool(model.frames, model.fallback)
         rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
-                         model.incoherent() if ctx.coherence_matched else None, pool)
+                         model.incoherent(ctx.incoherent_envelope) if ctx.coherence_matched else None, pool)
     if technique in LABEL_TECHNIQUES:
         labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, model_length(n_speech),
                               _inventory(ctx.labels))
@@ -320,7 +321,8 @@ def shard_config_hash(cfg: Config) -> str:
     ``[simulate] high_band = false`` (as in the paper) is hashed as if the key did not exist, so
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
-    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8). ``[corpus]
+    ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8), and
+    ``incoherent_envelope`` without the coherence-matched part or at 0 (before issue #20). ``[corpus]
     text_encoding`` never changes a sample (the decoded text is the text) and ``downmix = false``
     is the behaviour before the key existed: both are hashed as if absent; ``[corpus] pair_check``
     and ``align_lag = "off"`` neither (issue 18)."""
@@ -337,6 +339,10 @@ def shard_config_hash(cfg: Config) -> str:
     del d["corpus"]["pair_check"]
     if d["corpus"]["align_lag"] == "off":
         del d["corpus"]["align_lag"]
+    # incoherent_envelope shapes a sample only with the coherence-matched part, and 0 is the model
+    # before the key existed (issue #20): hashed as absent then
+    if not sim["coherence_matched"] or sim.get("incoherent_envelope", 0.0) == 0.0:
+        sim.pop("incoherent_envelope", None)
     for key, before in (("high_band", False), ("resampler", "scipy-default"), ("coherence_matched", False),
                         ("random_labels", "all")):
         if sim[key] == before:
