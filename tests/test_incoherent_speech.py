@@ -192,3 +192,16 @@ def test_an_explicit_envelope_is_held_by_the_selection():
     assert "envelope" not in fixed_keys(frozenset(), cfg.estimate, cfg.simulate)
     assert fixed_keys(frozenset({"simulate.incoherent_envelope"}), cfg.estimate,
                       cfg.replace(simulate={"incoherent_envelope": 0.3}).simulate) == {"envelope": 0.3}
+
+
+def test_a_model_set_with_an_envelope_gives_its_models_that_incoherent_part_by_default():
+    rng = np.random.default_rng(6)
+    x, y = _coloured_pair(rng, 3.0)
+    Yo, Yi = wola_analysis(resample(x, AUDIO_FS, MODEL_FS)), wola_analysis(resample(y, AUDIO_FS, MODEL_FS))
+    s = accumulate_spectra(Yo, Yi, np.ones(Yo.shape[1], np.int64), 2)
+    plain = RTFModelSet(("sil", "a"), {"t": s}, {"t": ["u"]}, {}, {})
+    env = plain.with_envelope(0.5)
+    assert plain.model("t").incoherent().envelope == 0.0
+    assert env.model("t").incoherent().envelope == 0.5
+    assert env.with_estimator("guarded").model("t").incoherent().envelope == 0.5, "kept across estimators"
+    assert np.array_equal(env.model("t").incoherent(0.0).v_sd, plain.model("t").incoherent().v_sd)

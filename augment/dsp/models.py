@@ -60,14 +60,18 @@ class RTFModel:
     hb_energy: float | None = None
     guard: object | None = None
     auto: np.ndarray | None = None
+    #: β :meth:`incoherent` uses when called without one (its model set's :attr:`RTFModelSet.envelope`)
+    envelope: float = 0.0
     _incoherent: object | None = field(default=None, repr=False, compare=False)
     _envelope_models: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def incoherent(self, envelope: float = 0.0):
+    def incoherent(self, envelope: float | None = None):
         """The coherence-matched model's coefficient variances (:func:`augment.dsp.coherence.incoherent_model`),
         computed once per model; ``envelope`` β > 0: its envelope-following variant
         (:func:`augment.dsp.coherence.envelope_variances`, issue #20; needs ``auto``, the outer
-        auto-spectra per label, shape (P, K))."""
+        auto-spectra per label, shape (P, K)); None: the model's :attr:`envelope`."""
+        if envelope is None:
+            envelope = self.envelope
         if self._incoherent is None:
             from .coherence import incoherent_model
 
@@ -106,6 +110,8 @@ class RTFModelSet:
     #: coherence-matched variances stored with the file (model store), by talker / AVERAGE: used
     #: instead of deriving them again (the same numbers; NNLS per label, ~0.4 s per 12 talkers)
     incoherent_cache: dict = field(default_factory=dict, repr=False, compare=False)
+    #: the β of the envelope-following incoherent part its models use by default (:meth:`with_envelope`)
+    envelope: float = field(default=0.0, compare=False)
 
     @property
     def talkers(self) -> list[str]:
@@ -146,7 +152,13 @@ class RTFModelSet:
         if name not in ESTIMATORS:
             raise ValueError(f"unknown estimator {name!r}; choose one of {', '.join(ESTIMATORS)}")
         meta = dict(self.meta, estimator=name, estimator_params=params)
-        return RTFModelSet(self.labels, self.sums, self.utterances, meta, self.hb_sums)
+        return RTFModelSet(self.labels, self.sums, self.utterances, meta, self.hb_sums, envelope=self.envelope)
+
+    def with_envelope(self, envelope: float) -> "RTFModelSet":
+        """The same model set whose models' :meth:`RTFModel.incoherent` uses the envelope-following
+        part with this β by default (0: the frame scaling)."""
+        return RTFModelSet(self.labels, self.sums, self.utterances, self.meta, self.hb_sums,
+                           incoherent_cache=self.incoherent_cache, envelope=float(envelope))
 
     @property
     def has_high_band(self) -> bool:
@@ -178,6 +190,7 @@ class RTFModelSet:
         key = AVERAGE if talker is None else talker
         if key not in self._models:
             m = self._derive(talker)
+            m.envelope = self.envelope
             if key in self.incoherent_cache:
                 m._incoherent = self.incoherent_cache[key]
             self._models[key] = m

@@ -204,7 +204,10 @@ def estimator_variants(models, estimators: tuple[str, ...], cfg: Config) -> tupl
             params = {"n_prior_frames": float(e.n_prior_frames), "prior": e.prior}
         elif est == "guarded":
             params = {"prior": e.prior}
-        out.append((name, models.with_estimator(est, **params), coh))
+        m = models.with_estimator(est, **params)
+        if coh:  # the configured incoherent part: [simulate] incoherent_envelope (issue #20), as in shards
+            m = m.with_envelope(float(cfg.simulate.incoherent_envelope))
+        out.append((name, m, coh))
     return tuple(out)
 
 def evaluate_models(cfg, work, models, test, inv, mode, variants, compare_high_band=True,
@@ -270,7 +273,7 @@ def _without(models, talker: str):
     keep = [t for t in models.talkers if t != talker]
     return RTFModelSet(models.labels, {t: models.sums[t] for t in keep},
                        {t: models.utterances.get(t, []) for t in keep}, dict(models.meta),
-                       {t: models.hb_sums[t] for t in keep if t in models.hb_sums})
+                       {t: models.hb_sums[t] for t in keep if t in models.hb_sums}, envelope=models.envelope)
 
 
 def estimation_cv(cfg, work, models, records, inv, variants) -> dict | None:
