@@ -14,8 +14,7 @@ comparison favours the fixed settings). With fewer inner folds than
 Printed: per candidate the mean ± s.e. over the outer folds of J, LSD, the mean and the largest
 (any fold, any octave) |MSC deviation|, and the largest |MSC bias| (per octave, the mean over the
 folds of MSC_sim − MSC_rec: how far the simulation is from the recordings on average, which a
-single held-out talker's own coherence does not blur); ``--envelope β`` adds every +coh candidate
-with the envelope-following incoherent part (:func:`augment.dsp.coherence.envelope_variances`); the nested selection's choices, its held-out J and LSD, and the gap to the
+single held-out talker's own coherence does not blur); the nested selection's choices, its held-out J and LSD, and the gap to the
 best fixed candidate (acceptance: selected ≤ best + 0.3 dB).
 
     .venv/bin/python bench/selection_acceptance.py --config pipelines/taps.toml [--json out.json]
@@ -53,8 +52,6 @@ def main() -> None:
     ap.add_argument("--train-only", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--envelope", type=float, default=0.0,
-                    help="also every +coh candidate with the envelope-following incoherent part of this β")
     args = ap.parse_args()
     cfg = load_config(args.config)
     work = Path(cfg.pipeline.work_dir)
@@ -73,8 +70,6 @@ def main() -> None:
                 raise SystemExit(f"{u}: {err}")
             sums[u], hb[u] = s, h
     candidates = candidate_grid()
-    if args.envelope:
-        candidates += [dict(c, envelope=args.envelope) for c in candidate_grid() if c["coherence_matched"]]
     resampler = cfg.simulate.resampler
     outer = fold_scores(work, utts, sums, hb, inv, candidates, args.seed, resampler)
     table = candidate_table(outer, candidates)

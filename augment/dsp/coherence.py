@@ -33,6 +33,22 @@ with the outer power in the bin or an octave around it) is the choice that trans
 talkers outside the model (estimation-talker cross-validation of ``ovaug evaluate``; README,
 "Fidelity on real pairs").
 
+**Envelope-following part** (issue #20, ``[simulate] incoherent_envelope`` β, default 0.5;
+:func:`envelope_variances`): scaled with the frame energy alone, the incoherent part of a frame has
+its label's mean spectral shape whatever the outer frame's own spectrum, and on real pairs, where
+most of the in-ear power is incoherent (TAPS MSC ≈ 0.3), that washed out most of the speech
+dependence the recordings show. With β > 0 it follows the outer frame's power envelope
+``B(k,l) = Σ_{|k'−k| ≤ 2} |So(k',l)|²`` to the power β::
+
+    sqrt(ṽ'(k,l) e(l)^(1−β) B(k,l)^β) Z(k,l),   v'_p(k) = v_p(k) / b̄_p(k)^β,
+    b̄_p(k) = Σ_{|k'−k| ≤ 2} A_p(k') / E_p
+
+(``A_p`` the label's outer auto-spectrum), so a frame with the label's mean envelope gets the
+frame-scaled power and the label's power is kept on average; the part stays independent of the
+outer coefficients (``Z`` is), so the MSC is the frame-scaled model's. β = 0 is the model above,
+bit for bit; the high band keeps the frame scaling. Measured (bench/sd_si_gap.py,
+bench/selection_acceptance.py; docs/measured.md "Speech dependence of the incoherent part").
+
 Labels with fewer than :data:`augment.dsp.guard.MIN_FRAMES` frames (a residual of 2 frames is itself
 noise, and biased low by a factor (n−1)/n) take the talker's ratio pooled over its labels. With the
 high band (:mod:`augment.dsp.high_band`) the same is done on the 16 kHz grid above the crossover with
