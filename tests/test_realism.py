@@ -365,6 +365,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     cfg = load_config(sets["cohoff"][0])
     before = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del before["simulate"]["coherence_matched"]  # hashed as if the key did not exist
+    del before["simulate"]["incoherent_envelope"]  # hashed only with the coherence-matched part (issue #20)
     before["simulate"]["technique"] = "random_phoneme"  # the set's technique (--technique), issue 22
     drop_unhashed_corpus_keys(before)
     assert {m["config_hash"] for m, _ in off.values()} == {
@@ -373,7 +374,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     assert sorted(on) == sorted(off)
     for key, (m_on, s_on) in on.items():
         m_off, s_off = off[key]
-        assert m_on["coherence_matched"] == {"applied": True}
+        assert m_on["coherence_matched"] == {"applied": True, "envelope": 0.5}  # the default β (issue #20)
         for k in ("segment", "snr_db", "noise_offset", "spatial", "frame_labels"):
             assert m_on[k] == m_off[k], k  # the same draws: only the in-ear own voice differs
         g_on, g_off = m_on["gains"]["clipping_rescale"], m_off["gains"]["clipping_rescale"]
