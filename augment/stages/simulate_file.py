@@ -34,7 +34,8 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
     """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns ``(model used (a
     talker, or AVERAGE), settings, source)``. Every setting left None is the model file's
     (:func:`augment.stages.common.settings_of_models`: resampler, high band, coherence-matched part,
-    label draw, alpha, estimator; issue #20). ``random_phoneme`` draws from ``rng_for(seed, file name)``.
+    label draw, alpha, estimator; issue #20); the incoherent part's envelope β is the file's selection's
+    or the ``[simulate]`` default. ``random_phoneme`` draws from ``rng_for(seed, file name)``.
     ``out_wav`` is never ``in_wav`` or the model file, and replaces a file ovaug did not write
     only with ``force`` (:func:`augment.io.guard.claim_file`)."""
     from ..dsp.estimators import ESTIMATORS
@@ -48,6 +49,16 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
     st, source = settings_of_models(m, {"alpha": alpha, "high_band": high_band, "resampler": resampler,
                                         "coherence_matched": coherence_matched, "random_labels": random_labels,
                                         "estimator": estimator})
+    # the incoherent part's envelope β (not a model-time setting): the selection's choice where the
+    # file holds one (a choice from before issue #20: 0), else the [simulate] default (issue #20)
+    from ..config import SimulateConfig
+    from ..dsp.selection import selection_of
+
+    sel = selection_of(m.meta)
+    if sel:
+        st["incoherent_envelope"], source["incoherent_envelope"] = float(sel["chosen"].get("envelope", 0.0)), "selection"
+    else:
+        st["incoherent_envelope"], source["incoherent_envelope"] = float(SimulateConfig.incoherent_envelope), "default"
     if st["estimator"] != m.estimator["name"]:
         if st["estimator"] not in ESTIMATORS:
             raise SimulateError(f"--estimator: {st['estimator']!r} is not one of {', '.join(ESTIMATORS)}")
@@ -71,7 +82,7 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
         SMOOTHING_ALPHA if st["alpha"] is None else float(st["alpha"]), rng_for(seed, Path(in_wav).name),
         hb_rtf=mod.hb if (st["high_band"] and mod is not None) else None, resampler=str(st["resampler"]),
         label_pool=random_label_pool(mod.frames, mod.fallback) if (mod is not None and st["random_labels"] == "seen") else None,
-        incoherent=mod.incoherent() if (st["coherence_matched"] and mod is not None) else None,
+        incoherent=mod.incoherent(st["incoherent_envelope"]) if (st["coherence_matched"] and mod is not None) else None,
     )
     write_audio_atomic(Path(out_wav), resample(y, AUDIO_FS, fs, n_out=len(x)), fs,
                        subtype="FLOAT" if str(out_wav).lower().endswith(".wav") else "PCM_24")
