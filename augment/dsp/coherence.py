@@ -33,6 +33,22 @@ with the outer power in the bin or an octave around it) is the choice that trans
 talkers outside the model (estimation-talker cross-validation of ``ovaug evaluate``; README,
 "Fidelity on real pairs").
 
+**Envelope-following part** (issue #20, ``[simulate] incoherent_envelope`` β, default 0.5;
+:func:`envelope_variances`): scaled with the frame energy alone, the incoherent part of a frame has
+its label's mean spectral shape whatever the outer frame's own spectrum, and on real pairs, where
+most of the in-ear power is incoherent (TAPS MSC ≈ 0.3), that washed out most of the speech
+dependence the recordings show. With β > 0 it follows the outer frame's power envelope
+``B(k,l) = Σ_{|k'−k| ≤ 2} |So(k',l)|²`` to the power β::
+
+    sqrt(ṽ'(k,l) e(l)^(1−β) B(k,l)^β) Z(k,l),   v'_p(k) = v_p(k) / b̄_p(k)^β,
+    b̄_p(k) = Σ_{|k'−k| ≤ 2} A_p(k') / E_p
+
+(``A_p`` the label's outer auto-spectrum), so a frame with the label's mean envelope gets the
+frame-scaled power and the label's power is kept on average; the part stays independent of the
+outer coefficients (``Z`` is), so the MSC is the frame-scaled model's. β = 0 is the model above,
+bit for bit; the high band keeps the frame scaling. Measured (bench/sd_si_gap.py,
+bench/selection_acceptance.py; docs/measured.md "Speech dependence of the incoherent part").
+
 Labels with fewer than :data:`augment.dsp.guard.MIN_FRAMES` frames (a residual of 2 frames is itself
 noise, and biased low by a factor (n−1)/n) take the talker's ratio pooled over its labels. With the
 high band (:mod:`augment.dsp.high_band`) the same is done on the 16 kHz grid above the crossover with
@@ -62,6 +78,9 @@ from .high_band import HB_FRAME, HB_FS, HB_HOP
 from .stft import sqrt_hann
 
 FLOOR_REL = 1e-9  # target floor re the row's largest value in the pre-compensation (≈ −90 dB)
+#: half-width in bins (39 Hz each at 5 kHz) of the outer power envelope of the envelope-following
+#: incoherent part (:func:`band_power`; ±2 bins = 195 Hz; issue #20, bench/sd_si_gap.py)
+ENVELOPE_HALF_BINS = 2
 
 
 
@@ -73,11 +92,14 @@ class IncoherentModel:
         v_si: for the speech-independent RTF, shape (K,).
         v_sd: per label for the speech-dependent RTFs, shape (P, K).
         v_hb: the high band's on the 16 kHz grid, shape (HB_BINS,), or None.
+        envelope: β of the envelope-following scaling (:func:`incoherent_spectrum`); 0: the frame
+            energy alone (issue #8's model; ``v_si``, ``v_sd`` then are per unit frame energy).
     """
 
     v_si: np.ndarray
     v_sd: np.ndarray
     v_hb: np.ndarray | None = None
+    envelope: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +118,7 @@ class IncoherentDraw:
         n_frames, n_bins: L (frames of the whole utterance at 5 kHz) and K.
         v_hb: the high band's variance (HB_BINS,), or None (no high band).
         n_frames_hb: frames L16 of the utterance on the 16 kHz grid, or None.
+        envelope: the model's β (:class:`IncoherentModel`).
     """
 
     v: np.ndarray
@@ -104,6 +127,7 @@ class IncoherentDraw:
     n_bins: int
     v_hb: np.ndarray | None = None
     n_frames_hb: int | None = None
+    envelope: float = 0.0
 
     def z(self, l0: int = 0, l1: int | None = None) -> np.ndarray:
         """CN(0, 1) coefficients of the 5 kHz frames ``[l0, l1)`` (clipped to ``[0, L)`` like a
@@ -202,9 +226,54 @@ def precompensate(q: np.ndarray, C: np.ndarray) -> np.ndarray:
     return out.reshape(q.shape)
 
 
+#: how a label's incoherent ratio is formed (:func:`incoherent_model`'s ``label_model``)
+LABEL_MODELS = ("pooled-fallback", "label-shrinkage")
+
+
+def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray,
+                        n0: float = MIN_FRAMES, prior_labels: np.ndarray | None = None) -> np.ndarray:
+    """Per-label residual power per unit outer energy, shrunk toward the talker's pooled ratio by
+    the label's frame count (issue #20)::
+
+        q̃_p(k) = w_p R_p(k) / E_p + (1 − w_p) q̄(k),   w_p = n_p / (n_p + n0),
+        q̄(k) = Σ_p R_p(k) / Σ_p E_p
+
+    ``n_p`` the label's frames, ``n0`` the prior's weight in frames (default
+    :data:`~augment.dsp.guard.MIN_FRAMES`, the count below which the hard-threshold model takes
+    ``q̄`` outright); a label without frames or outer energy takes ``q̄``. ``prior_labels`` (bool,
+    (P,)) restricts the sums of ``q̄`` to those labels (e.g. all but ``sil``: the pauses' residual,
+    ambient and sensor noise that does not scale with the voice, then does not set the prior of
+    the speech labels); None: every label with frames.
+
+    Args:
+        residual: ``R_p``, shape (P, K). energy: ``E_p``, shape (P,). frames: ``n_p``, shape (P,).
+    Returns:
+        ``q̃``, shape (P, K).
+
+    >>> r = np.array([[4.0, 0.0], [0.0, 0.0]]); e = np.array([2.0, 0.0])
+    >>> shrunk_label_ratios(r, e, np.array([8, 0]), n0=8).tolist()
+    [[1.5, 0.0], [2.0, 0.0]]
+    """
+    residual = np.asarray(residual, float)
+    energy = np.asarray(energy, float)
+    n = np.asarray(frames, float)
+    use = n > 0
+    if prior_labels is not None and (use & np.asarray(prior_labels, bool) & (energy > 0)).any():
+        use = use & np.asarray(prior_labels, bool)
+    total = float(energy[use].sum())
+    if not total > 0:
+        raise ValueError("the model has no outer energy: no incoherent ratio can be formed")
+    pooled = residual[use].sum(axis=0) / total
+    has = (n > 0) & (energy > 0)
+    w = np.where(has, n / (n + float(n0)), 0.0)
+    own = residual / np.where(has, energy, 1.0)[:, None]
+    return w[:, None] * own + (1.0 - w[:, None]) * pooled[None, :]
+
+
 def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarray, si_residual: np.ndarray,
                      hb_residual: np.ndarray | None = None, hb_energy: float | None = None,
-                     min_frames: int = MIN_FRAMES, si_source: str = "si_residual") -> IncoherentModel:
+                     min_frames: int = MIN_FRAMES, si_source: str = "si_residual",
+                     label_model: str = "pooled-fallback", prior_labels: np.ndarray | None = None) -> IncoherentModel:
     """Coefficient variances of a model from its residuals (module docstring).
 
     Args:
@@ -215,6 +284,10 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
             ``"sd_residual"`` (the speech-dependent transfers' residual pooled over the labels,
             ``Σ_p R_p / E``: the in-ear power no transfer explains, so the SI technique's missing
             speech dependence is not filled in as noise; issue #20).
+        label_model: ``"pooled-fallback"`` (a label's own ratio from ``min_frames`` frames, else the
+            pooled one) or ``"label-shrinkage"`` (:func:`shrunk_label_ratios` with ``n0 = min_frames``
+            and ``prior_labels``; the pooled ratio of the labels without frames too).
+        prior_labels: ``"label-shrinkage"`` only: the labels the prior is pooled over (bool, (P,)).
     Returns:
         :class:`IncoherentModel`.
     """
@@ -228,6 +301,11 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     own = (frames >= max(int(min_frames), 1)) & (energy > 0)
     q_sd = np.where(own[:, None], residual / np.where(own, energy, 1.0)[:, None], pooled[None, :])
     C = leakage_matrix(FRAME_LENGTH, HOP)
+    if label_model == "label-shrinkage":
+        q_sd = shrunk_label_ratios(residual, energy, frames, max(int(min_frames), 1), prior_labels)
+        own = np.ones(len(q_sd), bool)  # every row set: labels without frames hold the (restricted) prior
+    elif label_model != "pooled-fallback":
+        raise ValueError(f"label_model {label_model!r}: use one of {', '.join(LABEL_MODELS)}")
     v_sd = np.tile(precompensate(pooled, C), (len(q_sd), 1))  # labels without their own ratio
     v_sd[own] = precompensate(q_sd[own], C)
     v_hb = None
@@ -240,6 +318,42 @@ def incoherent_model(residual: np.ndarray, energy: np.ndarray, frames: np.ndarra
     else:
         raise ValueError(f"si_source {si_source!r}: use 'si_residual' or 'sd_residual'")
     return IncoherentModel(v_si, v_sd, v_hb)
+
+
+def envelope_variances(model: IncoherentModel, auto: np.ndarray, energy: np.ndarray, frames: np.ndarray,
+                       envelope: float, min_frames: int = MIN_FRAMES) -> IncoherentModel:
+    """The envelope-following variant of a frame-scaled model (issue #20, beyond the paper)::
+
+        v'_p(k) = v_p(k) / b̄_p(k)^β,   b̄_p(k) = Σ_{|k'−k| ≤ 2} A_p(k') / E_p
+
+    ``A_p(k) = Σ |Yo(k)|²`` over label p's frames, ``E_p = Σ_k A_p(k)``: a frame whose envelope is
+    the label's mean envelope gets the frame-scaled power ``v_p(k) e(l)``; one with more energy
+    around bin k than the label on average gets more there (:func:`incoherent_spectrum`). So the
+    incoherent part follows the outer voice's spectral envelope frame by frame to the power β
+    (0: not at all, the model of issue #8; 1: fully, ``R_p(k) / A_p(k) · B(k,l)``). Labels without
+    their own ratio (< ``min_frames`` frames) and the SI techniques use the pooled envelope
+    ``Σ_p band(A_p) / Σ_p E_p``. The high band (``v_hb``) keeps the frame scaling.
+
+    Args:
+        model: :func:`incoherent_model`'s result (β = 0). auto: ``A_p``, shape (P, K).
+        energy: ``E_p``, shape (P,). frames: per label, shape (P,). envelope: β in (0, 1].
+    Returns:
+        :class:`IncoherentModel` with ``envelope`` = β.
+    """
+    b = float(envelope)
+    if not 0.0 < b <= 1.0:
+        raise ValueError(f"envelope exponent {envelope!r}: use a number in (0, 1]")
+    auto = np.asarray(auto, float)
+    energy = np.asarray(energy, float)
+    frames = np.asarray(frames)
+    tiny = np.finfo(float).tiny
+    has = frames > 0
+    pooled = band_power(auto[has].sum(axis=0)) / max(float(energy[has].sum()), tiny)
+    own = (frames >= max(int(min_frames), 1)) & (energy > 0)
+    ref = np.where(own[:, None], band_power(auto) / np.where(own, energy, 1.0)[:, None], pooled[None, :])
+    # bins where the reference envelope is 0 have no outer power: B(k,l)^β is ~0 there as well
+    div = np.maximum(ref, tiny) ** b
+    return IncoherentModel(model.v_si / np.maximum(pooled, tiny) ** b, model.v_sd / div, model.v_hb, b)
 
 
 def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_frames: int, alpha: float,
@@ -270,7 +384,7 @@ def draw_incoherent(model: IncoherentModel, labels_used: np.ndarray | None, n_fr
         raise ValueError("the coherence-matched high band needs the model's high-band residual")
     return IncoherentDraw(v, child, int(n_frames), int(model.v_sd.shape[1]),
                           model.v_hb if n_frames_hb is not None else None,
-                          int(n_frames_hb) if n_frames_hb is not None else None)
+                          int(n_frames_hb) if n_frames_hb is not None else None, float(model.envelope))
 
 
 def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_dc: bool = True) -> np.ndarray:
@@ -296,11 +410,31 @@ def complex_normals(rng: np.random.Generator, n_frames: int, n_bins: int, real_d
     return z
 
 
-def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``sqrt(v(k,l) e(l)) Z(k,l)`` with ``e(l) = Σ_k |So(k,l)|²`` (module docstring).
+def band_power(P: np.ndarray, half: int = ENVELOPE_HALF_BINS) -> np.ndarray:
+    """``B(k) = Σ_{|k'−k| ≤ half} P(k')`` along the last axis (bins outside the grid count 0):
+    the outer power envelope the envelope-following incoherent part scales with.
+
+    >>> band_power(np.array([1.0, 2.0, 3.0, 4.0]), 1).tolist()
+    [3.0, 6.0, 9.0, 7.0]
+    """
+    P = np.asarray(P, float)
+    if half <= 0:
+        return P.copy()
+    pad = [(0, 0)] * (P.ndim - 1) + [(half + 1, half)]
+    c = np.cumsum(np.pad(P, pad), axis=-1)
+    return c[..., 2 * half + 1:] - c[..., : -2 * half - 1]
+
+
+def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray, envelope: float = 0.0) -> np.ndarray:
+    """``sqrt(v(k,l) e(l)) Z(k,l)`` with ``e(l) = Σ_k |So(k,l)|²`` (module docstring); with
+    ``envelope`` β > 0 the envelope-following part (issue #20)::
+
+        sqrt(v(k,l) e(l)^(1−β) B(k,l)^β) Z(k,l),   B(k,l) = Σ_{|k'−k| ≤ 2} |So(k',l)|²
+
+    (:func:`band_power`; ``v`` then from :func:`envelope_variances`).
 
     Args:
-        So: outer STFT, shape (K, L). v: shape (L, K) or (K,). z: shape (L, K).
+        So: outer STFT, shape (K, L). v: shape (L, K) or (K,). z: shape (L, K). envelope: β in [0, 1].
     Returns:
         shape (K, L).
     """
@@ -308,7 +442,12 @@ def incoherent_spectrum(So: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndar
     L = So.shape[1]
     if z.shape != (L, So.shape[0]):
         raise ValueError(f"{z.shape[0]} frames of incoherent coefficients for {L} frames")
-    e = np.sum(np.abs(So.T) ** 2, axis=1)  # (L,) per-frame outer energy
+    P = np.abs(So.T) ** 2
+    e = np.sum(P, axis=1)  # (L,) per-frame outer energy
     v = np.asarray(v)
     vt = v[None, :] if v.ndim == 1 else v
-    return (np.sqrt(vt * e[:, None]) * z).T
+    if not envelope:
+        return (np.sqrt(vt * e[:, None]) * z).T
+    b = float(envelope)
+    scale = e[:, None] ** (1.0 - b) * band_power(P) ** b
+    return (np.sqrt(vt * scale) * z).T

@@ -32,6 +32,7 @@ import numpy as np
 from augment.constants import (
     SELECT_ALPHAS,
     SELECT_COHERENCE,
+    SELECT_ENVELOPES,
     SELECT_ESTIMATORS,
     SELECT_FALLBACK,
     SELECT_HIGH_BAND,
@@ -46,6 +47,7 @@ from .fidelity import BAND_HZ, EPS, FRAME, _spectra, active_frames
 
 #: the keys a candidate sets, in the order of its name
 KEYS = ("estimator", "coherence_matched", "high_band", "alpha")
+#: (and, for some, ``envelope``: :func:`candidate_grid`)
 #: the candidate that is the paper's chain in these keys (the rest of it: resampler, random_labels)
 PAPER_CANDIDATE = {"estimator": "least-squares", "coherence_matched": False, "high_band": False, "alpha": 0.5}
 
@@ -55,8 +57,12 @@ def candidate_grid(fixed: dict | None = None) -> list[dict]:
     keys in ``fixed`` take that one value (an explicit pipeline setting). The paper's chain
     (:data:`PAPER_CANDIDATE`) is first where ``fixed`` allows it.
 
+    Coherence-matched candidates (but power-matched ones) are also tried with the envelope-following
+    incoherent part (``envelope`` β of :data:`~augment.constants.SELECT_ENVELOPES` > 0), after the
+    grid; a candidate without the key has β = 0.
+
     >>> len(candidate_grid()), len(candidate_grid({"alpha": 0.5, "high_band": True}))
-    (24, 6)
+    (32, 8)
     """
     fixed = dict(fixed or {})
     axes = {"estimator": SELECT_ESTIMATORS, "coherence_matched": SELECT_COHERENCE,
@@ -66,12 +72,22 @@ def candidate_grid(fixed: dict | None = None) -> list[dict]:
     for c in out:
         c["alpha"] = float(c["alpha"])
     out.sort(key=lambda c: c != PAPER_CANDIDATE)  # stable: the paper's chain first, the rest in grid order
-    return out
+    # the envelope-following incoherent part (issue #20): after the grid, for the coherence-matched
+    # candidates whose incoherent part it can change; the grid's own rows keep their names (β = 0)
+    envs = (fixed["envelope"],) if "envelope" in fixed else SELECT_ENVELOPES
+    extra = [dict(c, envelope=float(b)) for b in envs if b for c in out
+             if c["coherence_matched"] and c["estimator"] != "power-matched"]
+    if "envelope" in fixed and fixed["envelope"]:  # β fixed > 0: the coherence-matched rows carry it
+        out = [c for c in out if not (c["coherence_matched"] and c["estimator"] != "power-matched")]
+    return out + extra
 
 
 def candidate_name(c: dict) -> str:
-    """Short name of a candidate, e.g. ``"guarded +coh +hb a0.5"`` (``-coh``: no coherence-matched part)."""
-    return (f"{c['estimator']} {'+' if c['coherence_matched'] else '-'}coh {'+' if c['high_band'] else '-'}hb "
+    """Short name of a candidate, e.g. ``"guarded +coh +hb a0.5"`` (``-coh``: no coherence-matched part;
+    a candidate with an ``envelope`` β > 0, the envelope-following incoherent part, which the grid
+    does not hold: ``"guarded +coh env0.5 +hb a0.5"``)."""
+    env = f" env{float(c['envelope']):g}" if c.get("envelope") else ""
+    return (f"{c['estimator']} {'+' if c['coherence_matched'] else '-'}coh{env} {'+' if c['high_band'] else '-'}hb "
             f"a{float(c['alpha']):g}")
 
 
@@ -83,6 +99,9 @@ class FoldScore:
     msc_dev: float  # mean |MSC_sim − MSC_rec| over SELECT_MSC_BANDS_HZ (outer↔in-ear coherence)
     level_db: float  # mean min(|ΔL|, cap) over SELECT_LEVEL_BANDS_HZ
     msc_dev_max: float  # the largest |MSC_sim − MSC_rec| of those bands
+    #: MSC_sim − MSC_rec per band of SELECT_MSC_BANDS_HZ (signed; NaN where a band is empty): the
+    #: mean over folds is the simulation's MSC bias per octave (issue #20's "within 0.1")
+    msc_diff: tuple = ()
 
     @property
     def criterion_db(self) -> float:
@@ -146,13 +165,17 @@ def fold_score(pair: RecordedPair, simulated: np.ndarray) -> FoldScore:
             err = 10 * np.log10((np.sum(ps[band]) + EPS) / (np.sum(pr[band]) + EPS))
             lv.append(min(abs(float(err)), SELECT_LEVEL_CAP_DB))
     dev = [abs(sim[c] - pair.msc[c]) for c in SELECT_MSC_BANDS_HZ if c in sim and c in pair.msc]
-    return FoldScore(lsd, float(np.mean(dev)), float(np.mean(lv)), float(np.max(dev)))
+    diff = tuple(float(sim[c] - pair.msc[c]) if c in sim and c in pair.msc else float("nan")
+                 for c in SELECT_MSC_BANDS_HZ)
+    return FoldScore(lsd, float(np.mean(dev)), float(np.mean(lv)), float(np.max(dev)), diff)
 
 
 def mean_score(scores: list[FoldScore]) -> FoldScore:
-    """The mean of several folds' scores (``msc_dev_max``: the largest)."""
+    """The mean of several folds' scores (``msc_dev_max``: the largest; ``msc_diff``: the mean per band)."""
+    diffs = [s.msc_diff for s in scores if s.msc_diff]
+    diff = tuple(float(x) for x in np.mean(diffs, axis=0)) if diffs and len(diffs) == len(scores) else ()
     return FoldScore(float(np.mean([s.lsd_db for s in scores])), float(np.mean([s.msc_dev for s in scores])),
-                     float(np.mean([s.level_db for s in scores])), float(np.max([s.msc_dev_max for s in scores])))
+                     float(np.mean([s.level_db for s in scores])), float(np.max([s.msc_dev_max for s in scores])), diff)
 
 
 def standard_error(values) -> float:
