@@ -149,6 +149,7 @@ def main(argv=None) -> int:
         res["pipeline_outputs_identical_1_vs_W_workers"] = sh["pipeline_w1"]["md5"] == sh[f"pipeline_w{W}"]["md5"]
     for r in list(sh.values()) + res["shard_runs"]:
         r.pop("md5", None)
+    res["machine"]["loadavg_at_end"] = os.getloadavg()
     res["targets"] = report.targets(res)
     res["total_wall_s"] = time.perf_counter() - t_all
     res["table_markdown"] = report.report(res)

@@ -178,6 +178,7 @@ class Measure:
         cap = self.wall * (os.cpu_count() or 1)
         self.foreign_share = self.foreign / cap if cap else 0.0
         self.steal_share = (st - self.s0) / self.hz / cap if cap else 0.0
+        self.loadavg = os.getloadavg()[0]  # 1-minute load average at the end (this run included)
         return False
 
 

@@ -20,7 +20,12 @@ def targets(res: dict) -> dict:
     return {
         "dsp_chain_over_pipeline": {"value": dsp["chain_over_pipeline"], "target": ">= 3",
                                     "met": dsp["chain_over_pipeline"] >= 3},
-        "pipeline_over_floor": {"value": over_floor, "target": "<= 1.3", "met": over_floor <= 1.3},
+        "pipeline_over_floor": {"value": over_floor, "target": "<= 1.5 (issue 23)", "met": over_floor <= 1.5},
+        "dsp_over_fft_floor": {"value": dsp.get("pipeline_over_fft_floor"), "target": "<= 2 (issue 23)",
+                               "met": bool(dsp.get("pipeline_over_fft_floor")) and dsp["pipeline_over_fft_floor"] <= 2},
+        "peer_over_paper_chain": {"value": (res.get("dsp_paper") or {}).get("chain_over_pipeline"),
+                                  "target": ">= 4 (issue 23)",
+                                  "met": (res.get("dsp_paper") or {}).get("chain_over_pipeline", 0) >= 4},
         "worker_peak_rss_mb": {"value": rss, "target": f"<= {RSS_TARGET_MB} (torch installed)",
                                "met": rss <= RSS_TARGET_MB, "torch_installed": res["machine"]["torch_installed"]},
         "shards_rt": {"value": P["rt"], "target": ">= 650 (2 cores)", "met": P["rt"] >= 650},
@@ -35,6 +40,18 @@ def _met(t: dict, key: str) -> str:
     return "met" if t[key]["met"] else "**missed**"
 
 
+def _load(r: dict) -> str:
+    """The 1-minute load average at the end of a measurement (absent in results before issue 23)."""
+    v = r.get("loadavg")
+    return "" if v is None else f"{v:.2f}"
+
+
+def _fft(d: dict, which: str) -> str:
+    """A DSP row's FFT floor (bench/fft_floor.py) and the chain's time over it."""
+    f = d.get(f"{which}_fft_floor_ms")
+    return "" if f is None else f"{f:.2f} ({d[f'{which}_over_fft_floor']:.2f}x)"
+
+
 def report(res: dict) -> str:
     """The markdown tables (and notes) of one run."""
     m, sh, dsp, t = res["machine"], res["shards"], res["dsp"], res["targets"]
@@ -44,36 +61,37 @@ def report(res: dict) -> str:
     L = [
         f"Machine: {m['nproc']} cores, {m['cpu_model']} (SIMD flags: {', '.join(m.get('cpu_simd_flags', [])) or '?'}; "
         f"numpy's SIMD dispatch: {m.get('numpy_simd', '?')}; load average at start "
-        f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_start', ()))}); Python {m['python']}, numpy {m['numpy']}, "
+        f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_start', ()))}, at the end "
+        f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_end', ())) or '?'}); Python {m['python']}, numpy {m['numpy']}, "
         f"scipy {m['scipy']}, libsndfile {m['libsndfile']}, torch {'installed' if m['torch_installed'] else 'not installed'}. "
         f"{'Quick' if res['quick'] else 'Full'} run, {W} workers, technique `{P['technique']}`: {P['samples']} samples "
         f"of {SEG_S:g} s ({P['output_audio_s'] / 60:.1f} min of output) from {ps['audio_s'] / 60:.1f} min of speech; "
         f"real-time factor = audio seconds / wall seconds (shards: seconds of output).",
         "",
-        "| stage / chain | wall s | real-time factor | CPU ms per sample | side by side | target |",
-        "|---|---:|---:|---:|---|---|",
+        "| stage / chain | wall s | real-time factor | CPU ms per sample | side by side | FFT floor ms per sample (time / floor) | load avg (1 min, end) | target |",
+        "|---|---:|---:|---:|---|---:|---:|---|",
     ]
     one, many = al.get("1_worker"), al.get(f"{W}_workers")
     if one:
         L.append(f"| alignment, forced, 1 worker ({one['utterances']} utt., {one['audio_s']:.0f} s) | "
-                 f"{one['wall_s']:.2f} | {one['rt_per_core']:.1f}x per core | | | >= 30x per core: "
+                 f"{one['wall_s']:.2f} | {one['rt_per_core']:.1f}x per core | | | | {_load(one)} | >= 30x per core: "
                  f"{_met(t, 'align_rt_per_core')} |")
     if many and W > 1:
         L.append(f"| alignment, forced, {W} workers ({many['utterances']} utt., {many['audio_s']:.0f} s) | "
-                 f"{many['wall_s']:.2f} | {many['rt']:.1f}x | | {many['rt_per_core']:.1f}x per core | |")
+                 f"{many['wall_s']:.2f} | {many['rt']:.1f}x | | {many['rt_per_core']:.1f}x per core | | {_load(many)} | |")
     L.append(f"| models build: downsample + align (manifest) + estimate, {mod['utterances']} pairs "
-             f"({mod['audio_s']:.0f} s) | {mod['wall_s']:.2f} | {mod['audio_s'] / mod['wall_s']:.0f}x | | | |")
+             f"({mod['audio_s']:.0f} s) | {mod['wall_s']:.2f} | {mod['audio_s'] / mod['wall_s']:.0f}x | | | | {_load(mod)} | |")
     L.append(f"| estimate {est['talkers']} talkers x {est['utterances_per_talker']} utt. ({est['audio_s'] / 60:.0f} min) | "
-             f"{est['wall_s']:.2f} | {est['rt']:.0f}x | | {est['ms_per_utterance']:.2f} ms per utt. | "
+             f"{est['wall_s']:.2f} | {est['rt']:.0f}x | | {est['ms_per_utterance']:.2f} ms per utt. | | {_load(est)} | "
              f"12 x 306 <= 60 s: {_met(t, 'estimate_12x306_s')} |")
     L.append(f"| downsample speech corpus ({ps['utterances']} utt., 22.05 -> 16 kHz) | {ps['wall_s']:.2f} | "
-             f"{ps['rt']:.0f}x | | | |")
+             f"{ps['rt']:.0f}x | | | | {_load(ps)} | |")
     for key, r in sorted(sh.items(), key=lambda kv: (-kv[1]["workers"], res["variant_order"].index(kv[1]["tag"]))):
         side, target = "", ""
         if r is P:
             side = (f"{ratio(F['rt'], P['rt']):.2f}x the floor's time "
                     f"({ratio(P['cpu_ms_per_sample'], F['cpu_ms_per_sample']):.2f}x its CPU)")
-            target = f">= 650x: {_met(t, 'shards_rt')}; <= 1.3x floor: {_met(t, 'pipeline_over_floor')}"
+            target = f">= 650x: {_met(t, 'shards_rt')}; <= 1.5x floor: {_met(t, 'pipeline_over_floor')}"
         elif r is C:
             side = f"{ratio(P['rt'], C['rt']):.2f}x the pipeline's time"
         elif r["workers"] == 1 and f"{r['tag']}_w{W}" in sh and W > 1:
@@ -82,19 +100,22 @@ def report(res: dict) -> str:
             own = sh.get(f"floor{r['tag'][len('pipeline'):]}_w{W}", F)  # pipeline_X against floor_X
             side = f"{ratio(own['rt'], r['rt']):.2f}x {'its' if own is not F else 'the'} floor's time"
         L.append(f"| shards end-to-end, {names[r['tag']]}, {r['workers']} worker{'s' if r['workers'] > 1 else ''} | "
-                 f"{r['wall_s']:.2f} | {r['rt']:.0f}x | {r['cpu_ms_per_sample']:.1f} | {side} | {target} |")
+                 f"{r['wall_s']:.2f} | {r['rt']:.0f}x | {r['cpu_ms_per_sample']:.1f} | {side} | | {_load(r)} | {target} |")
     L.append(f"| DSP only, (c) pipeline, 1 process ({dsp['samples']} samples) | | {dsp['pipeline_rt_core']:.0f}x | "
-             f"{dsp['pipeline_ms']:.2f} | | |")
+             f"{dsp['pipeline_ms']:.2f} | | {_fft(dsp, 'pipeline')} | {_load(dsp)} | <= 2x its FFT floor: "
+             f"{_met(t, 'dsp_over_fft_floor')} |")
     L.append(f"| DSP only, (b) peer-style chain, 1 process | | {dsp['chain_rt_core']:.0f}x | {dsp['chain_ms']:.2f} | "
-             f"{dsp['chain_over_pipeline']:.2f}x the pipeline's time | >= 3x: {_met(t, 'dsp_chain_over_pipeline')} |")
+             f"{dsp['chain_over_pipeline']:.2f}x the pipeline's time | {_fft(dsp, 'chain')} | {_load(dsp)} | "
+             f">= 3x: {_met(t, 'dsp_chain_over_pipeline')} |")
     dp = res.get("dsp_paper")
     if dp:
         L.append(f"| DSP only, (c) pipeline with the paper's chain (no high band, scipy-default resampler, no "
                  f"coherence-matched part), 1 process | | {dp['pipeline_rt_core']:.0f}x | {dp['pipeline_ms']:.2f} | "
-                 f"peer-style chain {dp['chain_over_pipeline']:.2f}x its time ({dp['chain_ms']:.2f} ms) | |")
+                 f"peer-style chain {dp['chain_over_pipeline']:.2f}x its time ({dp['chain_ms']:.2f} ms) | "
+                 f"{_fft(dp, 'pipeline')} | {_load(dp)} | peer >= 4x: {_met(t, 'peer_over_paper_chain')} |")
     L.append(f"| codec only, 1 process | | | {dsp['decode_speech_ms'] + dsp['encode_fields_ms']:.2f} | "
              f"decode speech {dsp['decode_speech_ms']:.2f} + encode {dsp['encoded_fields']} FLAC + json "
-             f"{dsp['encode_fields_ms']:.2f} | |")
+             f"{dsp['encode_fields_ms']:.2f} | | | |")
     if res.get("codec"):
         L += ["", codec_table(res)]
     L += ["", memory_table(res)]

@@ -35,7 +35,7 @@ def task_models(args: dict) -> dict:
     records, _, _ = load_recordings(cfg)
     return {"wall_s": m.wall, "cpu_s": m.cpu, "utterances": len(records), "audio_s": sum(r.duration for r in records),
             "talkers": len({r.speaker for r in records}), "rebuilt": rep.rebuilt,
-            "workers": cfg.pipeline.workers, "foreign_share": m.foreign_share}
+            "workers": cfg.pipeline.workers, "foreign_share": m.foreign_share, "loadavg": m.loadavg}
 
 
 def _fresh_work(args: dict, name: str):
@@ -81,7 +81,7 @@ def task_align(args: dict) -> dict:
         audio = sum(dur[i.id] for i in group)
         out[name] = {"workers": w, "utterances": len(group), "audio_s": audio, "wall_s": m.wall,
                      "rt": audio / m.wall, "rt_per_core": audio / m.wall / w, "cpu_s": m.cpu,
-                     "foreign_share": m.foreign_share,
+                     "foreign_share": m.foreign_share, "loadavg": m.loadavg,
                      "methods": {k: list(st.values()).count(k) for k in set(st.values())}}
     out["failed"] = len(fails.items)
     return out
@@ -126,7 +126,7 @@ def task_estimate_replicated(args: dict) -> dict:
     n = sum(len(v) for v in subset.values())
     return {"talkers": len(subset), "utterances_per_talker": U, "utterances": n, "audio_s": seconds,
             "wall_s": m.wall, "rt": seconds / m.wall, "ms_per_utterance": 1e3 * m.wall / n, "workers": workers,
-            "cpu_s": m.cpu, "foreign_share": m.foreign_share,
+            "cpu_s": m.cpu, "foreign_share": m.foreign_share, "loadavg": m.loadavg,
             "peak_rss_parent_mb": peak_rss_self_mb(), "peak_rss_worker_mb": peak_rss_children_mb()}
 
 
@@ -142,7 +142,7 @@ def task_prep_speech(args: dict) -> dict:
         noise = prepare_noise(cfg, workers)
     seconds = sum(r.duration for r in ok)
     return {"utterances": len(ok), "audio_s": seconds, "wall_s": m.wall, "rt": seconds / m.wall,
-            "noise_files": len(noise), "noise_wall_s": mn.wall, "workers": workers}
+            "noise_files": len(noise), "noise_wall_s": mn.wall, "workers": workers, "loadavg": m.loadavg}
 
 
 def task_shards(args: dict) -> dict:
@@ -194,7 +194,7 @@ def task_shards(args: dict) -> dict:
            "shards": sum(len(sh) for sh in plan.shards.values()), "output_audio_s": done * SEG_S,
            "wall_s": m.wall, "rt": done * SEG_S / m.wall, "ms_per_sample_core": 1e3 * m.wall * workers / done,
            "bytes": nbytes, "plan_s": t_plan, "warm_s": warm_s, "technique": plan.technique, "md5": md5,
-           "cpu_s": m.cpu, "cpu_ms_per_sample": 1e3 * m.cpu / done, "foreign_share": m.foreign_share,
+           "cpu_s": m.cpu, "cpu_ms_per_sample": 1e3 * m.cpu / done, "foreign_share": m.foreign_share, "loadavg": m.loadavg,
            "steal_share": m.steal_share, "peak_rss_sidecar_mb": sidecar_rss,
            "worker_modules": sorted({mod for _, mods, _ in probes for mod in mods}),
            "worker_pids_probed": len({pid for pid, _, _ in probes})}
@@ -228,6 +228,7 @@ def task_dsp(args: dict) -> dict:
     import numpy as np
 
     import baselines
+    import fft_floor
     from augment.io.shards.write import make_sample
     from augment.dsp.recipe import tune_allocator
     from augment.io.audio import read_mono
@@ -265,17 +266,35 @@ def task_dsp(args: dict) -> dict:
             out.append(time.perf_counter() - t)
         return out
 
-    pts, cts = [], []
+    # the FFT floor of each chain: its own FFT calls (recorded on one untimed pass, after the
+    # warm-up above filled the caches) replayed alone (bench/fft_floor.py)
+    p_calls, c_calls = [], []
+    for spec in specs:
+        p_calls += fft_floor.record_ffts(pipeline_dsp, speech[spec.key], spec, ctx)[1]
+        c_calls += fft_floor.record_ffts(baselines.peer_dsp, speech[spec.key], noise[spec.key], spec, ctx,
+                                         rng_for(ctx.seed, spec.key))[1]
+    p_fft, c_fft = fft_floor.prepare(p_calls), fft_floor.prepare(c_calls)
+    fft_floor.replay(p_fft), fft_floor.replay(c_fft)  # warm pocketfft's plan caches
+
+    pts, cts, pfs, cfs = [], [], [], []
     with Measure() as m:
         for _ in range(int(args.get("reps", 1))):  # interleaved: drifts of the machine hit both alike
             pts.append(pipeline_times())
+            pfs.append(fft_floor.replay(p_fft))
             cts.append(chain_times())
+            cfs.append(fft_floor.replay(c_fft))
     pt, ct = min(pts, key=sum), min(cts, key=sum)
-    res = {"samples": len(specs), "technique": ctx.technique, "foreign_share": m.foreign_share,
-           "steal_share": m.steal_share, "mean_utterance_s": float(np.mean([len(x) / 16000 for x in speech.values()])),
+    n = len(specs)
+    res = {"samples": n, "technique": ctx.technique, "foreign_share": m.foreign_share,
+           "steal_share": m.steal_share, "loadavg": m.loadavg,
+           "mean_utterance_s": float(np.mean([len(x) / 16000 for x in speech.values()])),
            "pipeline_ms": 1e3 * float(np.mean(pt)), "chain_ms": 1e3 * float(np.mean(ct)),
            "pipeline_rt_core": SEG_S / float(np.mean(pt)), "chain_rt_core": SEG_S / float(np.mean(ct)),
-           "chain_over_pipeline": float(np.sum(ct) / np.sum(pt)), "matches_pipeline": True}
+           "chain_over_pipeline": float(np.sum(ct) / np.sum(pt)), "matches_pipeline": True,
+           "pipeline_fft_floor_ms": 1e3 * min(pfs) / n, "chain_fft_floor_ms": 1e3 * min(cfs) / n,
+           "pipeline_fft_calls": fft_floor.summary(p_calls), "chain_fft_calls": fft_floor.summary(c_calls)}
+    res["pipeline_over_fft_floor"] = res["pipeline_ms"] / res["pipeline_fft_floor_ms"]
+    res["chain_over_fft_floor"] = res["chain_ms"] / res["chain_fft_floor_ms"]
     sig, meta = regenerate_sample(cfg, specs[0].key)
     n = min(20, len(specs))
     t = time.perf_counter()
@@ -356,7 +375,7 @@ def _long_result(m, audio_s: float) -> dict:
     shutdown_workers()
     return {"wall_s": m.wall, "cpu_s": m.cpu, "audio_s": audio_s, "rt": audio_s / m.wall if m.wall else None,
             "peak_rss_main_mb": peak_rss_self_mb(), "peak_rss_workers_mb": peak_rss_children_mb(),
-            "foreign_share": m.foreign_share}
+            "foreign_share": m.foreign_share, "loadavg": m.loadavg}
 
 
 def task_long_models(args: dict) -> dict:
