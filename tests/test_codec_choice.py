@@ -205,3 +205,15 @@ def test_mix_sample_owned_gives_the_same_arrays_without_touching_inputs_by_defau
     mine = [x.copy() for x in sig]
     out = mix_sample(*mine, 3.5, owned=True)
     assert out["clean_outer"] is mine[0] and out["noise_outer"] is mine[2]  # no copies made
+
+
+@pytest.mark.parametrize("fmt", ["flac24", "npy"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_encode_audio_rejects_non_finite_wherever_it_is(fmt, bad):
+    """The finiteness check rides on the peak's max/min passes (issue 23): a NaN or inf at any
+    position, in either format, is still refused."""
+    for pos in (0, 2399, 4799):
+        x = np.random.default_rng(pos).uniform(-0.5, 0.5, 4800)
+        x[pos] = bad
+        with pytest.raises(ValueError, match="NaN or inf"):
+            encode_audio(x, 16000, fmt)

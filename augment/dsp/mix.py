@@ -346,10 +346,18 @@ def normalization_stats(noisy) -> tuple[float, float]:
     ``(noisy - mean) / std``. Call it once for the outer and once for the in-ear signal.
     Raises ValueError for a constant signal (std = 0).
     """
-    y = _as_1d(noisy, "noisy")
+    y = _as_1d_array(noisy, "noisy")
     if y.size == 0:
         raise ValueError("noisy is empty")
-    mean, std = float(np.mean(y)), float(np.std(y))
+    # np.mean and np.std's own steps, the sum over y done once (np.std sums y again for its
+    # mean): the same values bit for bit (tests/test_mix_stats.py); a NaN/inf anywhere makes the
+    # mean non-finite, which replaces a separate finiteness pass over y
+    m = np.add.reduce(y) / y.size
+    if not np.isfinite(m):
+        raise ValueError("noisy contains NaN/inf")
+    d = np.subtract(y, m)
+    np.multiply(d, d, out=d)
+    mean, std = float(m), float(np.sqrt(np.add.reduce(d) / y.size))
     if std <= 0.0:
         raise ValueError("noisy signal is constant (std = 0); it cannot be variance-normalized")
     return mean, std

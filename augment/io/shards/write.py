@@ -140,7 +140,9 @@ def _ext(fmt: str) -> str:
         raise ValueError(f"unknown audio format {fmt!r}; expected one of {list(AUDIO_FORMATS)}")
     return AUDIO_FORMATS[fmt]
 
-def _mono(x: Any) -> np.ndarray:
+def _mono(x: Any) -> tuple[np.ndarray, float]:
+    """``(x as a mono array, its peak |x|)``; the peak's two passes (max, min) double as the
+    finiteness check (a NaN or inf anywhere makes max or min non-finite)."""
     x = np.asarray(x)
     if x.ndim == 2 and x.shape[1] == 1:
         x = x[:, 0]
@@ -148,9 +150,12 @@ def _mono(x: Any) -> np.ndarray:
         raise ValueError(f"expected a mono signal of shape (num_samples,), got shape {x.shape}")
     if not np.issubdtype(x.dtype, np.floating):
         raise TypeError(f"expected a floating-point signal, got dtype {x.dtype}")
-    if not np.all(np.isfinite(x)):
+    if not x.size:
+        return x, 0.0
+    hi, lo = float(x.max()), float(x.min())
+    if not (np.isfinite(hi) and np.isfinite(lo)):
         raise ValueError("signal contains NaN or inf")
-    return x
+    return x, max(hi, -lo)
 
 def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False, *, bits: int = 24,
                  flac_level: int = DEFAULT_FLAC_LEVEL) -> bytes:
@@ -167,7 +172,7 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
     ``np.save`` of ``x.astype(float32)`` (``fs`` is not stored; keep it in the sample's json; ``bits``
     and ``flac_level`` do not apply). All encodings are deterministic.
     """
-    x = _mono(x)
+    x, peak = _mono(x)
     if fmt == "npy":
         buf = io.BytesIO()
         np.save(buf, np.ascontiguousarray(x, dtype=np.float32), allow_pickle=False)
@@ -179,7 +184,6 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
         raise ValueError(f"flac_level must be an integer in 0..8, got {flac_level!r}")
     if not (isinstance(fs, (int, np.integer)) and 0 < int(fs) <= 655350):
         raise ValueError(f"fs must be an integer in 1..655350 Hz for FLAC, got {fs!r}")
-    peak = max(float(x.max()), -float(x.min())) if x.size else 0.0
     if peak > 1.0 and not clip:
         raise ValueError(f"peak {peak:.4g} exceeds full scale 1.0 for {bits}-bit FLAC (pass clip=True or use fmt='npy')")
     full = float(2 ** (bits - 1))
