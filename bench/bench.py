@@ -135,9 +135,8 @@ def main(argv=None) -> int:
             key = "dsp_before" if root else "dsp"
             if key not in res or r["pipeline_ms"] < res[key]["pipeline_ms"]:
                 res[key] = r
-        if not a.before:  # the codec's cost per [shards] choice (keys the code before issue 23 lacks)
-            log("codec options")
-            res["codec"] = run_child("codec", {**base, "n": 8 if a.quick else 40, "reps": 1 if a.quick else 2})
+        log("codec options")  # the codec's cost per [shards] choice (the current package's make_sample)
+        res["codec"] = run_child("codec", {**base, "n": 8 if a.quick else 40, "reps": 1 if a.quick else 2})
         # last (its 5 kHz copies use the scipy-default resampler, so the models are rebuilt for it)
         log("DSP only, the paper's chain")
         res["dsp_paper"] = run_child("dsp", {**base, "n": n_dsp, "reps": 1 if a.quick else 2, "extra": PAPER_CHAIN})
