@@ -69,6 +69,8 @@ def main(argv=None) -> int:
                     "pipeline and floor run interleaved with the current ones, for a before/after in the same run")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the side-by-side shard runs")
     ap.add_argument("--chain-1", action="store_true", help="also run the peer chain with 1 worker")
+    ap.add_argument("--dsp-only", action="store_true", help="only the DSP-only and codec measurements, in --work "
+                    "(a folder an earlier run kept with --keep), --rounds interleaved rounds (with --before: both trees)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--child-args", help=argparse.SUPPRESS)
     ap.add_argument("--child-result", help=argparse.SUPPRESS)
@@ -83,6 +85,9 @@ def main(argv=None) -> int:
     import corpus
     import report
     from harness import machine_info, run_child, write_config
+
+    if a.dsp_only:
+        return dsp_only(a)
 
     t_all = time.perf_counter()
     W = a.workers
@@ -159,6 +164,44 @@ def main(argv=None) -> int:
     if a.compare:
         res["compare_markdown"] = report.compare(res, json.loads(Path(a.compare).read_text()))
         print("\nBefore (" + a.compare + ") / after:\n\n" + res["compare_markdown"])
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
+    print(f"\ntotal {res['total_wall_s']:.0f} s; results in {a.out}")
+    return 0
+
+
+def dsp_only(a) -> int:
+    """``--dsp-only``: the DSP-only rows (default and paper chain, each with its FFT floor; with
+    ``--before`` the other tree's too, interleaved) and the codec options, in a kept work folder."""
+    import report
+    from harness import machine_info, run_child
+
+    if not a.work or not (Path(a.work) / "bench.toml").exists():
+        raise SystemExit("bench: --dsp-only needs --work DIR of an earlier run kept with --keep")
+    work = Path(a.work).resolve()
+    base = {"config": str(work / "bench.toml"), "work": str(work)}
+    t_all = time.perf_counter()
+    res: dict = {"quick": a.quick, "machine": machine_info(), "work": str(work), "dsp_only": True, "runs": []}
+    n = 16 if a.quick else 150
+    roots = [None, a.before] if a.before else [None]
+    for extra, key in ((None, "dsp"), (PAPER_CHAIN, "dsp_paper")):  # the paper chain last (its models are rebuilt)
+        for k in range(max(1, a.rounds)):
+            for root in roots:
+                print(f"[{time.perf_counter() - t_all:6.1f} s] {key}{' before' if root else ''}, round {k + 1}",
+                      file=sys.stderr, flush=True)
+                r = run_child("dsp", {**base, "n": n, "reps": 1, **({"extra": extra} if extra else {})},
+                              package_root=root)
+                r["round"], r["before"] = k, bool(root)
+                res["runs"].append({"key": key, **r})
+                name = key + ("_before" if root else "")
+                if name not in res or r["pipeline_ms"] < res[name]["pipeline_ms"]:
+                    res[name] = r
+        if extra is None:
+            res["codec"] = run_child("codec", {**base, "n": 8 if a.quick else 40, "reps": 2})
+    res["machine"]["loadavg_at_end"] = os.getloadavg()
+    res["total_wall_s"] = time.perf_counter() - t_all
+    res["table_markdown"] = report.dsp_only_report(res)
+    print(res["table_markdown"])
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
     print(f"\ntotal {res['total_wall_s']:.0f} s; results in {a.out}")

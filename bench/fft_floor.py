@@ -85,32 +85,39 @@ def _function(lib: str, name: str):
 
 
 def prepare(calls: list, seed: int = 0) -> list:
-    """The replayable form of ``calls``: ``(function, kwargs with fresh arrays)`` each."""
+    """The replayable form of ``calls``: ``(function, kwargs with arrays)`` each. One array per
+    distinct (argument, shape, dtype), shared by the calls that have it, so the memory is that of
+    one sample's FFT inputs, not of every call's (the values do not change pocketfft's time)."""
     rng = np.random.default_rng(seed)
+    arrays: dict = {}
     out = []
     for (lib, name), desc in calls:
         kw = {}
         for k, d in desc.items():
             if d[0] == "array":
-                shape, dtype = d[1], np.dtype(d[2])
-                if k == "out":
-                    kw[k] = np.empty(shape, dtype)
-                elif dtype.kind == "c":
-                    kw[k] = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)).astype(dtype)
-                else:
-                    kw[k] = rng.standard_normal(shape).astype(dtype)
+                shape, dtype = tuple(d[1]), np.dtype(d[2])
+                key = (k == "out", shape, dtype.str)
+                if key not in arrays:
+                    if k == "out":
+                        arrays[key] = np.empty(shape, dtype)
+                    elif dtype.kind == "c":
+                        arrays[key] = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)).astype(dtype)
+                    else:
+                        arrays[key] = rng.standard_normal(shape).astype(dtype)
+                kw[k] = arrays[key]
             else:
                 kw[k] = d[1]
         out.append((_function(lib, name), kw))
     return out
 
 
-def replay(prepared: list) -> float:
-    """Seconds the prepared calls take, called one after another."""
-    t = time.perf_counter()
+def replay(prepared: list, clock=time.process_time) -> float:
+    """Seconds the prepared calls take, called one after another (CPU time of this process by
+    default: on a shared machine wall time also counts the waits for a core)."""
+    t = clock()
     for f, kw in prepared:
         f(**kw)
-    return time.perf_counter() - t
+    return clock() - t
 
 
 def summary(calls: list) -> dict:

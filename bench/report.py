@@ -224,3 +224,29 @@ def compare(new: dict, old: dict) -> str:
         except (KeyError, TypeError, ZeroDivisionError):
             continue
     return "\n".join(L)
+
+
+def dsp_only_report(res: dict) -> str:
+    """The table of ``bench.py --dsp-only``: each chain's CPU ms per sample, its FFT floor, the
+    peer chain's time; the best of the interleaved rounds (and every round's figure)."""
+    m = res["machine"]
+    L = [f"Machine: {m['nproc']} cores, {m['cpu_model']} (SIMD flags: {', '.join(m.get('cpu_simd_flags', []))}; "
+         f"numpy's SIMD dispatch: {m.get('numpy_simd', '?')}; load average at start "
+         f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_start', ()))}, at the end "
+         f"{' / '.join(f'{x:.1f}' for x in m.get('loadavg_at_end', ()))}); numpy {m['numpy']}, scipy {m['scipy']}. "
+         "DSP only, 1 process, CPU time per sample (process_time), best of the interleaved rounds.", "",
+         "| chain | samples | CPU ms per sample | FFT floor ms (time / floor) | peer-style chain ms (peer / this) | "
+         "others' share | load avg | every round, ms |", "|---|---:|---:|---:|---:|---:|---:|---|"]
+    names = {"dsp": "(c) default chain", "dsp_before": "(c) default chain, before",
+             "dsp_paper": "(c) paper chain", "dsp_paper_before": "(c) paper chain, before"}
+    for key, label in names.items():
+        d = res.get(key)
+        if not d:
+            continue
+        rounds = [r["pipeline_ms"] for r in res["runs"] if r["key"] + ("_before" if r["before"] else "") == key]
+        L.append(f"| {label} | {d['samples']} | {d['pipeline_ms']:.2f} | {_fft(d, 'pipeline')} | "
+                 f"{d['chain_ms']:.2f} ({d['chain_over_pipeline']:.2f}x) | {100 * d.get('foreign_share', 0):.0f} % | "
+                 f"{_load(d)} | {' / '.join(f'{x:.2f}' for x in rounds)} |")
+    if res.get("codec"):
+        L += ["", codec_table(res)]
+    return "\n".join(L)

@@ -250,20 +250,22 @@ def task_dsp(args: dict) -> dict:
         pipeline_dsp(speech[spec.key], spec, ctx)
         baselines.peer_dsp(speech[spec.key], noise[spec.key], spec, ctx, np.random.default_rng(0))
 
+    # CPU time of this process per sample (process_time): on a shared machine the wall time also
+    # counts the waits for a core (issue 23's runs had other processes at 50-70 % of the machine)
     def pipeline_times():
         out = []
         for spec in specs:
-            t = time.perf_counter()
+            t = time.process_time()
             pipeline_dsp(speech[spec.key], spec, ctx)
-            out.append(time.perf_counter() - t)
+            out.append(time.process_time() - t)
         return out
 
     def chain_times():
         out = []
         for spec in specs:
-            t = time.perf_counter()
+            t = time.process_time()
             baselines.peer_dsp(speech[spec.key], noise[spec.key], spec, ctx, rng_for(ctx.seed, spec.key))
-            out.append(time.perf_counter() - t)
+            out.append(time.process_time() - t)
         return out
 
     # the FFT floor of each chain: its own FFT calls (recorded on one untimed pass, after the
@@ -292,20 +294,21 @@ def task_dsp(args: dict) -> dict:
            "pipeline_rt_core": SEG_S / float(np.mean(pt)), "chain_rt_core": SEG_S / float(np.mean(ct)),
            "chain_over_pipeline": float(np.sum(ct) / np.sum(pt)), "matches_pipeline": True,
            "pipeline_fft_floor_ms": 1e3 * min(pfs) / n, "chain_fft_floor_ms": 1e3 * min(cfs) / n,
-           "pipeline_fft_calls": fft_floor.summary(p_calls), "chain_fft_calls": fft_floor.summary(c_calls)}
+           "pipeline_fft_calls": fft_floor.summary(p_calls), "chain_fft_calls": fft_floor.summary(c_calls),
+           "clock": "process_time"}
     res["pipeline_over_fft_floor"] = res["pipeline_ms"] / res["pipeline_fft_floor_ms"]
     res["chain_over_fft_floor"] = res["chain_ms"] / res["chain_fft_floor_ms"]
     sig, meta = regenerate_sample(cfg, specs[0].key)
     n = min(20, len(specs))
-    t = time.perf_counter()
+    t = time.process_time()
     for spec in specs[:n]:
         make_sample(spec.key, sig, 16000, meta, fmt=ctx.fmt)
-    res["encode_fields_ms"] = 1e3 * (time.perf_counter() - t) / n
+    res["encode_fields_ms"] = 1e3 * (time.process_time() - t) / n
     res["encoded_fields"] = len(sig)
-    t = time.perf_counter()
+    t = time.process_time()
     for spec in specs[:n]:
         read_mono(baselines.speech_path(ctx, spec), 16000)
-    res["decode_speech_ms"] = 1e3 * (time.perf_counter() - t) / n
+    res["decode_speech_ms"] = 1e3 * (time.process_time() - t) / n
     return res
 
 
@@ -343,10 +346,10 @@ def task_codec(args: dict) -> dict:
     for _ in range(int(args.get("reps", 2))):
         for name, fmt, f16, level in CODEC_OPTIONS:
             bits = {f: 16 for f in f16}
-            t = time.perf_counter()
+            t = time.process_time()
             enc = [make_sample(s.key, sig, 16000, meta, fmt=fmt, bits=bits, flac_level=level)
                    for s, (sig, meta) in zip(specs, samples)]
-            dt = time.perf_counter() - t
+            dt = time.process_time() - t
             if name not in best or dt < best[name]["s"]:
                 best[name] = {"s": dt, "enc": enc}
     out = {"samples": len(specs), "options": []}
