@@ -49,13 +49,18 @@ def load_pair(outer: Path, inear: Path):
     return xo16[:n16], xi16[:n16], xo5[:n5], xi5[:n5]
 
 
+#: ``--hb-noise-floor``: the high-band sums corrected for each recording's in-ear noise floor
+#: (``[estimate] hb_noise_floor``; no labels here: the quietest 10 % of frames by outer energy)
+NOISE_FLOOR = False
+
+
 def talker_sums(pairs):
     """(SpectraSums with one label, HighBandSums) summed over ``pairs``."""
     s = hb = None
     for xo16, xi16, xo5, xi5 in pairs:
         Yo, Yi = wola_analysis(xo5), wola_analysis(xi5)
         a = accumulate_spectra(Yo, Yi, np.zeros(Yo.shape[1], np.int64), 1)
-        h = high_band_spectra(xo16, xi16)
+        h = high_band_spectra(xo16, xi16, noise_floor=NOISE_FLOOR)
         s, hb = (a, h) if s is None else (s + a, hb + h)
     return s, hb
 
@@ -122,7 +127,11 @@ def taps() -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--hb-noise-floor", action="store_true",
+                    help="correct the high-band sums for each recording's in-ear noise floor ([estimate] hb_noise_floor)")
     args = ap.parse_args(argv)
+    global NOISE_FLOOR
+    NOISE_FLOOR = bool(args.hb_noise_floor)
     if not DATA.is_dir():
         print(f"{DATA}: not present", file=sys.stderr)
         return 1

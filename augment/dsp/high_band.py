@@ -63,6 +63,16 @@ CROSSOVER_LOW_HZ = 2100.0  # Hz, L = 1 (the 5 kHz model alone) up to here
 CROSSOVER_HIGH_HZ = 2400.0  # Hz, W = 1 (the high-band transfer alone) from here
 MIN_AUTO_DB = -60.0  # dB re the strongest outer bin above CROSSOVER_LOW_HZ: less is unreliable
 MAX_GAIN_DB = 6.0  # dB, |Hhb| bound, a garbage guard (pooled above 2.1 kHz: toy <= -6.5, TAPS <= -1.9 dB)
+#: in-ear noise-floor correction of the high-band sums (issue #20, ``[estimate] hb_noise_floor``):
+#: the quietest fraction of a recording's frames by outer energy where no silence labels are given
+NOISE_FRAME_FRACTION = 0.10
+NOISE_MIN_FRAMES = 4  # frames at least, for the floor (and silence labels used only from this many)
+NOISE_KEEP = 0.05  # of a recording's high-band residual stays at least (-13 dB): nothing goes negative
+NOISE_FLOOR_RULE = (
+    "per recording: mean in-ear power per 16 kHz bin over the frames labelled silence (>= 4), else "
+    "the quietest 10 % by outer energy (>= 4 frames); n_frames x that taken off sum |Yi|^2, at most "
+    "95 % of the recording's least-squares residual"
+)
 HB_RULE = (
     "least squares on the 16 kHz grid; bins with outer energy < -60 dB re the strongest bin above "
     "2.1 kHz or |H| > +6 dB take the talker average (the average's own: 0 / clipped to +6 dB)"
@@ -89,14 +99,20 @@ class HighBandSums:
     auto: np.ndarray
     inear_auto: np.ndarray
     frames: int
+    #: what the in-ear noise-floor correction took off ``inear_auto`` (:func:`noise_floor_subtraction`;
+    #: ``inear_auto`` is already net of it), shape (HB_BINS,); None: no correction (issue #20)
+    noise_subtracted: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n_bins: int = HB_BINS) -> "HighBandSums":
         return cls(np.zeros(n_bins, complex), np.zeros(n_bins), np.zeros(n_bins), 0)
 
     def __add__(self, other: "HighBandSums") -> "HighBandSums":
+        a, b = self.noise_subtracted, other.noise_subtracted
+        sub = None if a is None and b is None else \
+            (np.zeros(len(self.auto)) if a is None else a) + (np.zeros(len(other.auto)) if b is None else b)
         return HighBandSums(self.cross + other.cross, self.auto + other.auto,
-                            self.inear_auto + other.inear_auto, int(self.frames) + int(other.frames))
+                            self.inear_auto + other.inear_auto, int(self.frames) + int(other.frames), sub)
 
 
 def in_ear_transients(Yo: np.ndarray, Yi: np.ndarray, band_hz: float = TRANSIENT_BAND_HZ,
@@ -127,13 +143,77 @@ def in_ear_transients(Yo: np.ndarray, Yi: np.ndarray, band_hz: float = TRANSIENT
     return (p_in > k * max(float(np.median(p_in)), tiny)) & (ratio > k * max(float(np.median(ratio)), tiny))
 
 
-def high_band_spectra(outer: np.ndarray, inear: np.ndarray) -> HighBandSums:
+def noise_frames(Yo: np.ndarray, silence: np.ndarray | None = None, fraction: float = NOISE_FRAME_FRACTION,
+                 min_frames: int = NOISE_MIN_FRAMES) -> np.ndarray:
+    """Frames of a recording without own voice, for its in-ear noise floor (issue #20): the
+    frames labelled silence (``silence``) where at least ``min_frames`` are, else the quietest
+    ``fraction`` of the frames by outer energy ``Σ_k |Yo(k,l)|²`` (at least ``min_frames``, at most
+    all; ties broken by frame index).
+
+    Args:
+        Yo: outer STFT, shape (K, L). silence: shape (L,) bool, or None (no labels).
+    Returns:
+        shape (L,) bool.
+
+    >>> noise_frames(np.array([[3.0, 1.0, 2.0, 0.5]]), fraction=0.5, min_frames=1).tolist()
+    [False, True, False, True]
+    """
+    L = Yo.shape[1]
+    if silence is not None:
+        silence = np.asarray(silence, bool)
+        if silence.shape != (L,):
+            raise ValueError(f"silence labels for {silence.shape} frames, the STFT has {L}")
+        if int(silence.sum()) >= min_frames:
+            return silence.copy()
+    n = min(L, max(int(min_frames), int(np.ceil(float(fraction) * L))))
+    out = np.zeros(L, bool)
+    out[np.argsort(np.sum(np.abs(Yo) ** 2, axis=0), kind="stable")[:n]] = True
+    return out
+
+
+def in_ear_noise_floor(Yi: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Mean in-ear power per bin over the frames without own voice (:func:`noise_frames`): the
+    expected contribution of the in-ear noise (sensor, ambient leakage) to one frame, shape (K,)."""
+    frames = np.asarray(frames, bool)
+    if not frames.any():
+        return np.zeros(Yi.shape[0])
+    return np.mean(np.abs(Yi[:, frames]) ** 2, axis=1)
+
+
+def noise_floor_subtraction(cross: np.ndarray, auto: np.ndarray, inear_auto: np.ndarray, n_frames: int,
+                            floor: np.ndarray, keep: float = NOISE_KEEP) -> np.ndarray:
+    """What to take off one recording's in-ear sum ``Σ|Yi|²`` for its noise floor (issue #20)::
+
+        s(k) = min(n N(k), (1 − keep) r(k)),   r(k) = max(Σ|Yi|² − |Σ Yi Yo*|² / Σ|Yo|², 0)
+
+    ``n N(k)`` is the noise's expected power over the ``n`` summed frames (``N`` from
+    :func:`in_ear_noise_floor`); ``r`` the recording's own least-squares residual, of which at
+    least the fraction ``keep`` stays, so neither the residual nor ``Σ|Yi|²`` goes negative and the
+    coherent part is untouched (in-ear noise uncorrelated with the outer signal adds nothing to
+    ``Σ Yi Yo*`` in expectation). Shape (K,), >= 0.
+    """
+    cross, auto, inear_auto = np.asarray(cross, complex), np.asarray(auto, float), np.asarray(inear_auto, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coherent = np.where(auto > 0, np.abs(cross) ** 2 / np.where(auto > 0, auto, 1.0), 0.0)
+    resid = np.maximum(inear_auto - coherent, 0.0)
+    return np.minimum(float(n_frames) * np.maximum(np.asarray(floor, float), 0.0), (1.0 - float(keep)) * resid)
+
+
+def high_band_spectra(outer: np.ndarray, inear: np.ndarray, noise_floor: bool = False,
+                      silence: np.ndarray | None = None) -> HighBandSums:
     """Cross- and auto-spectra of one 16 kHz utterance pair on the high-band grid (the sums of
     eq. (5) on the 16 kHz grid; beyond the paper), over its frames without an in-ear transient
     (:func:`in_ear_transients`).
 
+    With ``noise_floor`` (``[estimate] hb_noise_floor``, issue #20) the in-ear noise floor of the
+    recording (:func:`in_ear_noise_floor` over :func:`noise_frames` of the kept frames) is taken
+    off ``Σ|Yi|²`` (:func:`noise_floor_subtraction`), so the high band's residual, and with it the
+    incoherent part, holds own voice only; what was taken off is ``noise_subtracted``.
+
     Args:
         outer, inear: the recorded outer and in-ear signals at HB_FS, shape (N,) each.
+        noise_floor: correct for the in-ear noise floor. silence: per 16 kHz frame (all frames of
+            the signal), True where the aligner labelled silence; None: the quietest frames.
     Returns:
         :class:`HighBandSums` over the frames kept, arrays of shape (HB_BINS,).
     """
@@ -144,8 +224,26 @@ def high_band_spectra(outer: np.ndarray, inear: np.ndarray) -> HighBandSums:
     Yi = wola_analysis(inear, HB_FRAME, HB_HOP)
     keep = ~in_ear_transients(Yo, Yi)
     Yo, Yi = Yo[:, keep], Yi[:, keep]
-    return HighBandSums(np.sum(Yi * np.conj(Yo), axis=1), np.sum(np.abs(Yo) ** 2, axis=1),
-                        np.sum(np.abs(Yi) ** 2, axis=1), int(Yo.shape[1]))
+    cross, auto, inear_auto = np.sum(Yi * np.conj(Yo), axis=1), np.sum(np.abs(Yo) ** 2, axis=1), np.sum(np.abs(Yi) ** 2, axis=1)
+    if not noise_floor:
+        return HighBandSums(cross, auto, inear_auto, int(Yo.shape[1]))
+    sil = None if silence is None else np.asarray(silence, bool)[keep]
+    floor = in_ear_noise_floor(Yi, noise_frames(Yo, sil))
+    sub = noise_floor_subtraction(cross, auto, inear_auto, Yo.shape[1], floor)
+    return HighBandSums(cross, auto, inear_auto - sub, int(Yo.shape[1]), sub)
+
+
+def silence_on_high_band_grid(labels_5k: np.ndarray, n_samples: int, silence_label: int = 0) -> np.ndarray:
+    """Per 16 kHz frame of an ``n_samples``-sample signal, whether the 5 kHz model frame nearest
+    its centre is labelled silence (``labels_5k`` on the model grid: frame l centred at
+    ``l · HOP / MODEL_FS``). Shape (n_frames(n_samples, HB_HOP),) bool."""
+    from augment.constants import HOP, MODEL_FS
+    from .stft import frame_centres
+
+    labels_5k = np.asarray(labels_5k)
+    t = frame_centres(n_samples, HB_FS, HB_HOP)
+    idx = np.clip(np.rint(t * MODEL_FS / HOP).astype(np.int64), 0, max(len(labels_5k) - 1, 0))
+    return labels_5k[idx] == silence_label if len(labels_5k) else np.zeros(len(t), bool)
 
 
 def high_band_rtf(
