@@ -78,6 +78,10 @@ class EstimateConfig:
     # cross-validation on the train pairs (augment/stages/selection.py), except the keys this
     # pipeline sets itself; off: the keys' values as configured (pipelines/paper.toml)
     select: str = "auto"
+    # the high band's sums net of the in-ear noise floor (augment/dsp/high_band.py noise_floor_corrected;
+    # issue #20): off | excess (what exceeds the talker's quietest recording's floor) | recording (each
+    # recording's whole floor). off = the sums as before (docs/measured.md "In-ear noise floor")
+    hb_noise_floor: str = "off"
 
 
 @dataclass
@@ -396,6 +400,7 @@ def _range(lo=None, hi=None, integer=False, lo_open=False, hi_open=False):
 
 def _schema() -> dict:
     from augment.dsp.estimators import ESTIMATORS, PRIORS
+    from augment.dsp.high_band import NOISE_FLOOR_MODES
     from augment.dsp.resample import RESAMPLERS
     from augment.dsp.hrir import DERIVED_INEAR_MODELS
     from augment.dsp.spatial import DIFFUSE_COPIES
@@ -421,6 +426,7 @@ def _schema() -> dict:
         ("estimate", "n_prior_frames"): _range(0),
         ("estimate", "prior"): _choices(*PRIORS),
         ("estimate", "select"): _choices("auto", "off"),
+        ("estimate", "hb_noise_floor"): _choices(*NOISE_FLOOR_MODES),
         ("simulate", "technique"): _choices(*TECHNIQUES, "recorded"),
         ("simulate", "alpha"): _range(0, 1, hi_open=True),
         ("simulate", "high_band"): (lambda v: isinstance(v, bool), "true or false"),

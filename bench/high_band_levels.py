@@ -26,7 +26,8 @@ import numpy as np
 
 from augment.constants import AUDIO_FS, MODEL_FS
 from augment.dsp.fidelity import FRAME, HOP, active_frames
-from augment.dsp.high_band import high_band_spectra, in_ear_transients
+from augment.dsp.high_band import (NOISE_FLOOR_MODES, HighBandSums, high_band_spectra, in_ear_transients,
+                                   noise_floor_corrected)
 from augment.dsp.models import AVERAGE, RTFModelSet
 from augment.dsp.resample import resample
 from augment.dsp.rtf import accumulate_spectra
@@ -51,17 +52,22 @@ def load_pair(outer: Path, inear: Path):
 
 #: ``--hb-noise-floor``: the high-band sums corrected for each recording's in-ear noise floor
 #: (``[estimate] hb_noise_floor``; no labels here: the quietest 10 % of frames by outer energy)
-NOISE_FLOOR = False
+NOISE_FLOOR = "off"
 
 
 def talker_sums(pairs):
-    """(SpectraSums with one label, HighBandSums) summed over ``pairs``."""
-    s = hb = None
+    """(SpectraSums with one label, HighBandSums) summed over ``pairs`` (the high band's corrected
+    for the in-ear noise floor per :data:`NOISE_FLOOR`, :func:`noise_floor_corrected`)."""
+    s = None
+    hbs = []
     for xo16, xi16, xo5, xi5 in pairs:
         Yo, Yi = wola_analysis(xo5), wola_analysis(xi5)
         a = accumulate_spectra(Yo, Yi, np.zeros(Yo.shape[1], np.int64), 1)
-        h = high_band_spectra(xo16, xi16, noise_floor=NOISE_FLOOR)
-        s, hb = (a, h) if s is None else (s + a, hb + h)
+        hbs.append(high_band_spectra(xo16, xi16, noise_floor=NOISE_FLOOR != "off"))
+        s = a if s is None else s + a
+    hb = HighBandSums.zeros()
+    for h in noise_floor_corrected(hbs, NOISE_FLOOR):
+        hb = hb + h
     return s, hb
 
 
@@ -127,11 +133,11 @@ def taps() -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None)
-    ap.add_argument("--hb-noise-floor", action="store_true",
-                    help="correct the high-band sums for each recording's in-ear noise floor ([estimate] hb_noise_floor)")
+    ap.add_argument("--hb-noise-floor", choices=NOISE_FLOOR_MODES, default="off",
+                    help="correct the high-band sums for the recordings' in-ear noise floor ([estimate] hb_noise_floor)")
     args = ap.parse_args(argv)
     global NOISE_FLOOR
-    NOISE_FLOOR = bool(args.hb_noise_floor)
+    NOISE_FLOOR = args.hb_noise_floor
     if not DATA.is_dir():
         print(f"{DATA}: not present", file=sys.stderr)
         return 1

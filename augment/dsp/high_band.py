@@ -67,11 +67,13 @@ MAX_GAIN_DB = 6.0  # dB, |Hhb| bound, a garbage guard (pooled above 2.1 kHz: toy
 #: the quietest fraction of a recording's frames by outer energy where no silence labels are given
 NOISE_FRAME_FRACTION = 0.10
 NOISE_MIN_FRAMES = 4  # frames at least, for the floor (and silence labels used only from this many)
+NOISE_SMOOTH_BINS = 4  # the floor is averaged over ±4 bins (±125 Hz) of the 16 kHz grid
 NOISE_KEEP = 0.05  # of a recording's high-band residual stays at least (-13 dB): nothing goes negative
 NOISE_FLOOR_RULE = (
-    "per recording: mean in-ear power per 16 kHz bin over the frames labelled silence (>= 4), else "
-    "the quietest 10 % by outer energy (>= 4 frames); n_frames x that taken off sum |Yi|^2, at most "
-    "95 % of the recording's least-squares residual"
+    "per recording: mean in-ear power per 16 kHz bin (averaged over +-4 bins) over the frames labelled "
+    "silence (>= 4), else the quietest 10 % by outer energy (>= 4 frames); excess: n_frames x (that - the talker's lowest "
+    "recording floor), recording: n_frames x that, taken off sum |Yi|^2, at most 95 % of the "
+    "recording's least-squares residual"
 )
 HB_RULE = (
     "least squares on the 16 kHz grid; bins with outer energy < -60 dB re the strongest bin above "
@@ -102,6 +104,9 @@ class HighBandSums:
     #: what the in-ear noise-floor correction took off ``inear_auto`` (:func:`noise_floor_subtraction`;
     #: ``inear_auto`` is already net of it), shape (HB_BINS,); None: no correction (issue #20)
     noise_subtracted: np.ndarray | None = None
+    #: one recording's in-ear noise floor per frame (:func:`in_ear_noise_floor`), shape (HB_BINS,),
+    #: for :func:`noise_floor_corrected`; not kept in sums of several recordings (None)
+    noise_floor: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n_bins: int = HB_BINS) -> "HighBandSums":
@@ -171,13 +176,22 @@ def noise_frames(Yo: np.ndarray, silence: np.ndarray | None = None, fraction: fl
     return out
 
 
-def in_ear_noise_floor(Yi: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """Mean in-ear power per bin over the frames without own voice (:func:`noise_frames`): the
-    expected contribution of the in-ear noise (sensor, ambient leakage) to one frame, shape (K,)."""
+def in_ear_noise_floor(Yi: np.ndarray, frames: np.ndarray, half_bins: int = NOISE_SMOOTH_BINS) -> np.ndarray:
+    """Mean in-ear power per bin over the frames without own voice (:func:`noise_frames`),
+    averaged over ``±half_bins`` neighbouring bins (fewer at the edges): the expected contribution
+    of the in-ear noise (sensor, ambient leakage) to one frame, shape (K,). The smoothing keeps the
+    estimate's scatter (a per-bin mean of 18 frames scatters by ±24 %) from biasing the capped
+    subtraction of :func:`noise_floor_subtraction` upwards."""
     frames = np.asarray(frames, bool)
     if not frames.any():
         return np.zeros(Yi.shape[0])
-    return np.mean(np.abs(Yi[:, frames]) ** 2, axis=1)
+    p = np.mean(np.abs(Yi[:, frames]) ** 2, axis=1)
+    if half_bins <= 0:
+        return p
+    c = np.concatenate([[0.0], np.cumsum(p)])
+    k = np.arange(len(p))
+    lo, hi = np.maximum(k - half_bins, 0), np.minimum(k + half_bins + 1, len(p))
+    return (c[hi] - c[lo]) / (hi - lo)
 
 
 def noise_floor_subtraction(cross: np.ndarray, auto: np.ndarray, inear_auto: np.ndarray, n_frames: int,
@@ -205,10 +219,9 @@ def high_band_spectra(outer: np.ndarray, inear: np.ndarray, noise_floor: bool = 
     eq. (5) on the 16 kHz grid; beyond the paper), over its frames without an in-ear transient
     (:func:`in_ear_transients`).
 
-    With ``noise_floor`` (``[estimate] hb_noise_floor``, issue #20) the in-ear noise floor of the
-    recording (:func:`in_ear_noise_floor` over :func:`noise_frames` of the kept frames) is taken
-    off ``Σ|Yi|²`` (:func:`noise_floor_subtraction`), so the high band's residual, and with it the
-    incoherent part, holds own voice only; what was taken off is ``noise_subtracted``.
+    With ``noise_floor`` (``[estimate] hb_noise_floor``, issue #20) the sums also carry the
+    recording's in-ear noise floor (:func:`in_ear_noise_floor` over :func:`noise_frames` of the
+    kept frames), which :func:`noise_floor_corrected` takes off ``Σ|Yi|²`` per talker.
 
     Args:
         outer, inear: the recorded outer and in-ear signals at HB_FS, shape (N,) each.
@@ -228,9 +241,38 @@ def high_band_spectra(outer: np.ndarray, inear: np.ndarray, noise_floor: bool = 
     if not noise_floor:
         return HighBandSums(cross, auto, inear_auto, int(Yo.shape[1]))
     sil = None if silence is None else np.asarray(silence, bool)[keep]
-    floor = in_ear_noise_floor(Yi, noise_frames(Yo, sil))
-    sub = noise_floor_subtraction(cross, auto, inear_auto, Yo.shape[1], floor)
-    return HighBandSums(cross, auto, inear_auto - sub, int(Yo.shape[1]), sub)
+    return HighBandSums(cross, auto, inear_auto, int(Yo.shape[1]), noise_floor=in_ear_noise_floor(Yi, noise_frames(Yo, sil)))
+
+
+#: how :func:`noise_floor_corrected` treats a talker's recordings (``[estimate] hb_noise_floor``)
+NOISE_FLOOR_MODES = ("off", "excess", "recording")
+
+
+def noise_floor_corrected(recordings: list["HighBandSums"], mode: str = "excess") -> list["HighBandSums"]:
+    """One talker's per-recording high-band sums with the in-ear noise taken off ``Σ|Yi|²``
+    (issue #20; each recording from :func:`high_band_spectra` with ``noise_floor=True``)::
+
+        "recording": s_r(k) = n_r N_r(k)                     (its whole floor)
+        "excess":    s_r(k) = n_r max(N_r(k) − min_r' N_r'(k), 0)   (what exceeds the talker's quietest floor)
+
+    each at most :func:`noise_floor_subtraction`'s share of the recording's residual. "excess"
+    keeps the floor every recording of the talker shares (the sensor's self-noise, which the
+    recorded in-ear signals carry in the speech frames too) and removes what a noisier recording
+    adds (ambient noise leaking in); a talker with one recording is unchanged. "off": unchanged.
+    Returns: the same list, ``inear_auto`` net of ``s_r`` and ``noise_subtracted = s_r``.
+    """
+    if mode not in NOISE_FLOOR_MODES:
+        raise ValueError(f"hb_noise_floor {mode!r}: use one of {', '.join(NOISE_FLOOR_MODES)}")
+    if mode == "off" or not recordings:
+        return list(recordings)
+    if any(r.noise_floor is None for r in recordings):
+        raise ValueError("the noise-floor correction needs each recording's floor (high_band_spectra(noise_floor=True))")
+    ref = np.min([r.noise_floor for r in recordings], axis=0) if mode == "excess" else 0.0
+    out = []
+    for r in recordings:
+        sub = noise_floor_subtraction(r.cross, r.auto, r.inear_auto, r.frames, r.noise_floor - ref)
+        out.append(HighBandSums(r.cross, r.auto, r.inear_auto - sub, r.frames, sub))
+    return out
 
 
 def silence_on_high_band_grid(labels_5k: np.ndarray, n_samples: int, silence_label: int = 0) -> np.ndarray:

@@ -33,7 +33,11 @@ Layout (schema version 3; documented in docs/model-file.md):
     With ``high_band`` true, the talker groups also hold ``hb_cross`` (HB_BINS,) complex128
     = Σ Yi Yo* on the 16 kHz grid, ``hb_auto``, ``hb_inear_auto`` (HB_BINS,) float64,
     ``hb_frames`` (scalar int64), and every group ``hb_rtf`` (HB_BINS,) complex128 (guarded
-    least squares) and ``hb_fallback`` (HB_BINS,) bool (bins replaced by the guard).
+    least squares) and ``hb_fallback`` (HB_BINS,) bool (bins replaced by the guard). With
+    ``[estimate] hb_noise_floor`` other than "off" (issue #20) the talker groups also hold
+    ``hb_noise_subtracted`` (HB_BINS,) float64, the in-ear noise taken off ``hb_inear_auto``
+    (which is net of it: the raw sum is ``hb_inear_auto + hb_noise_subtracted``), and ``/``
+    the attribute ``hb_noise_floor_rule``.
     Every group also holds the coherence-matched model's coefficient variances derived from its
     residuals (:func:`augment.dsp.coherence.incoherent_model`; stored so that shard workers read
     them instead of running the NNLS again): ``incoherent_v_si`` (K,), ``incoherent_v_sd`` (P, K)
@@ -118,6 +122,8 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
             f.attrs["hb_min_auto_db"] = hbm.MIN_AUTO_DB
             f.attrs["hb_max_gain_db"] = hbm.MAX_GAIN_DB
             f.attrs["hb_rule"] = hbm.HB_RULE
+            if models.has_high_band and any(h.noise_subtracted is not None for h in models.hb_sums.values()):
+                f.attrs["hb_noise_floor_rule"] = hbm.NOISE_FLOOR_RULE
             f.attrs["guard_min_frames"] = guard.MIN_FRAMES
             f.attrs["guard_min_energy_frames"] = guard.MIN_ENERGY_FRAMES
             f.attrs["guard_max_gain_db"] = guard.MAX_GAIN_DB
@@ -140,6 +146,8 @@ def save_models(path: str | os.PathLike, models: RTFModelSet) -> Path:
                     g.create_dataset("hb_auto", data=np.asarray(h.auto, float))
                     g.create_dataset("hb_inear_auto", data=np.asarray(h.inear_auto, float))
                     g.create_dataset("hb_frames", data=np.int64(h.frames))
+                    if h.noise_subtracted is not None:  # [estimate] hb_noise_floor (issue #20)
+                        g.create_dataset("hb_noise_subtracted", data=np.asarray(h.noise_subtracted, float))
             _write_model(f.create_group("average"), models, None)
     except OSError as e:  # read-only folder, full disk: one line naming the file
         raise output_error(e, path) from None
@@ -248,7 +256,8 @@ def load_models(path: str | os.PathLike) -> RTFModelSet:
                     raise ModelFileError(f"{path}: dataset talkers/{talker}/{missing[0]} is missing "
                                          "although the file says it has a high band; the model file is corrupt")
                 hb[talker] = hbm.HighBandSums(g["hb_cross"][()], g["hb_auto"][()], g["hb_inear_auto"][()],
-                                              int(g["hb_frames"][()]))
+                                              int(g["hb_frames"][()]),
+                                              g["hb_noise_subtracted"][()] if "hb_noise_subtracted" in g else None)
                 if hb[talker].auto.shape != (hbm.HB_BINS,):
                     raise ModelFileError(f"{path}: dataset talkers/{talker}/hb_auto has shape "
                                          f"{hb[talker].auto.shape}, expected ({hbm.HB_BINS},)")

@@ -20,7 +20,7 @@ from ..constants import AUDIO_FS, FRAME_LENGTH, HOP, MODEL_FS, WINDOW
 #: identity of the selection's criterion and folds in the inputs hash: a change rebuilds the file
 SELECTION_CRITERION = "issue20-v1"
 from ..errors import OutputError, OvaugError
-from augment.dsp.high_band import HighBandSums, high_band_spectra
+from augment.dsp.high_band import HighBandSums, high_band_spectra, noise_floor_corrected, silence_on_high_band_grid
 from ..io.model_store import ModelFileError, read_attrs, save_models
 from augment.dsp.models import RTFModelSet
 from augment.dsp.rtf import SpectraSums, accumulate_spectra
@@ -73,18 +73,28 @@ def utterance_sums(work_dir: Path, item_id: str, inventory) -> SpectraSums:
     return accumulate_spectra(Yo, Yi, labels, len(inventory))
 
 
-def utterance_high_band_sums(work_dir: Path, item_id: str) -> HighBandSums:
-    """High-band sums of one utterance from its 16 kHz outer and in-ear signals (beyond the paper)."""
+def utterance_high_band_sums(work_dir: Path, item_id: str, noise_floor: bool = False, inventory=None) -> HighBandSums:
+    """High-band sums of one utterance from its 16 kHz outer and in-ear signals (beyond the paper);
+    ``noise_floor``: with the recording's in-ear noise floor, from the frames its labels mark as
+    silence (``inventory`` given; else the quietest frames), for
+    :func:`augment.dsp.high_band.noise_floor_corrected` (issue #20)."""
     xo, _ = read_mono(audio_paths(work_dir, item_id, "outer", "16k"), AUDIO_FS)
     xi, _ = read_mono(audio_paths(work_dir, item_id, "inear", "16k"), AUDIO_FS)
     n = min(len(xo), len(xi))
-    return high_band_spectra(xo[:n], xi[:n])
+    if not noise_floor:
+        return high_band_spectra(xo[:n], xi[:n])
+    silence = None
+    if inventory is not None:
+        n5 = -(-n * MODEL_FS // AUDIO_FS)
+        silence = silence_on_high_band_grid(frame_labels(work_dir, item_id, n5, inventory), n)
+    return high_band_spectra(xo[:n], xi[:n], noise_floor=True, silence=silence)
 
 
 def _job(args):
-    work_dir, item_id, inventory = args
+    work_dir, item_id, inventory, noise_floor = args
     try:
-        return item_id, (utterance_sums(work_dir, item_id, inventory), utterance_high_band_sums(work_dir, item_id)), None
+        return item_id, (utterance_sums(work_dir, item_id, inventory),
+                         utterance_high_band_sums(work_dir, item_id, noise_floor, inventory)), None
     except OutputError:
         raise
     except OvaugError as e:  # bad input: recorded per item; anything else is a bug and propagates
@@ -127,6 +137,7 @@ def run_estimate(
     estimator: dict | None = None,
     simulate: dict | None = None,
     select: dict | None = None,
+    hb_noise_floor: str = "off",
 ) -> tuple[Path, bool]:
     """Estimate and store the model set. Returns ``(path, rebuilt)``; ``rebuilt`` is False
     when the existing file was made from exactly these inputs (nothing to do). ``simulate``:
@@ -137,12 +148,18 @@ def run_estimate(
     ``{"fixed": {...}, "run": augment.stages.selection.select_settings}`` (passed by the
     pipeline, which chains the stages) chooses estimator, coherence_matched, high_band and alpha (but the
     ``fixed`` ones) by cross-validation on these pairs (:mod:`augment.stages.selection`); the
-    file then holds the chosen ones, and the table in ``meta["device_selection"]``."""
+    file then holds the chosen ones, and the table in ``meta["device_selection"]``.
+    ``hb_noise_floor`` (``[estimate] hb_noise_floor``): "excess" / "recording" take the in-ear
+    noise floor off each recording's high-band sums before they are added per talker
+    (:func:`augment.dsp.high_band.noise_floor_corrected`, issue #20); "off": as before (and not in
+    the inputs hash)."""
     subset = select_subset(by_talker, n_talkers, n_utterances, seed)
     estimator = dict(estimator or {"name": "least-squares"})
     cfg_part = {"talkers": n_talkers, "utterances": n_utterances, "seed": seed, "estimator": estimator}
     if simulate is not None:
         cfg_part["simulate"] = dict(simulate)
+    if hb_noise_floor != "off":
+        cfg_part["hb_noise_floor"] = str(hb_noise_floor)
     if select is not None:
         from augment.dsp.selection import candidate_grid, candidate_name
 
@@ -158,7 +175,7 @@ def run_estimate(
         except ModelFileError:
             pass  # another schema or corrupt: rebuild
     talker_of = {u: t for t, us in subset.items() for u in us}
-    jobs = [(work_dir, u, inventory) for t in sorted(subset) for u in subset[t]]
+    jobs = [(work_dir, u, inventory, hb_noise_floor != "off") for t in sorted(subset) for u in subset[t]]
     sums: dict[str, SpectraSums] = {}
     hb_sums: dict[str, HighBandSums] = {}
     used: dict[str, list[str]] = defaultdict(list)
@@ -178,6 +195,13 @@ def run_estimate(
     failures.check(len(jobs))
     if not sums:
         raise StageError("estimate: no usable train utterances; check the manifest's split column")
+    if hb_noise_floor != "off":  # per talker: "excess" needs all of a talker's recordings
+        for t, us in used.items():
+            for u, h in zip(us, noise_floor_corrected([per_utt[u][1] for u in us], hb_noise_floor)):
+                per_utt[u] = (per_utt[u][0], h)
+            hb_sums[t] = HighBandSums.zeros()
+            for u in us:
+                hb_sums[t] = hb_sums[t] + per_utt[u][1]
     meta = {
         "fs": MODEL_FS, "frame_length": FRAME_LENGTH, "hop": HOP, "window": WINDOW,
         "manifest_hash": manifest_hash, "inputs_hash": ihash, "seed": seed,

@@ -183,7 +183,7 @@ def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwri
         n_talkers=int(e.talkers), n_utterances=int(e.utterances), seed=int(cfg.pipeline.seed),
         manifest_hash=mhash, config={"hash": config_hash(cfg), "align": vars(a).copy(), "estimate": vars(e).copy(), "origin": origin},
         workers=workers_for(cfg), force=force, estimator=estimator_of(cfg), simulate=model_time_settings(cfg),
-        select=select_of(cfg),
+        select=select_of(cfg), hb_noise_floor=str(e.hb_noise_floor),
     )
 
 
@@ -450,7 +450,7 @@ def run_evaluation(cfg: Config, mode: str = "talker", held_out: tuple[str, ...] 
     inv = inventory_for(cfg)
     mpath, _ = run_estimate(by_talker, work, inv, out / "models.h5", failures_for(cfg, "evaluate"),
                             seed=int(cfg.pipeline.seed), manifest_hash=mhash, config={"evaluate": mode},
-                            simulate=model_time_settings(cfg))
+                            simulate=model_time_settings(cfg), hb_noise_floor=str(cfg.estimate.hb_noise_floor))
     models = load_models(mpath)
     variants = estimator_variants(models, estimators, cfg)
     chain = chain_settings(models)
@@ -512,7 +512,8 @@ def run_effort_sweep(cfg: Config, talkers: tuple[int, ...], utterances: tuple[in
     for axis, value, nt, nu in points:
         mpath, _ = run_estimate(by_talker, work, inv, out / f"models-T{nt}-U{nu}.h5", failures_for(cfg, "evaluate"),
                                 n_talkers=nt, n_utterances=nu, seed=int(cfg.pipeline.seed),
-                                manifest_hash=mhash, config={"evaluate": "effort"}, simulate=model_time_settings(cfg))
+                                manifest_hash=mhash, config={"evaluate": "effort"}, simulate=model_time_settings(cfg),
+                                hb_noise_floor=str(cfg.estimate.hb_noise_floor))
         models = load_models(mpath)
         summary, _ = evaluate_models(cfg, work, models, test, inv, "talker", estimator_variants(models, estimators, cfg),
                                       compare_high_band=False, shuffled=False)
