@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from augment.constants import AUDIO_FS, MODEL_FS
-from augment.dsp.fidelity import FRAME, HOP, active_frames
+from augment.dsp.fidelity import FRAME, HOP, active_frames, log_spectral_distance
 from augment.dsp.high_band import (NOISE_FLOOR_MODES, HighBandSums, high_band_spectra, in_ear_transients,
-                                   noise_floor_corrected)
+                                   noise_floor_corrected, noise_frames)
 from augment.dsp.models import AVERAGE, RTFModelSet
 from augment.dsp.resample import resample
 from augment.dsp.rtf import accumulate_spectra
@@ -87,14 +87,30 @@ def band_errors(rec, sim, outer, skip_transients: bool = False) -> list[float]:
     return out
 
 
+def speech_over_floor(rec, outer) -> list[float]:
+    """The recorded in-ear level on the speech-active frames over its own noise floor (the mean
+    of its quietest 10 % of frames by outer energy, :func:`augment.dsp.high_band.noise_frames`) per
+    band of :data:`BANDS_HZ`, dB, both without the frames with an in-ear transient: near 0 dB, the
+    recording's level there is its noise, not own voice."""
+    R, Yo = wola_analysis(rec, FRAME, HOP), wola_analysis(outer, FRAME, HOP)
+    ok = ~in_ear_transients(Yo, R)
+    act, quiet = active_frames(outer) & ok, np.zeros(len(ok), bool)
+    quiet[np.flatnonzero(ok)[noise_frames(Yo[:, ok])]] = True
+    f = np.fft.rfftfreq(FRAME, 1.0 / AUDIO_FS)
+    P = np.abs(R) ** 2
+    return [float(10 * np.log10(np.mean(np.sum(P[(f >= lo) & (f < hi)][:, act], axis=0))
+                                / np.mean(np.sum(P[(f >= lo) & (f < hi)][:, quiet], axis=0)))) for lo, hi in BANDS_HZ]
+
+
 def errors(models: RTFModelSet, talker, pair, seed: int = 0) -> dict:
     xo16, xi16, _, _ = pair
     m = models.model(talker)
-    res = {}
+    res = {"speech over floor": speech_over_floor(xi16, xo16)}
     for name, inc in (("default", m.incoherent()), ("coherent only", None)):
         y, _ = simulate_inear(xo16, "speech_independent_individual", m.si, m.sd, None, 0.5,
                               np.random.default_rng(seed), hb_rtf=m.hb, incoherent=inc)
         res[name] = band_errors(xi16, y, xo16)
+        res[name + ", LSD 50-2500 Hz"] = log_spectral_distance(xi16, y, xo16)
         res[name + ", reference without transients"] = band_errors(xi16, y, xo16, True)
     return res
 
@@ -142,12 +158,15 @@ def main(argv=None) -> int:
         print(f"{DATA}: not present", file=sys.stderr)
         return 1
     res = {**eben(), **taps()}
-    print("| held-out | 2.5–4 kHz | 4–8 kHz | 4–5.66 kHz | 5.66–7 kHz | 4–7 kHz | same, reference without transients: 4–5.66 | 5.66–7 | coherent only 2.5–4 | 4–8 |\n"
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"high-band sums: hb_noise_floor = {NOISE_FLOOR}")
+    print("| held-out | 2.5–4 kHz | 4–8 kHz | 4–5.66 kHz | 5.66–7 kHz | 4–7 kHz | same, reference without transients: 4–5.66 | 5.66–7 "
+          "| coherent only 2.5–4 | 4–8 | LSD 50–2500 Hz | held-out in-ear, speech over its floor: 4–5.66 | 5.66–7 |\n"
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for k, v in res.items():
         d, c, t = v["default"], v["coherent only"], v["default, reference without transients"]
+        o = v["speech over floor"]
         print(f"| {k} | {d[0]:+.1f} | {d[1]:+.1f} | {d[2]:+.1f} | {d[3]:+.1f} | {d[4]:+.1f} | {t[2]:+.1f} | {t[3]:+.1f} "
-              f"| {c[0]:+.1f} | {c[1]:+.1f} |")
+              f"| {c[0]:+.1f} | {c[1]:+.1f} | {v['default, LSD 50-2500 Hz']:.2f} | {o[2]:+.1f} | {o[3]:+.1f} |")
     tp = np.array([v["default"] for k, v in res.items() if k.startswith("TAPS")])
     print("TAPS mean: " + " / ".join(f"{x:+.2f}" for x in tp.mean(0)) + " dB (bands as the columns)")
     if args.json:

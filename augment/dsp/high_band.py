@@ -70,10 +70,10 @@ NOISE_MIN_FRAMES = 4  # frames at least, for the floor (and silence labels used 
 NOISE_SMOOTH_BINS = 4  # the floor is averaged over ±4 bins (±125 Hz) of the 16 kHz grid
 NOISE_KEEP = 0.05  # of a recording's high-band residual stays at least (-13 dB): nothing goes negative
 NOISE_FLOOR_RULE = (
-    "per recording: mean in-ear power per 16 kHz bin (averaged over +-4 bins) over the frames labelled "
-    "silence (>= 4), else the quietest 10 % by outer energy (>= 4 frames); excess: n_frames x (that - the talker's lowest "
-    "recording floor), recording: n_frames x that, taken off sum |Yi|^2, at most 95 % of the "
-    "recording's least-squares residual"
+    "per recording: mean in-ear power per 16 kHz bin over the frames labelled silence (>= 4), else "
+    "the quietest 10 % by outer energy (>= 4 frames), as a share of the mean in-ear power averaged "
+    "over +-4 bins; excess: n_frames x (that - the talker's lowest recording floor), recording: "
+    "n_frames x that, taken off sum |Yi|^2, at most 95 % of the recording's least-squares residual"
 )
 HB_RULE = (
     "least squares on the 16 kHz grid; bins with outer energy < -60 dB re the strongest bin above "
@@ -177,21 +177,27 @@ def noise_frames(Yo: np.ndarray, silence: np.ndarray | None = None, fraction: fl
 
 
 def in_ear_noise_floor(Yi: np.ndarray, frames: np.ndarray, half_bins: int = NOISE_SMOOTH_BINS) -> np.ndarray:
-    """Mean in-ear power per bin over the frames without own voice (:func:`noise_frames`),
-    averaged over ``±half_bins`` neighbouring bins (fewer at the edges): the expected contribution
-    of the in-ear noise (sensor, ambient leakage) to one frame, shape (K,). The smoothing keeps the
-    estimate's scatter (a per-bin mean of 18 frames scatters by ±24 %) from biasing the capped
-    subtraction of :func:`noise_floor_subtraction` upwards."""
+    """Mean in-ear power per bin over the frames without own voice (:func:`noise_frames`): the
+    expected contribution of the in-ear noise (sensor, ambient leakage) to one frame, shape (K,).
+
+    Smoothed over frequency as a share: the floor's ratio to the mean in-ear power over all frames
+    is averaged over ``±half_bins`` bins (fewer at the edges) and multiplied back, so the
+    estimate's scatter (a per-bin mean of 18 frames scatters by ±24 %) does not bias the capped
+    subtraction of :func:`noise_floor_subtraction` upwards, and a steep spectral edge (a band-limited
+    sensor) is not smeared into the bins beyond it. ``half_bins = 0``: per bin."""
     frames = np.asarray(frames, bool)
     if not frames.any():
         return np.zeros(Yi.shape[0])
-    p = np.mean(np.abs(Yi[:, frames]) ** 2, axis=1)
+    P = np.abs(Yi) ** 2
+    p = np.mean(P[:, frames], axis=1)
     if half_bins <= 0:
         return p
-    c = np.concatenate([[0.0], np.cumsum(p)])
+    m = np.mean(P, axis=1)
+    share = np.where(m > 0, p / np.where(m > 0, m, 1.0), 0.0)
+    c = np.concatenate([[0.0], np.cumsum(share)])
     k = np.arange(len(p))
     lo, hi = np.maximum(k - half_bins, 0), np.minimum(k + half_bins + 1, len(p))
-    return (c[hi] - c[lo]) / (hi - lo)
+    return (c[hi] - c[lo]) / (hi - lo) * m
 
 
 def noise_floor_subtraction(cross: np.ndarray, auto: np.ndarray, inear_auto: np.ndarray, n_frames: int,
