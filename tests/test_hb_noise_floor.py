@@ -91,3 +91,42 @@ def test_silence_on_high_band_grid_maps_by_frame_centre():
     assert len(s) == n_frames(n, HB_HOP)
     centres = np.arange(len(s)) * HB_HOP / HB_FS
     assert s[centres < 0.45].all() and not s[centres > 0.55].any()
+
+
+def test_toy_models_store_the_subtraction_and_off_is_unchanged(toy_models, toy_root):
+    """``[estimate] hb_noise_floor``: the model file holds what was taken off (raw = stored + subtracted),
+    the low band's sums are untouched, and "off" (the fixtures' default) writes no new dataset."""
+    import h5py
+
+    from augment.config import load_config
+    from augment.io.model_store import load_models
+    from augment.stages.pipeline import build_models
+    from conftest import write_config
+
+    _, cfg_off, rep_off = toy_models["auto"]
+    path = write_config(toy_root / "nf.toml", toy_root, "nf", align={"backend": "auto"},
+                        pipeline={"work_dir": str(cfg_off.pipeline.work_dir)}, estimate={"hb_noise_floor": "recording"})
+    rep = build_models(load_config(path), echo=lambda *a: None)
+    off, on = load_models(rep_off.output), load_models(rep.output)
+    with h5py.File(rep_off.output) as f:
+        assert not any("hb_noise_subtracted" in g for g in f["talkers"].values())
+        assert "hb_noise_floor_rule" not in f.attrs
+    with h5py.File(rep.output) as f:
+        assert "hb_noise_floor_rule" in f.attrs
+    assert off.talkers == on.talkers
+    for t in off.talkers:
+        a, b = off.hb_sums[t], on.hb_sums[t]
+        assert a.noise_subtracted is None and b.noise_subtracted is not None
+        np.testing.assert_array_equal(a.cross, b.cross)
+        np.testing.assert_allclose(b.inear_auto + b.noise_subtracted, a.inear_auto, rtol=1e-12)
+        assert np.all(b.noise_subtracted >= 0) and b.noise_subtracted.sum() > 0
+        np.testing.assert_array_equal(off.sums[t].inear_auto, on.sums[t].inear_auto)  # the 5 kHz band's sums
+
+
+def test_config_refuses_an_unknown_noise_floor_mode(tmp_path):
+    from augment.config import load_config
+    from augment.errors import OvaugError
+    from conftest import write_config
+
+    with pytest.raises(OvaugError, match="hb_noise_floor"):
+        load_config(write_config(tmp_path / "x.toml", tmp_path, "x", estimate={"hb_noise_floor": "always"}))
