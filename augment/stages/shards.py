@@ -322,7 +322,8 @@ def shard_config_hash(cfg: Config) -> str:
     paper-exact shards keep the hash, and so the bytes, they had before the high band existed;
     likewise ``[simulate] resampler = "scipy-default"`` (the filter before issue #8),
     ``coherence_matched = false`` and ``random_labels = "all"`` (before issue #8), and
-    ``incoherent_envelope`` without the coherence-matched part or at 0 (before issue #20). ``[corpus]
+    ``incoherent_envelope`` without the coherence-matched part or at 0 (before issue #20), and
+    ``[estimate] hb_noise_floor = "off"`` or without the high band (issue #20). ``[corpus]
     text_encoding`` never changes a sample (the decoded text is the text) and ``downmix = false``
     is the behaviour before the key existed: both are hashed as if absent; ``[corpus] pair_check``
     and ``align_lag = "off"`` neither (issue 18)."""
@@ -330,6 +331,10 @@ def shard_config_hash(cfg: Config) -> str:
     # [estimate] select: what it chose is in [simulate] / [estimate] already (the caller passes the
     # effective configuration, augment.stages.selection.effective_config); not hashed itself
     d["estimate"].pop("select", None)
+    # [estimate] hb_noise_floor = "off" is the high band's sums before the key existed (issue #20),
+    # and without the high band it shapes no sample: hashed as absent then
+    if d["estimate"].get("hb_noise_floor", "off") == "off" or not d["simulate"]["high_band"]:
+        d["estimate"].pop("hb_noise_floor", None)
     d["corpus"].pop("text_encoding", None)
     if not d["corpus"].get("downmix", False):
         d["corpus"].pop("downmix", None)
