@@ -132,6 +132,22 @@ def eben() -> dict:
     return out
 
 
+def eben_floors() -> list[str]:
+    """Per EBEN recording, on the high-band grid over the frames its sums keep: the in-ear noise
+    floor in 4–7 kHz per frame (:func:`augment.dsp.high_band.in_ear_noise_floor`), the mean in-ear
+    power there per frame, and the outer energy per frame (all bins, the incoherent part's scale)."""
+    root = DATA / "eben"
+    f = np.fft.rfftfreq(512, 1.0 / AUDIO_FS)
+    b = (f >= 4000) & (f < 7000)
+    out = []
+    for n in ("long", "silence", "85dB"):
+        xo16, xi16, _, _ = load_pair(root / f"ref_{n}.wav", root / f"inear_{n}.wav")
+        h = high_band_spectra(xo16, xi16, noise_floor=True)
+        out.append(f"EBEN {n}: {h.frames} frames; in-ear 4–7 kHz floor {h.noise_floor[b].sum():.3g}, mean "
+                   f"{h.inear_auto[b].sum() / h.frames:.3g} per frame; outer energy {h.auto.sum() / h.frames:.3g} per frame")
+    return out
+
+
 def taps() -> dict:
     root = DATA / "taps"
     talkers = sorted(p.name.split("_")[0] for p in root.glob("*_am.wav"))
@@ -169,6 +185,7 @@ def main(argv=None) -> int:
               f"| {c[0]:+.1f} | {c[1]:+.1f} | {v['default, LSD 50-2500 Hz']:.2f} | {o[2]:+.1f} | {o[3]:+.1f} |")
     tp = np.array([v["default"] for k, v in res.items() if k.startswith("TAPS")])
     print("TAPS mean: " + " / ".join(f"{x:+.2f}" for x in tp.mean(0)) + " dB (bands as the columns)")
+    print("\n".join(eben_floors()))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     return 0
