@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from augment.dsp.high_band import (HB_FRAME, HB_FS, HB_HOP, HighBandSums, hb_freqs, high_band_spectra,
+from augment.dsp.high_band import (HB_FS, HB_HOP, HighBandSums, hb_freqs, high_band_spectra,
                                    noise_floor_corrected, noise_frames, silence_on_high_band_grid)
 from augment.dsp.stft import n_frames
 
