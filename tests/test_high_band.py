@@ -272,6 +272,7 @@ def test_high_band_off_gives_the_paper_shards_and_on_adds_only_the_high_band(toy
     cfg = load_config(cfg_off)
     paper = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del paper["simulate"]["high_band"]  # hashed as if the key did not exist
+    del paper["estimate"]["hb_noise_floor"]  # without the high band it shapes nothing: not hashed (issue 20)
     paper["simulate"]["technique"] = "speech_dependent_averaged"  # the set's technique (--technique), issue 22
     drop_unhashed_corpus_keys(paper)  # and the [corpus] keys of issue 18 at their defaults
     assert {m["config_hash"] for m, _ in off.values()} == {
