@@ -366,6 +366,7 @@ def test_coherence_matched_shards_off_on_and_regenerated(toy_models, toy_root):
     before = cfg.to_dict(("mix", "spatial", "simulate", "estimate", "align", "corpus"))
     del before["simulate"]["coherence_matched"]  # hashed as if the key did not exist
     del before["simulate"]["incoherent_envelope"]  # hashed only with the coherence-matched part (issue #20)
+    del before["estimate"]["hb_noise_floor"]  # "off" is hashed as absent (issue #20)
     before["simulate"]["technique"] = "random_phoneme"  # the set's technique (--technique), issue 22
     drop_unhashed_corpus_keys(before)
     assert {m["config_hash"] for m, _ in off.values()} == {

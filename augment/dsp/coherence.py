@@ -250,9 +250,12 @@ def shrunk_label_ratios(residual: np.ndarray, energy: np.ndarray, frames: np.nda
     Returns:
         ``q̃``, shape (P, K).
 
-    >>> r = np.array([[4.0, 0.0], [0.0, 0.0]]); e = np.array([2.0, 0.0])
-    >>> shrunk_label_ratios(r, e, np.array([8, 0]), n0=8).tolist()
-    [[1.5, 0.0], [2.0, 0.0]]
+    Two labels of 8 frames (own ratios 3 and 0, pooled 6 / 4 = 1.5) are pulled half way to the
+    pooled ratio; a label without frames takes it:
+
+    >>> r = np.array([[6.0], [0.0], [0.0]]); e = np.array([2.0, 2.0, 0.0])
+    >>> shrunk_label_ratios(r, e, np.array([8, 8, 0]), n0=8).tolist()
+    [[2.25], [0.75], [1.5]]
     """
     residual = np.asarray(residual, float)
     energy = np.asarray(energy, float)
