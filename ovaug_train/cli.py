@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", choices=sorted(PRESETS), default="small")
     t.add_argument("--f-hidden", type=int, default=0, help="F-LSTM units [preset]")
     t.add_argument("--t-hidden", type=int, default=0, help="T-LSTM units [preset]")
+    t.add_argument("--mask-bound", type=float, default=0.0,
+                   help="masks' real and imaginary parts within +-this (B tanh; the paper: 1) [preset]")
     t.add_argument("--lr", type=float, default=0.0, help="initial learning rate [preset; its fine-tuning lr with --init]")
     t.add_argument("--batch-size", type=int, default=0, help="[preset]")
     t.add_argument("--epochs", type=int, default=0, help="at most this many epochs [preset]")
@@ -92,7 +94,7 @@ def _run(args) -> int:
         if args.technique and not args.on_the_fly:
             raise ValueError("--technique goes with --on-the-fly (a shard folder is one technique's set)")
         cfg = TrainConfig(train=args.shards, on_the_fly=args.on_the_fly, technique=args.technique, out=args.out, val=args.val, preset=args.preset, f_hidden=args.f_hidden,
-                          t_hidden=args.t_hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
+                          t_hidden=args.t_hidden, mask_bound=args.mask_bound, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
                           max_steps=args.max_steps, crop_seconds=args.crop_seconds, lr_patience=args.lr_patience,
                           stop_patience=args.stop_patience, seed=args.seed, init=args.init, finetune=args.finetune,
                           buffer=args.buffer, save_every=args.save_every)

@@ -31,6 +31,10 @@ class ModelConfig:
     n_fft: int = N_FFT
     hop: int = HOP
     fs: int = FS
+    # the masks' real and imaginary parts are mask_bound * tanh(.): 1 = the paper's tanh; larger
+    # lets M_i equalize the in-ear signal where it needs a gain above sqrt(2) in the normalized
+    # units (bench/compare_floor_losses.py, docs/compare.md)
+    mask_bound: float = 1.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -84,7 +88,7 @@ class FTJNF(nn.Module):
         h, _ = self.f_lstm(feats)  # (B*T, F, Hf)
         h = h.reshape(B, T, F, -1).transpose(1, 2).reshape(B * F, T, -1)  # per bin, along time
         h, _ = self.t_lstm(h)  # (B*F, T, Ht)
-        m = torch.tanh(self.dense(h)).reshape(B, F, T, 2, 2)  # (mic, re/im)
+        m = (self.cfg.mask_bound * torch.tanh(self.dense(h))).reshape(B, F, T, 2, 2)  # (mic, re/im)
         return torch.view_as_complex(m.permute(0, 3, 1, 2, 4).contiguous())  # (B, 2, F, T)
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:

@@ -42,6 +42,7 @@ class TrainConfig:
     preset: str = "small"
     f_hidden: int = 0  # 0 = from the preset (or the --init checkpoint)
     t_hidden: int = 0
+    mask_bound: float = 0.0  # 0 = from the preset (or the --init checkpoint); the paper's tanh: 1
     lr: float = 0.0  # 0 = the preset's (finetune_lr when fine-tuning)
     batch_size: int = 0
     epochs: int = 0
@@ -69,8 +70,10 @@ class TrainConfig:
                 raise ValueError(f"{self.init}: the checkpoint's sizes {mc['f_hidden']}/{mc['t_hidden']} "
                                  f"differ from --f-hidden/--t-hidden")
             c.f_hidden, c.t_hidden = mc["f_hidden"], mc["t_hidden"]
+            c.mask_bound = mc.get("mask_bound", 1.0)
         c.f_hidden = c.f_hidden or p["f_hidden"]
         c.t_hidden = c.t_hidden or p["t_hidden"]
+        c.mask_bound = c.mask_bound or p.get("mask_bound", 1.0)
         c.lr = c.lr or (p["finetune_lr"] if self.init else p["lr"])
         c.batch_size = c.batch_size or p["batch_size"]
         c.epochs = c.epochs or p["epochs"]
@@ -199,7 +202,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
     _write_json(out / "config.json", asdict(cfg))
 
     torch.manual_seed(cfg.seed)
-    model = build_model(ModelConfig(cfg.f_hidden, cfg.t_hidden))
+    model = build_model(ModelConfig(cfg.f_hidden, cfg.t_hidden, mask_bound=cfg.mask_bound or 1.0))
     if cfg.init and ck is None:
         init = load_checkpoint(cfg.init)
         model.load_state_dict(init["model"])
