@@ -24,6 +24,7 @@ from conftest import REPO  # noqa: E402
 
 from ovaug_train.data import ShardSet, batches, make_example  # noqa: E402
 from ovaug_train.model import FTJNF, STFT, ModelConfig, count_parameters  # noqa: E402
+from ovaug_train.presets import PRESETS  # noqa: E402
 from ovaug_train.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
 TINY = dict(preset="small", f_hidden=12, t_hidden=12, batch_size=4, crop_seconds=0.5, lr=3e-3)
@@ -65,6 +66,35 @@ def test_paper_preset_has_the_papers_size():
     assert count_parameters(m) == 1_390_084  # "approximately 1.4 M parameters"
     y = torch.randn(1, 2, 1024)
     assert m(y).shape == (1, 1024)
+
+
+def test_mask_bound_scales_the_tanh_masks_and_passthrough_gains_above_one_need_it():
+    torch.manual_seed(0)
+    y = torch.randn(1, 2, 4096)
+    for bound in (1.0, 4.0):
+        m = FTJNF(ModelConfig(8, 8, mask_bound=bound))
+        with torch.no_grad():
+            m.dense.bias.fill_(20.0)  # tanh saturates: every real and imaginary part at the bound
+            M = torch.view_as_real(m.masks(m.stft(y)))
+        assert torch.allclose(M, torch.full_like(M, bound), atol=1e-4), bound
+    # the paper's tanh (bound 1) cannot give M_i = 2 (an in-ear bin 6 dB too weak); bound 4 can
+    m = FTJNF(ModelConfig(8, 8, mask_bound=4.0))
+    with torch.no_grad():
+        m.dense.weight.zero_()
+        m.dense.bias.copy_(torch.tensor([0.0, 0.0, float(torch.atanh(torch.tensor(0.5))), 0.0]))
+        out = m(y)
+    assert torch.allclose(out, 2.0 * y[0, 1], atol=1e-4)
+
+
+def test_mask_bound_from_the_preset_the_flag_and_the_init_checkpoint(rp_shards, tmp_path):
+    _, shards = rp_shards
+    assert TrainConfig(train=str(shards), out="x").resolved().mask_bound == PRESETS["small"].get("mask_bound", 1.0)
+    assert TrainConfig(train=str(shards), out="x", mask_bound=2.5).resolved().mask_bound == 2.5
+    train(_cfg(shards, tmp_path / "a", epochs=1, mask_bound=3.0), device="cpu", threads=1, progress=False, log=_quiet)
+    ck = load_checkpoint(tmp_path / "a" / "best.pt")
+    assert ck["model_config"]["mask_bound"] == 3.0
+    ft = TrainConfig(train=str(shards), out="y", init=str(tmp_path / "a" / "best.pt")).resolved()
+    assert ft.mask_bound == 3.0
 
 
 def test_stft_reconstructs_perfectly():
