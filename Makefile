@@ -122,7 +122,8 @@ train: install-train
 # models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
 # The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
 #   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
-#   COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_OPTS="--device cuda --jobs 4 --conditions recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
+#   COMPARE_MASK_BOUND=1 COMPARE_EPOCHS=100 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
+#   COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
@@ -131,12 +132,18 @@ COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 2 --test-per-talker 6 --c
 COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
-# small, 4 epochs, 2 replicates: what fits 2 CPU cores (README); the converged variant:
-# COMPARE_PRESET=medium COMPARE_EPOCHS=30 REPLICATES="0 1 2" COMPARE_FT_STEPS=0 COMPARE_WORLD_OPTS=
+# issue 19 (docs/training.md "The downstream comparison"): `small` with masks bounded at +-4
+# (--mask-bound; the paper's tanh bound 1 cannot equalize the in-ear signal, bench/compare_floor_losses.py),
+# the paper's schedule under a 12-epoch cap, 2 replicates, the conditions the predeclared contrasts
+# need (the others: COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass
+# oracle sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30)
 COMPARE_PRESET     ?= small
-COMPARE_EPOCHS     ?= 4
-COMPARE_FT_STEPS   ?= 30
+COMPARE_MASK_BOUND ?= 4
+COMPARE_EPOCHS     ?= 12
+COMPARE_FT_STEPS   ?= 0
+COMPARE_CONDITIONS ?= recorded si_ind sd_ind random_phoneme lowpass oracle
 REPLICATES         ?= 0 1
+COMPARE_JOBS       ?= 2
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
@@ -151,7 +158,8 @@ compare-shards: $(OVAUG)
 
 compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
-	  --preset $(COMPARE_PRESET) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --replicates $(REPLICATES) $(COMPARE_OPTS)
+	  --preset $(COMPARE_PRESET) --mask-bound $(COMPARE_MASK_BOUND) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) \
+	  --replicates $(REPLICATES) --conditions $(COMPARE_CONDITIONS) --jobs $(COMPARE_JOBS) $(COMPARE_OPTS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)

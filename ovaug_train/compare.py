@@ -87,6 +87,8 @@ def add_compare_parser(sub) -> None:
     c.add_argument("--shards", default="", help="shard root with r<R>/<technique>/ and test/ [from --config: shards/<name>]")
     c.add_argument("--out", default="runs/compare", help="output folder [runs/compare]")
     c.add_argument("--preset", default="medium")
+    c.add_argument("--mask-bound", type=float, default=0.0,
+                   help="the masks' real and imaginary parts within +-B (B tanh; the paper: 1) [0: the preset's]")
     c.add_argument("--replicates", "--seeds", dest="replicates", type=int, nargs="+", default=[0, 1, 2],
                    help="replicate R: the shards <root>/r<R>/ (pipeline seed R) and trainer seed R [0 1 2]")
     c.add_argument("--max-steps", type=int, default=0, help="optimizer steps per training run at most [0: no cap]")
@@ -257,13 +259,15 @@ def run_compare(args) -> int:
                     src = {"train": str(rroot / folder), "train_index": _index_hash(rroot / folder, "train"),
                            "val_index": _index_hash(rroot / folder, "val")}
                     data_args = [str(rroot / folder)]
-                stamp = {**src, "preset": args.preset, "seed": rep, "max_steps": steps, "epochs": args.epochs,
+                stamp = {**src, "preset": args.preset, "mask_bound": args.mask_bound, "seed": rep, "max_steps": steps, "epochs": args.epochs,
                          "init": init, "ft_part": args.ft_part if init else None, "device": args.device}
                 fresh = not _stamp_ok(run, stamp)
                 cmd = py + ["train", *data_args, "--out", str(run), "--preset", args.preset, "--seed", str(rep),
                             "--threads", "1", "--device", args.device, "--no-progress", "--resume"]
                 if steps:
                     cmd += ["--max-steps", str(steps)]
+                if args.mask_bound and not init:  # fine-tuning keeps its source model's bound
+                    cmd += ["--mask-bound", f"{args.mask_bound:g}"]
                 if args.epochs:
                     cmd += ["--epochs", str(args.epochs)]
                 deps = []
@@ -296,7 +300,7 @@ def run_compare(args) -> int:
     failed = [j.name for j in jobs if j.status in ("failed", "skipped")]
     table = collect(out, conds, reps, unproc, n_boot=args.bootstrap)
     table["wall_seconds_this_invocation"] = round(wall, 1)
-    table["settings"] = {"preset": args.preset, "replicates": reps, "max_steps": args.max_steps, "epochs": args.epochs,
+    table["settings"] = {"preset": args.preset, "mask_bound": args.mask_bound, "replicates": reps, "max_steps": args.max_steps, "epochs": args.epochs,
                          "ft_steps": args.ft_steps, "ft_part": args.ft_part, "shards": str(root), "config": str(args.config),
                          "device": args.device, "jobs": args.jobs, "bootstrap": args.bootstrap}
     table["job_seconds"] = {j.name: round(j.seconds, 1) for j in jobs if j.seconds}
@@ -478,8 +482,10 @@ def _ci(v: dict | None, digits: int = 3) -> str:
 def table_markdown(t: dict) -> str:
     st = t.get("settings", {})
     reps = st.get("replicates", [])
+    bound = f", mask bound {st['mask_bound']:g}" if st.get("mask_bound") else ""
     lines = [f"Own-voice reconstruction on the held-out test talkers ({t.get('n_test', '?')} test samples = "
-             f"{t.get('n_test_utterances', '?')} utterances x SNRs), preset `{st.get('preset')}`, {len(reps)} replicates "
+             f"{t.get('n_test_utterances', '?')} utterances x SNRs), preset `{st.get('preset')}`"
+             f"{bound}, {len(reps)} replicates "
              "(a replicate redraws the simulated data, pipeline seed R, and the trainer seed R). Δ = enhanced − noisy "
              "outer, paired per test sample; mean [95 % bootstrap interval over test utterances and replicates].", "",
              "| condition | ΔPESQ | ΔSTOI | ΔESTOI | PESQ | STOI | epochs (best) per replicate |",
