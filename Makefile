@@ -122,8 +122,8 @@ train: install-train
 # models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
 # The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
 #   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
-#   COMPARE_MASK_BOUND=1 COMPARE_EPOCHS=100 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
-#   COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30
+#   COMPARE_MASK_BOUND=1 COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
+#   COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
