@@ -134,14 +134,15 @@ COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
 # issue 19 (docs/training.md "The downstream comparison"): `small` with masks bounded at +-4
 # (--mask-bound; the paper's tanh bound 1 cannot equalize the in-ear signal, bench/compare_floor_losses.py),
-# the paper's schedule under a 12-epoch cap, 2 replicates, the conditions the predeclared contrasts
-# need (the others: COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass
-# oracle sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30)
+# the paper's schedule under a 12-epoch cap, 2 replicates, the conditions the main contrasts need
+# (what fits 90 min on the 2 shared cores, docs/training.md; the floors noisy outer and in-ear
+# passthrough come free; the lowpass floor and the others: COMPARE_CONDITIONS="recorded si_ind
+# si_avg sd_ind sd_avg random_phoneme lowpass oracle sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30)
 COMPARE_PRESET     ?= small
 COMPARE_MASK_BOUND ?= 4
 COMPARE_EPOCHS     ?= 12
 COMPARE_FT_STEPS   ?= 0
-COMPARE_CONDITIONS ?= recorded si_ind sd_ind random_phoneme lowpass oracle
+COMPARE_CONDITIONS ?= recorded si_ind sd_ind random_phoneme oracle
 REPLICATES         ?= 0 1
 COMPARE_JOBS       ?= 2
 COMPARE_OPTS       ?=

@@ -204,7 +204,7 @@ def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_nois
     assert "--config pipelines/compare_oracle.toml --technique recorded --seed $r --out-dir shards/compare/r$r/oracle" in out
     assert "--set test --set corpus.noise=data/compare_world/noise/test --out-dir shards/compare" in out
     assert "compare --config pipelines/compare.toml --shards shards/compare" in out and "--preset small --mask-bound 4 --epochs 12 --ft-steps 0" in out
-    assert "--replicates 0 1 --conditions recorded si_ind sd_ind random_phoneme lowpass oracle --jobs 2" in out
+    assert "--replicates 0 1 --conditions recorded si_ind sd_ind random_phoneme oracle --jobs 2" in out
 
 
 def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_preset_on_cuda():
