@@ -85,7 +85,7 @@ def main() -> None:
         for k, v in est.items():
             rows.setdefault(k, []).append((float(loss(v[None].float(), t[None])),
                                            pesq_wb(e.clean, v.double().numpy() / e.scale)))
-    print(f"| estimate | loss (TimeFreqL1) | PESQ | mask values at the tanh bound |")
+    print("| estimate | loss (TimeFreqL1) | PESQ | mask values at the tanh bound |")
     print("|---|---:|---:|---:|")
     for k, v in rows.items():
         arr = np.array(v, float)
