@@ -44,7 +44,7 @@ from augment.dsp.simulate import model_length, simulate_inear
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for
 from augment.io.workdir import audio_paths, frame_labels
-from augment.stages.common import inventory_for, load_recordings
+from pair_work import utterances_by_talker
 from augment.stages.estimate import _job
 from augment.stages.evaluate import shuffled_segments
 from augment.stages.selection import _fold_models, folds_of
@@ -80,13 +80,7 @@ def main() -> None:
     ap.add_argument("--all-splits", action="store_true", help="every recording of the manifest, not only the train split")
     args = ap.parse_args()
     cfg = load_config(args.config)
-    work = Path(cfg.pipeline.work_dir)
-    records, _, _ = load_recordings(cfg)
-    inv = inventory_for(cfg)
-    utts: dict[str, list[str]] = {}
-    for r in records:
-        if r.split == "train" or args.all_splits:
-            utts.setdefault(r.speaker, []).append(r.id)
+    work, inv, utts = utterances_by_talker(cfg, args.all_splits)
     sums, hb = {}, {}
     for t in utts:
         for u in utts[t]:

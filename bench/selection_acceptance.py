@@ -30,7 +30,7 @@ import numpy as np
 
 from augment.config import load_config
 from augment.dsp.selection import candidate_grid, candidate_name, candidate_table, choose, standard_error
-from augment.stages.common import inventory_for, load_recordings
+from pair_work import utterances_by_talker
 from augment.stages.estimate import _job
 from augment.stages.selection import _fold_job, folds_of
 
@@ -54,13 +54,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     cfg = load_config(args.config)
-    work = Path(cfg.pipeline.work_dir)
-    records, _, _ = load_recordings(cfg)
-    inv = inventory_for(cfg)
-    utts: dict[str, list[str]] = {}
-    for r in records:
-        if r.split == "train" or not args.train_only:
-            utts.setdefault(r.speaker, []).append(r.id)
+    work, inv, utts = utterances_by_talker(cfg, not args.train_only)
     utts = {t: sorted(u) for t, u in utts.items()}
     sums, hb = {}, {}
     for t in utts:
