@@ -91,7 +91,8 @@ PAPER_CHAIN = {
     "estimate": {"estimator": "least-squares"},
 }
 #: [simulate] keys a model file records and `ovaug simulate` / `ovaug evaluate` take from it
-MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels", "alpha")
+#: (incoherent_envelope β: the coherence-matched part's envelope, issue #20; also a selection candidate)
+MODEL_TIME_KEYS = ("resampler", "high_band", "coherence_matched", "random_labels", "alpha", "incoherent_envelope")
 
 # High band (augment/dsp/high_band.py): in-ear transients are left out of its sums (issue #20)
 TRANSIENT_BAND_HZ = 4000.0  # Hz, in-ear / outer power of a 16 kHz frame above this frequency is tested

@@ -59,7 +59,7 @@ def test_model_file_records_its_settings_and_a_change_rebuilds_it(toy_models, to
     rec = load_models(path).meta["simulate"]
     assert set(rec) == set(MODEL_TIME_KEYS), rec
     assert rec == {"resampler": "sharp", "high_band": True, "coherence_matched": False,
-                   "random_labels": "all", "alpha": 0.25}
+                   "random_labels": "all", "alpha": 0.25, "incoherent_envelope": 0.5}
     _, _, rebuilt = _build(toy_root, tmp_path, "m", coherence_matched=False, random_labels="all", alpha=0.25)
     assert not rebuilt, "unchanged settings must not rebuild the model file"
     _, path, rebuilt = _build(toy_root, tmp_path, "m", coherence_matched=True, random_labels="all", alpha=0.25)
@@ -98,6 +98,49 @@ def test_simulate_takes_the_model_files_settings_unless_overridden(toy_models, t
     help_text = " ".join(CliRunner().invoke(main, ["simulate", "--help"]).output.split())
     assert help_text.count("[default: the model file's]") >= 5, help_text
     assert "--no-high-band: the paper's chain" not in help_text
+
+
+def test_incoherent_envelope_is_a_model_time_setting(toy_models, toy_root, tmp_path, monkeypatch):
+    """β ([simulate] incoherent_envelope) is recorded in the model file; `ovaug simulate` takes it
+    from there (not the [simulate] default), --incoherent-envelope overrides it, a β outside 0..1 is
+    refused before anything is written, and `ovaug evaluate`'s +coherence rows use the file's β."""
+    import augment.stages.evaluate as ev
+    import augment.stages.simulate_file as sf_mod
+    from augment.io.model_store import load_models
+
+    _, path, _ = _build(toy_root, tmp_path, "beta", coherence_matched=True, incoherent_envelope=0.2)
+    assert load_models(path).meta["simulate"]["incoherent_envelope"] == 0.2
+    seen = []
+    real = sf_mod.simulate_inear
+
+    def spy(*a, **kw):
+        seen.append(kw["incoherent"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(sf_mod, "simulate_inear", spy)
+    rec = json.loads((toy_root / "toy" / "speech.jsonl").read_text().splitlines()[0])
+    src = toy_root / "toy" / rec["source"]
+    out = tmp_path / "o.wav"
+    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path),
+                                  "--technique", "speech_independent_averaged"])
+    assert r.exit_code == 0, r.output
+    assert "incoherent_envelope 0.2 (model file)" in r.output, r.output
+    mod = load_models(path).model(None)
+    assert seen[-1].envelope == 0.2
+    np.testing.assert_array_equal(seen[-1].v_sd, mod.incoherent(0.2).v_sd)
+    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path), "--incoherent-envelope", "0.9",
+                                  "--technique", "speech_independent_averaged"])
+    assert r.exit_code == 0 and "incoherent_envelope 0.9 (option)" in r.output, r.output
+    assert seen[-1].envelope == 0.9
+    np.testing.assert_array_equal(seen[-1].v_sd, mod.incoherent(0.9).v_sd)
+    bad = tmp_path / "bad.wav"
+    r = CliRunner().invoke(main, ["simulate", str(src), str(bad), "--models", str(path), "--incoherent-envelope", "1.5"])
+    assert r.exit_code != 0 and "--incoherent-envelope: 1.5 is outside 0..1" in r.output and not bad.exists(), r.output
+    from augment.config import load_config
+
+    variants = ev.estimator_variants(load_models(path), ("guarded+coherence",), load_config(
+        write_config(tmp_path / "cfg.toml", toy_root, "beta", simulate={"incoherent_envelope": 0.7})))
+    assert variants[0][1].envelope == 0.2, "the file's β, not the configuration's"
 
 
 def test_evaluate_simulates_with_the_model_files_settings(toy_models, toy_root, tmp_path, monkeypatch):

@@ -262,14 +262,17 @@ def models_plot(file, talker, out, force) -> None:
               "labels (all: the paper). [default: the model file's]")
 @click.option("--estimator", type=click.Choice(["least-squares", "shrinkage", "power-matched", "guarded"]),
               default=None, help="Derive the RTFs from the file's sums with this estimator. [default: the model file's]")
+@click.option("--incoherent-envelope", type=float, default=None,
+              help="With the coherence-matched part: how far its incoherent part follows the outer "
+              "frame's power envelope, beta 0..1 (0: frame energy only, issue #8). [default: the model file's]")
 @click.option("--force", is_flag=True, help="Replace OUT_WAV when it exists and ovaug did not write it (never IN_WAV).")
 @friendly
 def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band, resampler,
-             coherence_matched, random_labels, estimator, force) -> None:
+             coherence_matched, random_labels, estimator, incoherent_envelope, force) -> None:
     """Simulate the in-ear signal of one outer-microphone file (for trying things by hand).
 
     Every setting not given is the one the model file was built with ([simulate] resampler,
-    high_band, coherence_matched, random_labels, alpha and [estimate] estimator; a file from before
+    high_band, coherence_matched, random_labels, alpha, incoherent_envelope and [estimate] estimator; a file from before
     issue #20 records none, then the defaults apply). The paper's whole chain is a model file built
     with pipelines/paper.toml's keys, or --estimator least-squares --no-high-band --resampler
     scipy-default --random-labels all --no-coherence-matched (its RTFs still come from 5 kHz copies
@@ -278,7 +281,8 @@ def simulate(in_wav, out_wav, models_file, technique, talker, alpha, text, seed,
     from ..stages.simulate_file import simulate_file
 
     used, st, source = simulate_file(in_wav, out_wav, models_file, technique, talker, alpha, text, seed, high_band,
-                                     resampler, coherence_matched, random_labels, estimator, force)
+                                     resampler, coherence_matched, random_labels, estimator, force,
+                                     incoherent_envelope=incoherent_envelope)
     what = ", ".join(f"{k} {json.dumps(st[k])} ({source[k]})" for k in st)
     click.echo(f"{out_wav}: {technique} with the {used} model; {what}")
 

@@ -506,7 +506,8 @@ def model_time_settings(cfg: Config) -> dict:
     from augment.constants import MODEL_TIME_KEYS
 
     sim = cfg.simulate
-    return {k: (float(getattr(sim, k)) if k == "alpha" else getattr(sim, k)) for k in MODEL_TIME_KEYS}
+    return {k: (float(getattr(sim, k)) if k in ("alpha", "incoherent_envelope") else getattr(sim, k))
+            for k in MODEL_TIME_KEYS}
 
 
 def settings_of_models(models, overrides: dict | None = None) -> tuple[dict, dict]:

@@ -220,6 +220,8 @@ def run_estimate(
                                                      if ch["estimator"] == "guarded" else {})}
         simulate = dict(simulate or {}, coherence_matched=bool(ch["coherence_matched"]),
                         high_band=bool(ch["high_band"]), alpha=float(ch["alpha"]))
+        if "envelope" in ch:  # β, a candidate since issue #20 (held fixed when the pipeline sets it)
+            simulate["incoherent_envelope"] = float(ch["envelope"])
         meta["device_selection"] = sel
     if simulate is not None:
         meta["simulate"] = dict(simulate)

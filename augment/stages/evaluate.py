@@ -205,8 +205,8 @@ def estimator_variants(models, estimators: tuple[str, ...], cfg: Config) -> tupl
         elif est == "guarded":
             params = {"prior": e.prior}
         m = models.with_estimator(est, **params)
-        if coh:  # the configured incoherent part: [simulate] incoherent_envelope (issue #20), as in shards
-            m = m.with_envelope(float(cfg.simulate.incoherent_envelope))
+        if coh:  # the model file's incoherent part: [simulate] incoherent_envelope (issue #20), as in shards
+            m = m.with_envelope(float(settings_of_models(models)[0]["incoherent_envelope"]))
         out.append((name, m, coh))
     return tuple(out)
 

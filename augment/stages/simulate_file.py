@@ -30,35 +30,34 @@ def simulate_file(in_wav, out_wav, models_file, technique: str, talker: str | No
                   alpha: float | None = None, text: str | None = None, seed: int = 0, high_band: bool | None = None,
                   resampler: str | None = None, coherence_matched: bool | None = None,
                   random_labels: str | None = None, estimator: str | None = None,
-                  force: bool = False) -> tuple[str, dict, dict]:
+                  force: bool = False, incoherent_envelope: float | None = None) -> tuple[str, dict, dict]:
     """Write the simulated in-ear signal of ``in_wav`` to ``out_wav``; returns ``(model used (a
     talker, or AVERAGE), settings, source)``. Every setting left None is the model file's
     (:func:`augment.stages.common.settings_of_models`: resampler, high band, coherence-matched part,
-    label draw, alpha, estimator; issue #20); the incoherent part's envelope β is the file's selection's
-    or the ``[simulate]`` default. ``random_phoneme`` draws from ``rng_for(seed, file name)``.
+    label draw, alpha, incoherent part's envelope β, estimator; issue #20; a file that records no β
+    but holds a selection: the selection's choice). ``random_phoneme`` draws from ``rng_for(seed, file name)``.
     ``out_wav`` is never ``in_wav`` or the model file, and replaces a file ovaug did not write
     only with ``force`` (:func:`augment.io.guard.claim_file`)."""
     from ..dsp.estimators import ESTIMATORS
     from ..io.guard import RunInputs, claim_file, stamp_file
     from .common import settings_of_models
 
+    if incoherent_envelope is not None and not 0.0 <= float(incoherent_envelope) <= 1.0:
+        raise SimulateError(f"--incoherent-envelope: {incoherent_envelope} is outside 0..1")
     claim_file(out_wav, RunInputs(files=[in_wav, models_file]), force)
     x, fs = read_mono(in_wav)
     x16 = resample(x, fs, AUDIO_FS)
     m = load_models(models_file)
     st, source = settings_of_models(m, {"alpha": alpha, "high_band": high_band, "resampler": resampler,
                                         "coherence_matched": coherence_matched, "random_labels": random_labels,
-                                        "estimator": estimator})
-    # the incoherent part's envelope β (not a model-time setting): the selection's choice where the
-    # file holds one (a choice from before issue #20: 0), else the [simulate] default (issue #20)
-    from ..config import SimulateConfig
+                                        "estimator": estimator, "incoherent_envelope": incoherent_envelope})
+    # the incoherent part's envelope β: recorded in the file since it became a model-time key; a
+    # file with a selection from before that records it only in its choice (before issue #20: 0)
     from ..dsp.selection import selection_of
 
     sel = selection_of(m.meta)
-    if sel:
+    if source["incoherent_envelope"] == "default" and sel:
         st["incoherent_envelope"], source["incoherent_envelope"] = float(sel["chosen"].get("envelope", 0.0)), "selection"
-    else:
-        st["incoherent_envelope"], source["incoherent_envelope"] = float(SimulateConfig.incoherent_envelope), "default"
     if st["estimator"] != m.estimator["name"]:
         if st["estimator"] not in ESTIMATORS:
             raise SimulateError(f"--estimator: {st['estimator']!r} is not one of {', '.join(ESTIMATORS)}")
