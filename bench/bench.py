@@ -114,6 +114,8 @@ def main(argv=None) -> int:
         T, U = (12, 306) if not a.quick else (2, 20)
         log(f"estimation {T} x {U}")
         res["estimate_replicated"] = run_child("estimate_replicated", {**base, "talkers": T, "utterances": U})
+        log("models build on the toy corpus, select off / auto")
+        res["select_cost"] = run_child("select_cost", {**base, "workers": W, "rounds": 1 if a.quick else 2})
         log("speech corpus downsample")
         res["prep_speech"] = run_child("prep_speech", base)
         res["shards"], res["shard_runs"] = {}, []

@@ -17,6 +17,7 @@ def targets(res: dict) -> dict:
     over_floor = ratio(F["rt"], P["rt"])
     rss = max(P["peak_rss_sidecar_mb"] or 0.0, P["peak_rss_worker_mb"])
     est_s = est["wall_s"] * (12 * 306) / est["utterances"]
+    sel = res.get("select_cost") or {}
     return {
         "dsp_chain_over_pipeline": {"value": dsp["chain_over_pipeline"], "target": ">= 3",
                                     "met": dsp["chain_over_pipeline"] >= 3},
@@ -33,6 +34,9 @@ def targets(res: dict) -> dict:
                               "measured": est["utterances"] == 12 * 306},
         "align_rt_per_core": {"value": one.get("rt_per_core"), "target": ">= 30",
                               "met": bool(one) and one["rt_per_core"] >= 30},
+        # issue #20: "at most a few seconds per talker" read as <= 3 s of wall time per train talker
+        "select_s_per_talker": {"value": sel.get("extra_wall_s_per_talker"), "target": "<= 3 (issue 20)",
+                                "met": bool(sel) and sel["extra_wall_s_per_talker"] <= 3},
     }
 
 
@@ -81,6 +85,13 @@ def report(res: dict) -> str:
                  f"{many['wall_s']:.2f} | {many['rt']:.1f}x | | {many['rt_per_core']:.1f}x per core | | {_load(many)} | |")
     L.append(f"| models build: downsample + align (manifest) + estimate, {mod['utterances']} pairs "
              f"({mod['audio_s']:.0f} s) | {mod['wall_s']:.2f} | {mod['audio_s'] / mod['wall_s']:.0f}x | | | | {_load(mod)} | |")
+    sc = res.get("select_cost")
+    if sc:  # issue #20: the cross-validated choice of settings on the toy corpus
+        L.append(f"| models build --force, toy corpus, select = \"auto\" ({sc['folds']} folds) vs \"off\", "
+                 f"{sc['workers']} worker(s) | {sc['auto']['wall_s']:.2f} vs {sc['off']['wall_s']:.2f} | | | "
+                 f"+{sc['extra_wall_s_per_talker']:.2f} s wall, +{sc['extra_cpu_s_per_talker']:.2f} s CPU per train "
+                 f"talker ({sc['train_talkers']}) | | {_load(sc['auto'])} | a few s per talker: "
+                 f"{_met(t, 'select_s_per_talker')} |")
     L.append(f"| estimate {est['talkers']} talkers x {est['utterances_per_talker']} utt. ({est['audio_s'] / 60:.0f} min) | "
              f"{est['wall_s']:.2f} | {est['rt']:.0f}x | | {est['ms_per_utterance']:.2f} ms per utt. | | {_load(est)} | "
              f"12 x 306 <= 60 s: {_met(t, 'estimate_12x306_s')} |")

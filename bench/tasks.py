@@ -433,6 +433,58 @@ def task_long_align(args: dict) -> dict:
     return out
 
 
+def task_select_cost(args: dict) -> dict:
+    """What ``[estimate] select = "auto"`` (issue #20's cross-validated choice of settings) adds to
+    ``models build`` on the toy corpus: the toy corpus generated into ``<work>/select_toy``, its
+    downsampling and alignment done once (select = "off"), then ``build_models(force=True)`` with
+    select "off" and "auto" interleaved over ``rounds`` rounds (the fastest of each counts),
+    ``workers`` as configured. Returns the times of both and the difference per train talker."""
+    from augment.config import load_config
+    from augment.dsp.selection import selection_of
+    from augment.io.model_store import load_models
+    from augment.recipes.toy import generate_toy_corpus
+    from augment.stages.common import load_recordings
+    from augment.stages.pipeline import build_models
+
+    root = Path(args["work"]) / "select_toy"
+    shutil.rmtree(root, ignore_errors=True)
+    generate_toy_corpus(root / "toy", seed=0)
+    cfgs = {}
+    for sel in ("off", "auto"):
+        path = root / f"{sel}.toml"
+        path.write_text(f"""[pipeline]
+name = "select-{sel}"
+seed = 0
+workers = {int(args.get("workers", 1))}
+work_dir = "{root / 'work'}"
+
+[corpus]
+toy = true
+toy_dir = "{root / 'toy'}"
+
+[estimate]
+output = "{root / f'{sel}.h5'}"
+select = "{sel}"
+""")
+        cfgs[sel] = load_config(path)
+    build_models(cfgs["off"], echo=QUIET)  # downsampling and alignment, shared by both
+    best: dict = {}
+    for _ in range(int(args.get("rounds", 2))):
+        for sel in ("off", "auto"):
+            with Measure() as m:
+                build_models(cfgs[sel], echo=QUIET, force=True)
+            r = {"wall_s": m.wall, "cpu_s": m.cpu, "foreign_share": m.foreign_share, "loadavg": m.loadavg}
+            if sel not in best or r["wall_s"] < best[sel]["wall_s"]:
+                best[sel] = r
+    records, _, _ = load_recordings(cfgs["auto"])
+    talkers = len({r.speaker for r in records if r.split == "train"})
+    folds = len((selection_of(load_models(root / "auto.h5").meta) or {}).get("folds", []))
+    return {"off": best["off"], "auto": best["auto"], "train_talkers": talkers, "folds": folds,
+            "workers": int(cfgs["auto"].pipeline.workers),
+            "extra_wall_s_per_talker": (best["auto"]["wall_s"] - best["off"]["wall_s"]) / max(talkers, 1),
+            "extra_cpu_s_per_talker": (best["auto"]["cpu_s"] - best["off"]["cpu_s"]) / max(talkers, 1)}
+
+
 TASKS = {
     "codec": task_codec,
     "models": task_models,
@@ -444,4 +496,5 @@ TASKS = {
     "long_models": task_long_models,
     "long_shards": task_long_shards,
     "long_align": task_long_align,
+    "select_cost": task_select_cost,
 }
