@@ -226,3 +226,31 @@ def test_a_bad_long_file_is_one_line_naming_it(long_corpus, toy_root, tmp_path):
     assert "Traceback" not in res.output
     assert f"{bad / 'long_outer.wav'}: channel lengths differ by more than 10 ms" in res.output, res.output
     assert not (Path(tmp_path) / "models" / "bad.h5").exists()
+
+
+def test_noise_cache_is_bounded_in_bytes_and_never_changes_the_values(tmp_path, monkeypatch):
+    """A shard worker's decoded noise stays within its byte budget (least recently used out
+    first; the file just read stays even when larger than the budget), and a file read again
+    after eviction has the same values."""
+    import augment.stages.shards as sh
+
+    monkeypatch.setattr(sh, "_NOISE_CACHE", type(sh._NOISE_CACHE)())
+    rng = np.random.default_rng(0)
+    paths = []
+    for k in range(4):
+        p = tmp_path / f"n{k}.wav"
+        sf.write(p, rng.uniform(-0.5, 0.5, 16000 * (k + 1)), 16000, subtype="PCM_16")
+        paths.append(str(p))
+    budget = 3 * 16000 * 4  # three seconds of float32
+    first = [sh._noise(p, 0, budget=budget).copy() for p in paths[:2]]  # 1 s + 2 s: both kept
+    assert len(sh._NOISE_CACHE) == 2
+    sh._noise(paths[2], 0, budget=budget)  # 3 s: the other two go
+    assert list(k for k, _ in sh._NOISE_CACHE) == [paths[2]]
+    sh._noise(paths[3], 0, budget=budget)  # 4 s, larger than the budget alone: kept, alone
+    assert list(k for k, _ in sh._NOISE_CACHE) == [paths[3]]
+    assert sum(a.nbytes for a in sh._NOISE_CACHE.values()) == 4 * 16000 * 4
+    again = sh._noise(paths[0], 0, budget=budget)
+    np.testing.assert_array_equal(again, first[0])
+    assert again.dtype == np.float32 and not again.flags.writeable
+    assert sh._noise(paths[0], 0, budget=budget) is again, "a hit returns the cached array"
+    assert sh.NOISE_CACHE_BYTES >= 64 * 2**20

@@ -29,6 +29,7 @@ import json
 import os
 from collections import Counter
 from dataclasses import asdict, dataclass
+from collections import OrderedDict
 from functools import lru_cache
 from pathlib import Path
 
@@ -68,16 +69,36 @@ def _models(path: str, mtime_ns: int):
 def _noise_list(path: str) -> list:
     return json.loads(Path(path).read_text())
 
-@lru_cache(maxsize=16)
-def _noise(path: str, mtime_ns: int) -> np.ndarray:
-    """A noise file at 16 kHz, cached per process; held as float32 when that is exact (PCM files
-    of up to 24 bits: half the memory, the same values wherever it is used, which converts its
-    crops to float64)."""
+#: Noise audio a shard worker keeps decoded (least recently used out first; the file in use always
+#: stays): a count alone let 16 long files take 16 x their size per worker
+NOISE_CACHE_BYTES = 256 * 2**20
+_NOISE_CACHE: OrderedDict = OrderedDict()
+
+
+def _read_noise(path: str) -> np.ndarray:
+    """A noise file at 16 kHz, held as float32 when that is exact (PCM files of up to 24 bits:
+    half the memory, the same values wherever it is used, which converts its crops to float64)."""
     x, _ = read_mono(path, AUDIO_FS)
     x32 = x.astype(np.float32)
     if np.array_equal(x32, x):
         x32.setflags(write=False)
         return x32
+    return x
+
+
+def _noise(path: str, mtime_ns: int, budget: int | None = None) -> np.ndarray:
+    """:func:`_read_noise`, cached per process within ``budget`` bytes (default
+    :data:`NOISE_CACHE_BYTES`): the least recently used files go first, the one just read stays
+    even when it alone is larger. The values never depend on the cache."""
+    key = (path, mtime_ns)
+    if key in _NOISE_CACHE:
+        _NOISE_CACHE.move_to_end(key)
+        return _NOISE_CACHE[key]
+    x = _read_noise(path)
+    _NOISE_CACHE[key] = x
+    limit = NOISE_CACHE_BYTES if budget is None else budget
+    while len(_NOISE_CACHE) > 1 and sum(a.nbytes for a in _NOISE_CACHE.values()) > limit:
+        _NOISE_CACHE.popitem(last=False)
     return x
 
 # --- rendering ------------------------------------------------------------------------------
