@@ -67,31 +67,40 @@ def test_model_file_records_its_settings_and_a_change_rebuilds_it(toy_models, to
         "a model file must not keep recording settings it was not built with"
 
 
-def test_simulate_takes_the_model_files_settings_unless_overridden(toy_models, toy_root, tmp_path, monkeypatch):
-    """A model file built with resampler scipy-default: `ovaug simulate` used `sharp` whatever
-    the file said (issue #20); now the file's, or the option's when given, and it says which."""
+def _spy_simulate(monkeypatch, toy_root, tmp_path, pick):
+    """``(seen, run)``: ``ovaug simulate`` of the toy's first speech file with ``simulate_inear``
+    spied on (``pick(kwargs)`` of every call goes to ``seen``); ``run(models, *options)`` invokes it."""
     import augment.stages.simulate_file as sf_mod
 
-    _, path, _ = _build(toy_root, tmp_path, "scipy", resampler="scipy-default", high_band=False,
-                        coherence_matched=False)
     seen = []
     real = sf_mod.simulate_inear
 
     def spy(*a, **kw):
-        seen.append({"resampler": kw["resampler"], "hb": kw["hb_rtf"] is not None, "inc": kw["incoherent"] is not None})
+        seen.append(pick(kw))
         return real(*a, **kw)
 
     monkeypatch.setattr(sf_mod, "simulate_inear", spy)
     rec = json.loads((toy_root / "toy" / "speech.jsonl").read_text().splitlines()[0])
     src = toy_root / "toy" / rec["source"]
-    out = tmp_path / "o.wav"
-    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path),
-                                  "--technique", "speech_independent_averaged"])
+
+    def run(models, *options, out="o.wav"):
+        return CliRunner().invoke(main, ["simulate", str(src), str(tmp_path / out), "--models", str(models), *options])
+
+    return seen, run
+
+
+def test_simulate_takes_the_model_files_settings_unless_overridden(toy_models, toy_root, tmp_path, monkeypatch):
+    """A model file built with resampler scipy-default: `ovaug simulate` used `sharp` whatever
+    the file said (issue #20); now the file's, or the option's when given, and it says which."""
+    _, path, _ = _build(toy_root, tmp_path, "scipy", resampler="scipy-default", high_band=False,
+                        coherence_matched=False)
+    seen, run = _spy_simulate(monkeypatch, toy_root, tmp_path, lambda kw: {
+        "resampler": kw["resampler"], "hb": kw["hb_rtf"] is not None, "inc": kw["incoherent"] is not None})
+    r = run(path, "--technique", "speech_independent_averaged")
     assert r.exit_code == 0, r.output
     assert seen[-1] == {"resampler": "scipy-default", "hb": False, "inc": False}, seen
     assert 'resampler "scipy-default" (model file)' in r.output and "high_band false (model file)" in r.output
-    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path), "--resampler", "sharp",
-                                  "--high-band", "--technique", "speech_independent_averaged"])
+    r = run(path, "--resampler", "sharp", "--high-band", "--technique", "speech_independent_averaged")
     assert r.exit_code == 0, r.output
     assert seen[-1] == {"resampler": "sharp", "hb": True, "inc": False}, seen
     assert 'resampler "sharp" (option)' in r.output
@@ -105,36 +114,23 @@ def test_incoherent_envelope_is_a_model_time_setting(toy_models, toy_root, tmp_p
     from there (not the [simulate] default), --incoherent-envelope overrides it, a β outside 0..1 is
     refused before anything is written, and `ovaug evaluate`'s +coherence rows use the file's β."""
     import augment.stages.evaluate as ev
-    import augment.stages.simulate_file as sf_mod
     from augment.io.model_store import load_models
 
     _, path, _ = _build(toy_root, tmp_path, "beta", coherence_matched=True, incoherent_envelope=0.2)
     assert load_models(path).meta["simulate"]["incoherent_envelope"] == 0.2
-    seen = []
-    real = sf_mod.simulate_inear
-
-    def spy(*a, **kw):
-        seen.append(kw["incoherent"])
-        return real(*a, **kw)
-
-    monkeypatch.setattr(sf_mod, "simulate_inear", spy)
-    rec = json.loads((toy_root / "toy" / "speech.jsonl").read_text().splitlines()[0])
-    src = toy_root / "toy" / rec["source"]
-    out = tmp_path / "o.wav"
-    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path),
-                                  "--technique", "speech_independent_averaged"])
+    seen, run = _spy_simulate(monkeypatch, toy_root, tmp_path, lambda kw: kw["incoherent"])
+    r = run(path, "--technique", "speech_independent_averaged")
     assert r.exit_code == 0, r.output
     assert "incoherent_envelope 0.2 (model file)" in r.output, r.output
     mod = load_models(path).model(None)
     assert seen[-1].envelope == 0.2
     np.testing.assert_array_equal(seen[-1].v_sd, mod.incoherent(0.2).v_sd)
-    r = CliRunner().invoke(main, ["simulate", str(src), str(out), "--models", str(path), "--incoherent-envelope", "0.9",
-                                  "--technique", "speech_independent_averaged"])
+    r = run(path, "--incoherent-envelope", "0.9", "--technique", "speech_independent_averaged")
     assert r.exit_code == 0 and "incoherent_envelope 0.9 (option)" in r.output, r.output
     assert seen[-1].envelope == 0.9
     np.testing.assert_array_equal(seen[-1].v_sd, mod.incoherent(0.9).v_sd)
     bad = tmp_path / "bad.wav"
-    r = CliRunner().invoke(main, ["simulate", str(src), str(bad), "--models", str(path), "--incoherent-envelope", "1.5"])
+    r = run(path, "--incoherent-envelope", "1.5", out="bad.wav")
     assert r.exit_code != 0 and "--incoherent-envelope: 1.5 is outside 0..1" in r.output and not bad.exists(), r.output
     from augment.config import load_config
 
