@@ -34,9 +34,10 @@ def targets(res: dict) -> dict:
                               "measured": est["utterances"] == 12 * 306},
         "align_rt_per_core": {"value": one.get("rt_per_core"), "target": ">= 30",
                               "met": bool(one) and one["rt_per_core"] >= 30},
-        # issue #20: "at most a few seconds per talker" read as <= 3 s of wall time per train talker
-        "select_s_per_talker": {"value": sel.get("extra_wall_s_per_talker"), "target": "<= 3 (issue 20)",
-                                "met": bool(sel) and sel["extra_wall_s_per_talker"] <= 3},
+        # issue #20: "at most a few seconds per talker" read as <= 3 s per train talker, in CPU
+        # seconds of the process tree (what the machine spends; wall time grows with other load)
+        "select_s_per_talker": {"value": sel.get("extra_cpu_s_per_talker"), "target": "<= 3 CPU s (issue 20)",
+                                "met": bool(sel) and sel["extra_cpu_s_per_talker"] <= 3},
     }
 
 
