@@ -17,3 +17,18 @@ def utterances_by_talker(cfg, all_splits: bool) -> tuple[Path, object, dict[str,
         if r.split == "train" or all_splits:
             utts.setdefault(r.speaker, []).append(r.id)
     return Path(cfg.pipeline.work_dir), inventory_for(cfg), utts
+
+
+def sums_per_utterance(work: Path, inv, utts: dict[str, list[str]]) -> tuple[dict, dict]:
+    """``(sums, high-band sums)`` per recording id of ``utts`` (``augment.stages.estimate``'s
+    per-utterance job, in order); a recording it cannot use ends the script with its error."""
+    from augment.stages.estimate import _job
+
+    sums, hb = {}, {}
+    for t in utts:
+        for u in utts[t]:
+            _, (s, h), err = _job((work, u, inv))
+            if err is not None:
+                raise SystemExit(f"{u}: {err}")
+            sums[u], hb[u] = s, h
+    return sums, hb

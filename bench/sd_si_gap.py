@@ -44,8 +44,7 @@ from augment.dsp.simulate import model_length, simulate_inear
 from augment.io.audio import read_mono
 from augment.io.hashing import rng_for
 from augment.io.workdir import audio_paths, frame_labels
-from pair_work import utterances_by_talker
-from augment.stages.estimate import _job
+from pair_work import sums_per_utterance, utterances_by_talker
 from augment.stages.evaluate import shuffled_segments
 from augment.stages.selection import _fold_models, folds_of
 
@@ -81,13 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config(args.config)
     work, inv, utts = utterances_by_talker(cfg, args.all_splits)
-    sums, hb = {}, {}
-    for t in utts:
-        for u in utts[t]:
-            _, (s, h), err = _job((work, u, inv))
-            if err is not None:
-                raise SystemExit(f"{u}: {err}")
-            sums[u], hb[u] = s, h
+    sums, hb = sums_per_utterance(work, inv, utts)
     talker_of = {u: t for t, us in utts.items() for u in us}
     rows: dict[str, dict[str, list[float]]] = {v: {"si": [], "sd": [], "shuf": [], "sd_j": [], "sd_msc": [], "sd_msc_max": []}
                                                for v in VARIANTS}

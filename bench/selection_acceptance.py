@@ -30,8 +30,7 @@ import numpy as np
 
 from augment.config import load_config
 from augment.dsp.selection import candidate_grid, candidate_name, candidate_table, choose, standard_error
-from pair_work import utterances_by_talker
-from augment.stages.estimate import _job
+from pair_work import sums_per_utterance, utterances_by_talker
 from augment.stages.selection import _fold_job, folds_of
 
 
@@ -56,13 +55,7 @@ def main() -> None:
     cfg = load_config(args.config)
     work, inv, utts = utterances_by_talker(cfg, not args.train_only)
     utts = {t: sorted(u) for t, u in utts.items()}
-    sums, hb = {}, {}
-    for t in utts:
-        for u in utts[t]:
-            _, (s, h), err = _job((work, u, inv))
-            if err is not None:
-                raise SystemExit(f"{u}: {err}")
-            sums[u], hb[u] = s, h
+    sums, hb = sums_per_utterance(work, inv, utts)
     candidates = candidate_grid()
     resampler = cfg.simulate.resampler
     outer = fold_scores(work, utts, sums, hb, inv, candidates, args.seed, resampler)
