@@ -80,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config(args.config)
     work, inv, utts = utterances_by_talker(cfg, args.all_splits)
-    sums, hb = sums_per_utterance(work, inv, utts)
+    sums, hb = sums_per_utterance(work, inv, utts, str(cfg.estimate.hb_noise_floor))
     talker_of = {u: t for t, us in utts.items() for u in us}
     rows: dict[str, dict[str, list[float]]] = {v: {"si": [], "sd": [], "shuf": [], "sd_j": [], "sd_msc": [], "sd_msc_max": []}
                                                for v in VARIANTS}

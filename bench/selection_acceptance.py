@@ -55,7 +55,7 @@ def main() -> None:
     cfg = load_config(args.config)
     work, inv, utts = utterances_by_talker(cfg, not args.train_only)
     utts = {t: sorted(u) for t, u in utts.items()}
-    sums, hb = sums_per_utterance(work, inv, utts)
+    sums, hb = sums_per_utterance(work, inv, utts, str(cfg.estimate.hb_noise_floor))
     candidates = candidate_grid()
     resampler = cfg.simulate.resampler
     outer = fold_scores(work, utts, sums, hb, inv, candidates, args.seed, resampler)
