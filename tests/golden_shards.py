@@ -283,18 +283,42 @@ VARIANTS = {
 }
 
 
+#: the CPU flag (/proc/cpuinfo) a variant's kernels need: without it the variant is skipped, with
+#: the reason (OpenBLAS's SkylakeX kernels die with SIGILL on a CPU without AVX-512)
+VARIANT_NEEDS = {"OpenBLAS SkylakeX": "avx512f"}
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
 def run_variants() -> int:
-    """Every :data:`VARIANTS` entry in a fresh interpreter: byte-identical shards and level-2 problems."""
+    """Every :data:`VARIANTS` entry in a fresh interpreter: byte-identical shards and level-2
+    problems; a variant whose kernels this CPU cannot run (:data:`VARIANT_NEEDS`) is skipped."""
+    import signal
     import subprocess
     rec = json.loads(GOLDEN.read_text())["shards"]
     print(f"{'variant':38s} {'bytes identical':>16s}  values (level 2)")
     bad = 0
+    flags = _cpu_flags()
     for name, over in VARIANTS.items():
+        need = VARIANT_NEEDS.get(name)
+        if need and flags and need not in flags:
+            print(f"{name:38s} skipped: this CPU has no {need}, which its kernels need")
+            continue
         env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")}
         env.update(over)
         r = subprocess.run([sys.executable, __file__, "--report"], env=env, capture_output=True, text=True)
         if r.returncode not in (0, 1):
-            print(f"{name:38s} failed: {r.stderr.strip().splitlines()[-1:]}")
+            why = (f"killed by {signal.Signals(-r.returncode).name}" if r.returncode < 0
+                   else f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
+            print(f"{name:38s} failed: {why}")
             bad += 1
             continue
         doc = json.loads(r.stdout.split("\n", 1)[1])
