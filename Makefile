@@ -148,6 +148,8 @@ COMPARE_FT_STEPS   ?= 0
 COMPARE_CONDITIONS ?= recorded si_ind sd_ind random_phoneme oracle
 REPLICATES         ?= 0 1
 COMPARE_JOBS       ?= 2
+# the training loss (ovaug-train --loss): time_freq_l1 (the paper's), compressed_complex_mse, mr_stft_mag_l1
+COMPARE_LOSS       ?= time_freq_l1
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
@@ -162,7 +164,7 @@ compare-shards: $(OVAUG)
 
 compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
-	  --preset $(COMPARE_PRESET) --mask-bound $(COMPARE_MASK_BOUND) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) \
+	  --preset $(COMPARE_PRESET) --mask-bound $(COMPARE_MASK_BOUND) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --loss $(COMPARE_LOSS) \
 	  --replicates $(REPLICATES) --conditions $(COMPARE_CONDITIONS) --jobs $(COMPARE_JOBS) $(COMPARE_OPTS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .presets import PRESETS
+from .presets import LOSS_NAMES, PRESETS
 
 
 def _presets_help() -> str:
@@ -35,6 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--t-hidden", type=int, default=0, help="T-LSTM units [preset]")
     t.add_argument("--mask-bound", type=float, default=0.0,
                    help="masks' real and imaginary parts within +-this (B tanh; the paper: 1) [preset]")
+    t.add_argument("--loss", choices=sorted(LOSS_NAMES), default="time_freq_l1",
+                   help="training and validation loss: time_freq_l1 (the paper's: time L1 + STFT-magnitude L1), "
+                        "compressed_complex_mse (Braun & Tashev: |.|^0.3 magnitude MSE + 0.3 x compressed complex "
+                        "MSE), mr_stft_mag_l1 (multi-resolution STFT-magnitude L1 + 0.1 x time L1) [time_freq_l1]")
     t.add_argument("--lr", type=float, default=0.0, help="initial learning rate [preset; its fine-tuning lr with --init]")
     t.add_argument("--batch-size", type=int, default=0, help="[preset]")
     t.add_argument("--epochs", type=int, default=0, help="at most this many epochs [preset]")
@@ -97,7 +101,7 @@ def _run(args) -> int:
                           t_hidden=args.t_hidden, mask_bound=args.mask_bound, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
                           max_steps=args.max_steps, crop_seconds=args.crop_seconds, lr_patience=args.lr_patience,
                           stop_patience=args.stop_patience, seed=args.seed, init=args.init, finetune=args.finetune,
-                          buffer=args.buffer, save_every=args.save_every)
+                          buffer=args.buffer, save_every=args.save_every, loss=args.loss)
         r = train(cfg, resume=args.resume, device=args.device, threads=args.threads, progress=not args.no_progress,
                   stop_after=args.stop_after)
         return 0 if r.get("status") else 1

@@ -120,6 +120,83 @@ class TimeFreqL1(nn.Module):
         return t + f
 
 
+def _mag(X: torch.Tensor, eps: float) -> torch.Tensor:
+    # |X| with a floor inside the root, so that |X|**c (c < 1) has a finite gradient at X = 0
+    return (X.real ** 2 + X.imag ** 2 + eps).sqrt()
+
+
+class CompressedComplexMSE(nn.Module):
+    """Compressed complex + magnitude spectral MSE (Braun & Tashev 2021; Ephrat et al. 2018).
+
+    With ``S = STFT s``, ``Ŝ = STFT ŝ`` (the model's 512 / 256 sqrt-Hann STFT, scaled by
+    1/sqrt(512) like :class:`TimeFreqL1`), compression ``c = 0.3`` and weight ``α = 0.3``::
+
+        L = α · mean |Ŝ^c − S^c|² + (1 − α) · mean ( |Ŝ|^c − |S|^c )²,   X^c := |X|^c e^{j∠X}
+
+    The magnitude term ignores phase; the complex term keeps a phase-aware part at weight 0.3,
+    and the compression (|X|^0.3) shrinks both the weight of the loud low-frequency bins and the
+    cost of a phase error in them, relative to an uncompressed (time-domain or complex) loss.
+    Reference: S. Braun, I. Tashev, "A consolidated view of loss functions for supervised
+    deep learning-based speech enhancement", TSP 2021 (arXiv:2009.12286), eq. (6) with c = 0.3,
+    α = 0.3. ``eps`` floors |X|² (inside the root) for finite gradients at silent bins.
+    """
+
+    def __init__(self, n_fft: int = N_FFT, hop: int = HOP, power: float = 0.3, alpha: float = 0.3,
+                 eps: float = 1e-8):
+        super().__init__()
+        self.stft = STFT(n_fft, hop)
+        self.power, self.alpha, self.eps = power, alpha, eps
+
+    def _compressed(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        X = self.stft(x, normalized=True)
+        m = _mag(X, self.eps)
+        mc = m ** self.power
+        return X * (mc / m), mc  # |X|^c e^{j∠X}, |X|^c
+
+    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        Ce, me = self._compressed(est)
+        Cr, mr = self._compressed(ref)
+        cplx = (Ce - Cr).abs().pow(2).mean()
+        mag = (me - mr).pow(2).mean()
+        return self.alpha * cplx + (1 - self.alpha) * mag
+
+
+class MultiResSTFTMagL1(nn.Module):
+    """Magnitude-only multi-resolution STFT L1 plus a small time-domain L1.
+
+    ``L = (1/R) Σ_r mean| |STFT_r ŝ| − |STFT_r s| | + λ · mean|ŝ − s|`` over R = 3 resolutions
+    (FFT 256 / 512 / 1024 with hop 1/4 of the FFT, sqrt-Hann, scaled by 1/sqrt(FFT) like
+    :class:`TimeFreqL1`), λ = 0.1. The spectral terms do not see phase; the several resolutions
+    constrain what one magnitude spectrogram cannot (the multi-resolution STFT loss of Yamamoto
+    et al., "Parallel WaveGAN", ICASSP 2020, here as plain magnitude L1, the form used in speech
+    enhancement, e.g. Défossez et al., "Real time speech enhancement in the waveform domain",
+    Interspeech 2020, without their spectral-convergence term); the time term at 0.1 keeps
+    a weak anchor on the waveform (TimeFreqL1 has it at weight 1).
+    """
+
+    def __init__(self, ffts: tuple = (256, 512, 1024), time_weight: float = 0.1):
+        super().__init__()
+        self.stfts = nn.ModuleList(STFT(n, n // 4) for n in ffts)
+        self.time_weight = time_weight
+
+    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        f = sum((st(est, normalized=True).abs() - st(ref, normalized=True).abs()).abs().mean()
+                for st in self.stfts) / len(self.stfts)
+        return f + self.time_weight * (est - ref).abs().mean()
+
+
+# The trainer's losses by name (--loss): time_freq_l1 is the paper's and the default
+LOSSES = {"time_freq_l1": TimeFreqL1, "compressed_complex_mse": CompressedComplexMSE,
+          "mr_stft_mag_l1": MultiResSTFTMagL1}
+DEFAULT_LOSS = "time_freq_l1"
+
+
+def make_loss(name: str = DEFAULT_LOSS) -> nn.Module:
+    if name not in LOSSES:
+        raise ValueError(f"unknown loss {name!r}; known: {', '.join(LOSSES)}")
+    return LOSSES[name]()
+
+
 # Freezable parts for fine-tuning (paper Sec. V-C / Fig. 4)
 PARTS = {"f_lstm": ("f_lstm",), "t_lstm": ("t_lstm",), "dense": ("dense",), "all": ("f_lstm", "t_lstm", "dense")}
 

@@ -13,3 +13,6 @@ PRESETS: dict[str, dict] = {
     "small": dict(f_hidden=32, t_hidden=32, lr=1e-3, finetune_lr=1e-4, batch_size=4, epochs=30,
                   crop_seconds=1.0, lr_patience=3, stop_patience=6),
 }
+
+# The trainer's losses (ovaug_train.model.LOSSES; named here so the CLI needs no torch to parse)
+LOSS_NAMES = ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")

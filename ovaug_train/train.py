@@ -29,7 +29,7 @@ import torch
 
 from .data import DataError, ShardSet, batches, has_split
 from .presets import PRESETS
-from .model import FTJNF, ModelConfig, TimeFreqL1, count_parameters, set_trainable
+from .model import DEFAULT_LOSS, FTJNF, LOSSES, ModelConfig, count_parameters, make_loss, set_trainable
 
 CKPT_FORMAT = "ovaug-trainer-checkpoint"
 CKPT_VERSION = 1
@@ -58,10 +58,13 @@ class TrainConfig:
     save_every: int = 0  # also write last.pt every N steps (0 = at epoch ends only)
     on_the_fly: str = ""  # a pipeline file: render the training data per epoch instead of reading `train`
     technique: str = ""  # with on_the_fly: the set's technique ("" = the pipeline's)
+    loss: str = DEFAULT_LOSS  # the training and validation loss (model.LOSSES); the paper's: time_freq_l1
 
     def resolved(self) -> "TrainConfig":
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"unknown loss {self.loss!r}; known: {', '.join(LOSSES)}")
         p = PRESETS[self.preset]
         c = TrainConfig(**asdict(self))
         if self.init:
@@ -212,7 +215,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
     model.to(dev).train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    loss_fn = TimeFreqL1().to(dev)
+    loss_fn = make_loss(cfg.loss).to(dev)
     state = dict(epoch=0, batch=0, step=0, lr=cfg.lr, best_val=math.inf, best_epoch=-1, bad_epochs=0,
                  epoch_loss=0.0, epoch_n=0, epoch_seconds=0.0, finished=False, early_stopped=False, history=[])
     if ck is not None:
@@ -243,7 +246,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
     if ck is None:
         log(f"{out}: {count_parameters(model)} parameters ({count_parameters(model, True)} trainable), "
             f"{len(train_set)} train samples ({per_epoch} batches of {cfg.batch_size}), "
-            f"{len(val_set) if val_set else 0} val samples, device {dev}, {torch.get_num_threads()} threads")
+            f"{len(val_set) if val_set else 0} val samples, device {dev}, {torch.get_num_threads()} threads, "
+            f"loss {cfg.loss}")
 
     def snapshot() -> dict:
         return {"format": CKPT_FORMAT, "version": CKPT_VERSION, "model_config": model.cfg.to_dict(),

@@ -205,6 +205,8 @@ def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_nois
     assert "--set test --set corpus.noise=data/compare_world/noise/test --out-dir shards/compare" in out
     assert "compare --config pipelines/compare.toml --shards shards/compare" in out and "--preset small --mask-bound 4 --epochs 12 --ft-steps 0" in out
     assert "--replicates 0 1 --conditions recorded si_ind sd_ind random_phoneme oracle --jobs 2" in out
+    assert "--loss time_freq_l1" in out  # COMPARE_LOSS: the paper's loss unless set
+    assert "--loss mr_stft_mag_l1" in _make_n("COMPARE_LOSS=mr_stft_mag_l1")
 
 
 def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_preset_on_cuda():

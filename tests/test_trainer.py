@@ -384,3 +384,126 @@ def test_train_on_the_fly_from_the_cli(rp_shards, tmp_path):
     assert len(hist) == 2 and all(np.isfinite(h["train_loss"]) and np.isfinite(h["val_loss"]) for h in hist)
     assert json.loads((out / "config.json").read_text())["on_the_fly"] == str(cfg_path)
     assert train_main(["train", "--out", str(tmp_path / "none")]) == 2  # neither shards nor --on-the-fly
+
+
+# -- the training losses (--loss; issue 19: a loss that agrees with PESQ) -------------------------
+
+def _phase_rotated(x: torch.Tensor, phi: float) -> torch.Tensor:
+    """x with every STFT bin's phase turned by phi (a constant per bin: about an all-pass)."""
+    st = STFT()
+    X = st(x)
+    return st.inverse(X * torch.exp(torch.tensor(1j * phi)), x.shape[-1])
+
+
+def test_each_loss_is_zero_for_the_reference_and_positive_otherwise():
+    from ovaug_train.model import LOSSES, make_loss
+    from ovaug_train.presets import LOSS_NAMES
+
+    assert tuple(LOSSES) == LOSS_NAMES  # the CLI's choices are the trainer's losses
+    torch.manual_seed(0)
+    ref = torch.randn(2, 8000)
+    for name in LOSSES:
+        f = make_loss(name)
+        assert float(f(ref, ref)) == 0.0, name
+        for est in (0.5 * ref, ref + 0.05 * torch.randn_like(ref), torch.zeros_like(ref), _phase_rotated(ref, 1.0)):
+            assert float(f(est, ref)) > 1e-4, name
+    with pytest.raises(ValueError, match="unknown loss"):
+        make_loss("l2")
+
+
+def test_time_freq_l1_is_the_papers_loss_unchanged():
+    from ovaug_train.model import TimeFreqL1, make_loss
+
+    torch.manual_seed(1)
+    ref, est = torch.randn(2, 8000), torch.randn(2, 8000)
+    st = STFT()
+    want = (est - ref).abs().mean() + (st(est, normalized=True).abs() - st(ref, normalized=True).abs()).abs().mean()
+    assert isinstance(make_loss(), TimeFreqL1) and float(make_loss("time_freq_l1")(est, ref)) == pytest.approx(float(want), rel=1e-6)
+
+
+def test_compressed_complex_mse_follows_its_formula():
+    """For est = g ref both terms are (g^0.3 - 1)^2 |S|^0.6: L = (g^0.3 - 1)^2 mean |S|^0.6."""
+    from ovaug_train.model import make_loss
+
+    torch.manual_seed(2)
+    ref = torch.randn(2, 8000)
+    S = STFT()(ref, normalized=True).abs()
+    f = make_loss("compressed_complex_mse")
+    for g in (0.25, 0.5, 2.0):
+        want = (g ** 0.3 - 1) ** 2 * float((S ** 0.6).mean())
+        assert float(f(g * ref, ref)) == pytest.approx(want, rel=2e-3), g
+    # a sign flip (phase pi in every bin): only the complex term, weight 0.3, sees it: 0.3 * 4 mean |S|^0.6
+    assert float(f(-ref, ref)) == pytest.approx(0.3 * 4 * float((S ** 0.6).mean()), rel=2e-3)
+
+
+def test_the_new_losses_punish_a_phase_rotation_less_than_the_papers():
+    """Relative to the cost of a silent estimate, a phase rotation costs time_freq_l1 most (its time
+    term), compressed_complex_mse less (only its 0.3-weighted complex term), mr_stft_mag_l1 least
+    (only its 0.1 time term: the magnitudes at every resolution hardly change)."""
+    from ovaug_train.model import MultiResSTFTMagL1, make_loss
+
+    torch.manual_seed(3)
+    ref = torch.randn(2, 16000)
+    rot, zero = _phase_rotated(ref, np.pi / 2), torch.zeros_like(ref)
+    rel = {n: float(make_loss(n)(rot, ref)) / float(make_loss(n)(zero, ref))
+           for n in ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")}
+    assert rel["time_freq_l1"] > 0.7, rel
+    assert rel["compressed_complex_mse"] < rel["time_freq_l1"] - 0.1, rel
+    assert rel["mr_stft_mag_l1"] < 0.25, rel
+    # its spectral part alone is (nearly) invariant to the rotation
+    mag_only = MultiResSTFTMagL1(time_weight=0.0)
+    assert float(mag_only(rot, ref)) < 0.05 * float(mag_only(zero, ref))
+
+
+def test_the_loss_option_reaches_the_training(rp_shards, tmp_path, capsys):
+    from ovaug_train.cli import main
+    from ovaug_train.data import ShardSet
+    from ovaug_train.model import make_loss
+    from ovaug_train.train import load_model, validation_loss
+
+    _, shards = rp_shards
+    common = [str(shards), "--f-hidden", "8", "--t-hidden", "8", "--crop-seconds", "0.25", "--epochs", "1",
+              "--device", "cpu", "--threads", "1", "--no-progress"]
+    assert main(["train", *common, "--out", str(tmp_path / "mr"), "--loss", "mr_stft_mag_l1"]) == 0
+    assert "loss mr_stft_mag_l1" in capsys.readouterr().err
+    assert main(["train", *common, "--out", str(tmp_path / "tf")]) == 0
+    assert json.loads((tmp_path / "mr" / "config.json").read_text())["loss"] == "mr_stft_mag_l1"
+    assert json.loads((tmp_path / "tf" / "config.json").read_text())["loss"] == "time_freq_l1"
+    assert load_checkpoint(tmp_path / "mr" / "best.pt")["train_config"]["loss"] == "mr_stft_mag_l1"
+    # the recorded val loss is that loss's, of the trained model; and the weights differ from the
+    # same seed's run with the paper's loss
+    model, _ = load_model(tmp_path / "mr" / "best.pt")
+    val = ShardSet(str(shards), "val")
+    hist = json.loads((tmp_path / "mr" / "history.jsonl").read_text().splitlines()[0])
+    assert hist["val_loss"] == pytest.approx(validation_loss(model, val, make_loss("mr_stft_mag_l1"), 4, "cpu"), rel=1e-5)
+    assert hist["val_loss"] != pytest.approx(validation_loss(model, val, make_loss("time_freq_l1"), 4, "cpu"), rel=1e-2)
+    a, b = (load_checkpoint(tmp_path / d / "best.pt")["model"] for d in ("mr", "tf"))
+    assert not torch.equal(a["dense.weight"], b["dense.weight"])
+    with pytest.raises(SystemExit):
+        main(["train", *common, "--out", str(tmp_path / "x"), "--loss", "l2"])
+    with pytest.raises(ValueError, match="unknown loss"):
+        TrainConfig(train=str(shards), out="x", loss="l2").resolved()
+
+
+def test_compare_passes_the_loss_to_every_run_and_records_it(tmp_path, monkeypatch):
+    import ovaug_train.compare as cmp
+    from ovaug_train.cli import main
+
+    root = tmp_path / "shards"
+    for folder, splits in (("r0/recorded", ("train", "val")), ("test", ("test",))):
+        (root / folder).mkdir(parents=True)
+        for split in splits:
+            (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
+    got = []
+    monkeypatch.setattr(cmp, "_schedule", lambda jobs, parallel, log: got.extend(jobs))
+    for loss, out in (("compressed_complex_mse", tmp_path / "a"), ("time_freq_l1", tmp_path / "b")):
+        main(["compare", "--shards", str(root), "--out", str(out), "--replicates", "0", "--conditions", "recorded",
+              "--loss", loss])
+        train_cmd = next(j.cmd for j in got if j.name == "train recorded r0")
+        assert train_cmd[train_cmd.index("--loss") + 1] == loss
+        assert json.loads((out / "compare.json").read_text())["settings"]["loss"] == loss
+        assert f"loss `{loss}`" in (out / "compare.md").read_text()
+        stamp = json.loads((out / "recorded" / "r0" / "job.json").read_text())
+        # the paper's loss is left out of the stamp: runs made before --loss stay valid
+        assert stamp.get("loss") == (None if loss == "time_freq_l1" else loss)
+        got.clear()
