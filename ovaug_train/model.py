@@ -192,6 +192,7 @@ DEFAULT_LOSS = "time_freq_l1"
 
 
 def make_loss(name: str = DEFAULT_LOSS) -> nn.Module:
+    """The loss module called ``name`` (a key of :data:`LOSSES`): ``loss(est, ref)`` on (B, N) signals."""
     if name not in LOSSES:
         raise ValueError(f"unknown loss {name!r}; known: {', '.join(LOSSES)}")
     return LOSSES[name]()
