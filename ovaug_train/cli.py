@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .presets import LOSS_NAMES, PRESETS
+from .presets import DEFAULT_LOSS, LOSS_NAMES, PRESETS
 
 
 def _presets_help() -> str:
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--t-hidden", type=int, default=0, help="T-LSTM units [preset]")
     t.add_argument("--mask-bound", type=float, default=0.0,
                    help="masks' real and imaginary parts within +-this (B tanh; the paper: 1) [preset]")
-    t.add_argument("--loss", choices=sorted(LOSS_NAMES), default="time_freq_l1",
+    t.add_argument("--loss", choices=sorted(LOSS_NAMES), default=DEFAULT_LOSS,
                    help="training and validation loss: time_freq_l1 (the paper's: time L1 + STFT-magnitude L1), "
                         "compressed_complex_mse (Braun & Tashev: |.|^0.3 magnitude MSE + 0.3 x compressed complex "
                         "MSE), mr_stft_mag_l1 (multi-resolution STFT-magnitude L1 + 0.1 x time L1) [time_freq_l1]")

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .data import has_split
-from .presets import LOSS_NAMES
+from .presets import DEFAULT_LOSS, LOSS_NAMES
 
 # (name, label, shard folder below <root>/r<R>/ (None: on the fly), initialized from) in table order
 CONDITIONS = (
@@ -90,7 +90,7 @@ def add_compare_parser(sub) -> None:
     c.add_argument("--preset", default="medium")
     c.add_argument("--mask-bound", type=float, default=0.0,
                    help="the masks' real and imaginary parts within +-B (B tanh; the paper: 1) [0: the preset's]")
-    c.add_argument("--loss", choices=sorted(LOSS_NAMES), default="time_freq_l1",
+    c.add_argument("--loss", choices=sorted(LOSS_NAMES), default=DEFAULT_LOSS,
                    help="every run's training and validation loss (ovaug-train train --loss) [time_freq_l1, the paper's]")
     c.add_argument("--replicates", "--seeds", dest="replicates", type=int, nargs="+", default=[0, 1, 2],
                    help="replicate R: the shards <root>/r<R>/ (pipeline seed R) and trainer seed R [0 1 2]")
@@ -265,7 +265,7 @@ def run_compare(args) -> int:
                 stamp = {**src, "preset": args.preset, "mask_bound": args.mask_bound, "seed": rep, "max_steps": steps, "epochs": args.epochs,
                          "init": init, "ft_part": args.ft_part if init else None, "device": args.device,
                          # the paper's loss is not named, so runs made before --loss existed stay valid
-                         **({"loss": args.loss} if args.loss != "time_freq_l1" else {})}
+                         **({"loss": args.loss} if args.loss != DEFAULT_LOSS else {})}
                 fresh = not _stamp_ok(run, stamp)
                 cmd = py + ["train", *data_args, "--out", str(run), "--preset", args.preset, "--seed", str(rep),
                             "--threads", "1", "--device", args.device, "--no-progress", "--resume", "--loss", args.loss]
@@ -490,7 +490,7 @@ def table_markdown(t: dict) -> str:
     bound = f", mask bound {st['mask_bound']:g}" if st.get("mask_bound") else ""
     lines = [f"Own-voice reconstruction on the held-out test talkers ({t.get('n_test', '?')} test samples = "
              f"{t.get('n_test_utterances', '?')} utterances x SNRs), preset `{st.get('preset')}`"
-             f"{bound}, loss `{st.get('loss', 'time_freq_l1')}`, {len(reps)} replicates "
+             f"{bound}, loss `{st.get('loss', DEFAULT_LOSS)}`, {len(reps)} replicates "
              "(a replicate redraws the simulated data, pipeline seed R, and the trainer seed R). Δ = enhanced − noisy "
              "outer, paired per test sample; mean [95 % bootstrap interval over test utterances and replicates].", "",
              "| condition | ΔPESQ | ΔSTOI | ΔESTOI | PESQ | STOI | epochs (best) per replicate |",

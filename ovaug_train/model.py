@@ -19,6 +19,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from .presets import DEFAULT_LOSS
+
 FS = 16000
 N_FFT = 512
 HOP = 256
@@ -185,10 +187,9 @@ class MultiResSTFTMagL1(nn.Module):
         return f + self.time_weight * (est - ref).abs().mean()
 
 
-# The trainer's losses by name (--loss): time_freq_l1 is the paper's and the default
+# The trainer's losses by name (--loss): time_freq_l1 is the paper's and the default (presets.DEFAULT_LOSS)
 LOSSES = {"time_freq_l1": TimeFreqL1, "compressed_complex_mse": CompressedComplexMSE,
           "mr_stft_mag_l1": MultiResSTFTMagL1}
-DEFAULT_LOSS = "time_freq_l1"
 
 
 def make_loss(name: str = DEFAULT_LOSS) -> nn.Module:

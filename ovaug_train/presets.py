@@ -16,3 +16,4 @@ PRESETS: dict[str, dict] = {
 
 # The trainer's losses (ovaug_train.model.LOSSES; named here so the CLI needs no torch to parse)
 LOSS_NAMES = ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")
+DEFAULT_LOSS = "time_freq_l1"  # the paper's

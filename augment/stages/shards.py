@@ -27,9 +27,8 @@ if TYPE_CHECKING:
 
 import json
 import os
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import asdict, dataclass
-from collections import OrderedDict
 from functools import lru_cache
 from pathlib import Path
 
