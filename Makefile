@@ -130,8 +130,8 @@ train: install-train
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
-# the measured run (README): 3 recorded train talkers, 2 x 6 test utterances, 12 + 3 corpus talkers
-COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 2 --test-per-talker 6 --corpus-talkers 12 --corpus-val-talkers 3
+# the measured run (README): 3 recorded train talkers, 6 x 3 test utterances, 16 + 3 corpus talkers (every voice variant)
+COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 6 --test-per-talker 3 --corpus-talkers 16 --corpus-val-talkers 3
 COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare

@@ -17,7 +17,7 @@ from augment.recipes.compare_world import generate_compare_world, sentences
 def world(tmp_path_factory):
     out = tmp_path_factory.mktemp("world")
     rec = generate_compare_world(out, seed=3, train_talkers=2, val_talkers=1, test_talkers=1, corpus_talkers=2,
-                                 corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2,
+                                 corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2, recorded_per_talker=2,
                                  log=lambda s: None)
     return out, rec
 
@@ -48,6 +48,10 @@ def test_noise_files_are_split_and_the_ratio_is_recorded(world):
     a = {sf.read(out / "noise" / "test" / n)[0].tobytes() for n in te}
     b = {sf.read(out / "noise" / "train" / n)[0].tobytes() for n in tr}
     assert not a & b, "a test noise file is a copy of a train one"
+    per = {}
+    for r in _rows(out / "recordings.jsonl"):
+        per[r["speaker"]] = per.get(r["speaker"], 0) + 1
+    assert per == {"r00": 2, "r01": 2, "v00": 2, "x00": 2}, per  # recorded_per_talker=2, test_per_talker=2
     s = rec["seconds"]
     assert rec["corpus_to_recorded_ratio"] == pytest.approx(s["corpus_train"] / s["recorded_train"], abs=0.01)
 
@@ -58,6 +62,9 @@ def test_a_corpus_below_the_ratio_is_refused_before_anything_is_written(tmp_path
                                corpus_val_talkers=1, corpus_per_talker=1, min_ratio=20.0, test_per_talker=1,
                                log=lambda s: None)
     assert not (tmp_path / "world.json").exists() and not (tmp_path / "DONE").exists()
+    with pytest.raises(ValueError, match=r"recorded_per_talker must be at least 1"):
+        generate_compare_world(tmp_path / "w", recorded_per_talker=0, log=lambda s: None)
+    assert not (tmp_path / "w").exists()
 
 
 def test_the_in_ear_channel_is_partially_coherent_and_has_energy_above_2500_hz(world):
@@ -75,13 +82,43 @@ def test_the_in_ear_channel_is_partially_coherent_and_has_energy_above_2500_hz(w
     assert -35.0 < hb < -3.0, f"{r['id']}: in-ear level above 2.5 kHz {hb:.1f} dB re outer"
 
 
+def test_the_seen_channel_test_set_is_the_test_utterances_through_train_channels(world):
+    out, rec = world
+    recs, seen = _rows(out / "recordings.jsonl"), _rows(out / "test_seen.jsonl")
+    test = {r["id"]: r for r in recs if r["split"] == "test"}
+    assert [r for r in seen if r["split"] != "test"] == [r for r in recs if r["split"] != "test"]
+    seen_test = [r for r in seen if r["split"] == "test"]
+    assert sorted(r["id"] for r in seen_test) == sorted(test)
+    train_talkers = set(rec["recorded"]["train"])
+    for r in seen_test:
+        t = test[r["id"]]
+        assert (r["speaker"], r["text"]) == (t["speaker"], t["text"])
+        assert r["custom"]["channel_talker"] in train_talkers
+        # the same outer own voice (another mic-noise draw), another in-ear channel
+        o_seen, o_test = sf.read(out / r["sources"]["outer"])[0], sf.read(out / t["sources"]["outer"])[0]
+        i_seen, i_test = sf.read(out / r["sources"]["inear"])[0], sf.read(out / t["sources"]["inear"])[0]
+        assert np.corrcoef(o_seen, o_test)[0, 1] > 0.99, r["id"]
+        assert np.sqrt(np.mean((i_seen - i_test) ** 2)) > 0.1 * np.sqrt(np.mean(i_test ** 2)), r["id"]
+
+
+def test_the_corpus_talkers_cover_every_voice_variant():
+    from augment.recipes.compare_world import VARIANTS, corpus_voices, voice_of
+
+    talkers = [f"c{i:02d}" for i in range(len(VARIANTS))]
+    voices = corpus_voices(talkers, seed=0)
+    assert {v[0] for v in voices.values()} == {f"de+{v}" for v in VARIANTS}
+    assert voices == corpus_voices(talkers, seed=0) and voices != corpus_voices(talkers, seed=1)
+    # only the variant is dealt: rate, pitch and range are the talker's own draw
+    assert all(voices[t][1:] == voice_of(t, 0)[1:] for t in talkers)
+
+
 def test_the_world_is_deterministic(world, tmp_path):
     out, rec = world
     again = generate_compare_world(tmp_path, seed=3, train_talkers=2, val_talkers=1, test_talkers=1, corpus_talkers=2,
-                                   corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2,
+                                   corpus_val_talkers=1, corpus_per_talker=3, min_ratio=1.0, test_per_talker=2, recorded_per_talker=2,
                                    log=lambda s: None)
     assert again == rec
-    for rel in ("recordings/r00/r00_u00_inear.flac", "oracle.jsonl", "speech.jsonl"):
+    for rel in ("recordings/r00/r00_u00_inear.flac", "oracle.jsonl", "speech.jsonl", "test_seen.jsonl"):
         assert (tmp_path / rel).read_bytes() == (out / rel).read_bytes(), rel
     assert sentences(5, 1) != sentences(5, 2)
 

@@ -6,15 +6,19 @@ from ``--seed`` (espeak-ng speech, as :mod:`augment.recipes.toy`)::
     recordings/<talker>/<utt>_{outer,inear}.flac + recordings.jsonl   the paired recordings
     speech/<id>.flac + speech.jsonl                                    the single-channel corpus
     oracle/<id>_{outer,inear}.flac + oracle.jsonl                      the corpus through the TRUE channel
+    test_seen/<id>_{outer,inear}.flac + test_seen.jsonl                the test talkers' utterances through
+                                                                       the recorded TRAIN talkers' channels
     noise/{train,test}/*.flac                                          noise, split by file
     hrtf/default.sofa                                                  one synthetic device HRIR set
     world.json                                                         sizes, durations, the splits, every
                                                                        talker's channel parameters
 
 **Proportions** (the paper: ~115.7 h of speech against ~5.5 h of recordings, ~21:1): few recorded
-train talkers with :data:`RECORDED_PER_TALKER` utterances each, one val talker, and a speech corpus
-of more talkers whose duration is at least :data:`MIN_CORPUS_RATIO` times that of the recorded
-train pairs (checked; ``world.json`` records the ratio).
+train talkers with :data:`RECORDED_PER_TALKER` utterances each (``recorded_per_talker``), one val
+talker, and a speech corpus of more talkers whose duration is at least :data:`MIN_CORPUS_RATIO`
+times that of the recorded train pairs (checked; ``world.json`` records the ratio). The corpus's
+train talkers are dealt the espeak-ng variants in turn (:func:`corpus_voices`), so 16 or more of
+them cover every voice a test talker can have, as a large corpus would.
 
 **Held out.** Every utterance has its own sentence (a German template grammar, drawn without
 replacement), so the test talkers' sentences occur in no training set; the test talkers are in no
@@ -32,6 +36,12 @@ construction.
 channel comes from the world's true channel of a recorded train talker (drawn per utterance), with
 the corpus's train/val split: built as the ``recorded`` technique of ``pipelines/compare_oracle.toml``
 it is the speech corpus "simulated" perfectly.
+
+**Seen-channel test set** (a diagnosis, issue 19). ``test_seen.jsonl`` holds the recorded train and
+val rows and, as its test split, every test utterance (the same unseen voice and sentence) through
+the true channel of a recorded *train* talker (cycled) instead of the test talker's own channel.
+Scored beside the test set it tells a model that does not generalise to unseen voices or sentences
+from one that does not generalise to unseen in-ear channels.
 """
 
 from __future__ import annotations
@@ -54,7 +64,7 @@ from augment.dsp.world_channel import WORLD_HOP, draw_world_talker, world_inear
 from augment.io.atomic import atomic_open
 from augment.io.hashing import digest_hex
 
-WORLD_VERSION = 1
+WORLD_VERSION = 3  # 2: test_seen.jsonl; 3: the corpus train talkers cover the voice variants
 RECORDED_PER_TALKER = 3  # utterances per recorded train / val talker
 TEST_PER_TALKER = 10  # utterances per test talker (default of generate_compare_world)
 MIN_CORPUS_RATIO = 20.0  # speech corpus duration / recorded train duration, at least
@@ -103,10 +113,22 @@ def sentences(n: int, seed: int) -> list[str]:
     return out
 
 
-def voice_of(talker: str, seed: int) -> tuple[str, int, int, int]:
+def voice_of(talker: str, seed: int, variant: int | None = None) -> tuple[str, int, int, int]:
+    """A talker's espeak-ng voice (variant, rate wpm, pitch, pitch range), drawn from its id;
+    ``variant`` (an index into :data:`VARIANTS`) fixes the variant and draws the rest."""
     r = _rng(seed, "voice", talker)
-    return (f"de+{VARIANTS[int(r.integers(len(VARIANTS)))]}", int(r.integers(140, 185)), int(r.integers(25, 75)),
-            int(r.integers(35, 70)))
+    v = int(r.integers(len(VARIANTS)))
+    return (f"de+{VARIANTS[v if variant is None else variant % len(VARIANTS)]}", int(r.integers(140, 185)),
+            int(r.integers(25, 75)), int(r.integers(35, 70)))
+
+
+def corpus_voices(talkers: list[str], seed: int) -> dict[str, tuple[str, int, int, int]]:
+    """The speech corpus's train talkers' voices: the variants dealt in a seeded order, so that
+    ``len(VARIANTS)`` or more talkers cover every variant (as a large corpus covers the voices a
+    test talker may have; with the variants drawn independently, 12 talkers had 8 of 16, and a
+    test talker with a variant of none of them scored below passthrough, docs/training.md)."""
+    order = _rng(seed, "corpus variants").permutation(len(VARIANTS))
+    return {t: voice_of(t, seed, int(order[i % len(VARIANTS)])) for i, t in enumerate(talkers)}
 
 
 def _synth(text: str, spec) -> tuple[np.ndarray, list]:
@@ -196,7 +218,8 @@ def _noise(out: Path, seed: int, speech_specs: list) -> dict:
 def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers: int = 6, val_talkers: int = 1,
                            test_talkers: int = 2, corpus_talkers: int = 20, corpus_val_talkers: int = 4,
                            corpus_per_talker: int = 0, min_ratio: float = MIN_CORPUS_RATIO,
-                           test_per_talker: int = TEST_PER_TALKER, log=print) -> dict:
+                           test_per_talker: int = TEST_PER_TALKER, recorded_per_talker: int = RECORDED_PER_TALKER,
+                           log=print) -> dict:
     """Write the world below ``out`` (module docstring); returns the ``world.json`` record.
 
     ``corpus_per_talker`` 0: as many utterances per corpus talker as make the corpus at least
@@ -208,16 +231,18 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
     from .toy import toy_device_hrirs
     from .toy_hrtf import synthetic_head_hrirs
 
+    if recorded_per_talker < 1:
+        raise ValueError(f"recorded_per_talker must be at least 1, got {recorded_per_talker}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "DONE").unlink(missing_ok=True)
-    for sub in ("recordings", "speech", "oracle", "noise", "hrtf"):
+    for sub in ("recordings", "speech", "oracle", "test_seen", "noise", "hrtf"):
         shutil.rmtree(out / sub, ignore_errors=True)
     rec_talkers = [(f"r{i:02d}", "train") for i in range(train_talkers)] + \
                   [(f"v{i:02d}", "val") for i in range(val_talkers)] + [(f"x{i:02d}", "test") for i in range(test_talkers)]
-    n_rec = sum(RECORDED_PER_TALKER if s != "test" else test_per_talker for _, s in rec_talkers)
+    n_rec = sum(recorded_per_talker if s != "test" else test_per_talker for _, s in rec_talkers)
     # corpus size: from the expected utterance length (~3.6 s with the pads), checked after synthesis
-    per = corpus_per_talker or max(1, int(np.ceil(min_ratio * train_talkers * RECORDED_PER_TALKER * 1.12
+    per = corpus_per_talker or max(1, int(np.ceil(min_ratio * train_talkers * recorded_per_talker * 1.12
                                                  / corpus_talkers)))
     n_corpus = (corpus_talkers + corpus_val_talkers) * per
     texts = iter(sentences(n_rec + n_corpus, seed))
@@ -225,17 +250,25 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
     rec_rows, sp_rows, or_rows = [], [], []
     for talker, split in rec_talkers:
         spec = voice_of(talker, seed)
-        for j in range(RECORDED_PER_TALKER if split != "test" else test_per_talker):
+        for j in range(recorded_per_talker if split != "test" else test_per_talker):
             uid, text = f"{talker}_u{j:02d}", next(texts)
             x, segs = _synth(text, spec)
             o, i, n = _pair(out, f"recordings/{talker}", uid, x, segs, params[talker], _rng(seed, "recording", uid))
             rec_rows.append(_row(uid, talker, split, text, segs, n, sources={"outer": o, "inear": i}))
     log(f"{len(rec_rows)} recorded pairs ({train_talkers} train, {val_talkers} val, {test_talkers} test talkers)")
     train_t = [t for t, s in rec_talkers if s == "train"]
+    seen_rows = [r for r in rec_rows if r["split"] != "test"]
+    for k, r in enumerate(r for r in rec_rows if r["split"] == "test"):
+        a = train_t[k % len(train_t)]
+        x, segs = _synth(r["text"], voice_of(r["speaker"], seed))
+        o, i, n = _pair(out, "test_seen", r["id"], x, segs, params[a], _rng(seed, "test_seen", r["id"]))
+        seen_rows.append(_row(r["id"], r["speaker"], "test", r["text"], segs, n, sources={"outer": o, "inear": i},
+                              custom={"channel_talker": a}))
     corpus = [(f"c{i:02d}", "train") for i in range(corpus_talkers)] + \
              [(f"cv{i:02d}", "val") for i in range(corpus_val_talkers)]
+    voices = corpus_voices([t for t, s in corpus if s == "train"], seed)
     for talker, split in corpus:
-        spec = voice_of(talker, seed)
+        spec = voices.get(talker) or voice_of(talker, seed)
         for j in range(per):
             uid, text = f"{talker}_s{j:02d}", next(texts)
             x, segs = _synth(text, spec)
@@ -254,7 +287,7 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
         raise ValueError(f"speech corpus {corpus_train_s:.0f} s is {ratio:.1f}x the recorded train pairs "
                          f"({rec_train_s:.0f} s), fewer than {min_ratio:g}x: raise corpus_per_talker")
     log(f"speech corpus: {len(sp_rows)} utterances, {corpus_train_s:.0f} s train = {ratio:.1f}x the recorded train pairs")
-    noise = _noise(out, seed, [voice_of(t, seed) for t, _ in corpus])
+    noise = _noise(out, seed, [voices.get(t) or voice_of(t, seed) for t, _ in corpus])
     hr = _rng(seed, "hrtf")
     head = synthetic_head_hrirs(head_radius_m=float(hr.uniform(0.08, 0.095)), rng=hr)
     (out / "hrtf").mkdir(parents=True, exist_ok=True)
@@ -262,6 +295,7 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
     _jsonl(out / "recordings.jsonl", rec_rows)
     _jsonl(out / "speech.jsonl", sp_rows)
     _jsonl(out / "oracle.jsonl", or_rows)
+    _jsonl(out / "test_seen.jsonl", seen_rows)
     world = {
         "world_version": WORLD_VERSION, "seed": seed,
         "recorded": {s: sorted({r["speaker"] for r in rec_rows if r["split"] == s}) for s in ("train", "val", "test")},
@@ -275,7 +309,8 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
     }
     (out / "world.json").write_text(json.dumps(world, indent=1, sort_keys=True) + "\n")
     (out / "DONE").write_text(json.dumps(done_record(seed, train_talkers, val_talkers, test_talkers, corpus_talkers,
-                                                     corpus_val_talkers, corpus_per_talker, min_ratio, test_per_talker)))
+                                                     corpus_val_talkers, corpus_per_talker, min_ratio, test_per_talker,
+                                                     recorded_per_talker)))
     return world
 
 
@@ -300,10 +335,12 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus-per-talker", type=int, default=0, help="0 = enough for --min-ratio")
     ap.add_argument("--min-ratio", type=float, default=MIN_CORPUS_RATIO)
     ap.add_argument("--test-per-talker", type=int, default=TEST_PER_TALKER)
+    ap.add_argument("--recorded-per-talker", type=int, default=RECORDED_PER_TALKER,
+                    help="utterances per recorded train / val talker")
     ap.add_argument("--force", action="store_true", help="regenerate even if DONE says it is there")
     a = ap.parse_args(argv)
     args = (a.seed, a.train_talkers, 1, a.test_talkers, a.corpus_talkers, a.corpus_val_talkers, a.corpus_per_talker,
-            a.min_ratio, a.test_per_talker)
+            a.min_ratio, a.test_per_talker, a.recorded_per_talker)
     done = Path(a.out) / "DONE"
     try:
         same = json.loads(done.read_text()) == done_record(*args)
@@ -313,7 +350,8 @@ def main(argv=None) -> int:
         print(f"{a.out}: world already there (--force regenerates)")
         return 0
     try:
-        generate_compare_world(a.out, *args[:7], min_ratio=a.min_ratio, test_per_talker=a.test_per_talker)
+        generate_compare_world(a.out, *args[:7], min_ratio=a.min_ratio, test_per_talker=a.test_per_talker,
+                               recorded_per_talker=a.recorded_per_talker)
     except ValueError as e:
         print(f"compare_world: error: {e}")
         return 2
