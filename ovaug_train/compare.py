@@ -348,7 +348,10 @@ def _unprocessed_ok(path: Path, test_hash: str, max_samples: int) -> bool:
         c = json.loads(path.read_text())
     except ValueError:
         return False
-    return c.get("index_hash") == test_hash and c.get("max_samples") == max_samples
+    from .evaluate import CACHE_VERSION
+
+    return (c.get("index_hash") == test_hash and c.get("max_samples") == max_samples
+            and c.get("version") == CACHE_VERSION)
 
 
 def utterance_of(key: str) -> str:
@@ -462,6 +465,7 @@ def collect(out: Path, conds, reps, unprocessed: Path | None = None, n_boot: int
                 c["score"][m] = float(np.nanmean(M))
                 c["delta"][m] = bootstrap_interval(M - floor["outer"][m][None], groups, n_boot)
         res["conditions"][name] = c
+    res["per_talker"] = per_talker(base, mats, floor)
     res["contrasts"] = []
     for a, b, text in CONTRASTS:
         r = {"contrast": text, "a": a, "b": b}
@@ -476,6 +480,20 @@ def collect(out: Path, conds, reps, unprocessed: Path | None = None, n_boot: int
         if any(m in r for m in METRICS):
             res["contrasts"].append(r)
     return res
+
+
+def per_talker(base: list, mats: dict, floor: dict, metric: str = "pesq") -> dict:
+    """Mean ``metric`` per test talker (the rows' ``talker``; {} when a row has none) of the
+    floors and of every condition (over its replicates and the talker's samples)."""
+    talkers = [r.get("talker") or "" for r in base]
+    if not all(talkers):
+        return {}
+    out = {}
+    for t in sorted(set(talkers)):
+        m = np.array([x == t for x in talkers])
+        out[t] = {"n": int(m.sum()), **{sig: float(np.nanmean(floor[sig][metric][m])) for sig in FLOORS},
+                  "conditions": {name: float(np.nanmean(M[:, m])) for (name, mt), M in mats.items() if mt == metric}}
+    return out
 
 
 def _ci(v: dict | None, digits: int = 3) -> str:
@@ -514,6 +532,17 @@ def table_markdown(t: dict) -> str:
         p = r.get("pesq")
         verdict = "–" if not p else ("yes, a > b" if p["lo"] > 0 else "yes, a < b" if p["hi"] < 0 else "no")
         lines.append(f"| {r['contrast']} | {_ci(r.get('pesq'))} | {_ci(r.get('stoi'))} | {_ci(r.get('estoi'))} | {verdict} |")
+    pt = t.get("per_talker") or {}
+    if pt:
+        names = [n for n in t["conditions"] if n in next(iter(pt.values()))["conditions"]]
+        lines += ["", "PESQ per test talker (mean over its samples and the replicates): the floors, and each "
+                  "condition minus in-ear passthrough.", "",
+                  "| test talker | samples | noisy outer | in-ear passthrough | "
+                  + " | ".join(t["conditions"][n]["label"] for n in names) + " |",
+                  "|---|---:|---:|---:|" + "---:|" * len(names)]
+        for tk, v in pt.items():
+            lines.append(f"| {tk} | {v['n']} | {v['outer']:.3f} | {v['inear']:.3f} | "
+                         + " | ".join(f"{v['conditions'][n] - v['inear']:+.3f}" for n in names) + " |")
     return "\n".join(lines) + "\n"
 
 

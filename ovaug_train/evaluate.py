@@ -72,23 +72,27 @@ def summarize(rows: list[dict]) -> dict:
             "n": len(rows)}
 
 
+CACHE_VERSION = 2  # of the unprocessed scores' cache; 2: each row names its test talker
+
+
 def unprocessed_rows(shards: str | Path, split: str = "test", cache: str | Path | None = None,
                      max_samples: int = 0) -> list[dict]:
     """Scores of the unprocessed noisy outer and in-ear signals (cached by the index's hash)."""
     h = index_hash(shards, split)
     if cache and Path(cache).is_file():
         c = json.loads(Path(cache).read_text())
-        if c.get("index_hash") == h and c.get("max_samples") == max_samples:
+        if c.get("index_hash") == h and c.get("max_samples") == max_samples and c.get("version") == CACHE_VERSION:
             return c["rows"]
     rows = []
     for i, ex in enumerate(ShardSet(shards, split).ordered()):
         if max_samples and i >= max_samples:
             break
-        rows.append({"key": ex.key, "snr_db": ex.snr_db, "outer": scores(ex.clean, ex.noisy[0]),
-                     "inear": scores(ex.clean, ex.noisy[1])})
+        rows.append({"key": ex.key, "snr_db": ex.snr_db, "talker": str(ex.meta.get("talker", "")),
+                     "outer": scores(ex.clean, ex.noisy[0]), "inear": scores(ex.clean, ex.noisy[1])})
     if cache:
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
-        Path(cache).write_text(json.dumps({"index_hash": h, "max_samples": max_samples, "rows": rows}))
+        Path(cache).write_text(json.dumps({"version": CACHE_VERSION, "index_hash": h, "max_samples": max_samples,
+                                           "rows": rows}))
     return rows
 
 

@@ -313,8 +313,9 @@ def test_compare_table_from_finished_runs(tmp_path, capsys):
     out = tmp_path / "runs"
     rng = np.random.default_rng(0)
     keys = [f"x{t:02d}_u{u:02d}_snr{s}" for t in range(2) for u in range(4) for s in ("m5", "p0", "p5")]
-    base = [{"key": k, "snr_db": 0.0, "outer": {m: 1.0 + 0.01 * i for m in ("pesq", "stoi", "estoi")},
-             "inear": {m: 1.5 for m in ("pesq", "stoi", "estoi")}} for i, k in enumerate(keys)]
+    # talker x01's in-ear signal scores 0.2 higher than x00's
+    base = [{"key": k, "snr_db": 0.0, "talker": k[:3], "outer": {m: 1.0 + 0.01 * i for m in ("pesq", "stoi", "estoi")},
+             "inear": {m: 1.5 + 0.2 * (k[:3] == "x01") for m in ("pesq", "stoi", "estoi")}} for i, k in enumerate(keys)]
     out.mkdir()
     (out / "unprocessed.json").write_text(json.dumps({"index_hash": "missing", "max_samples": 0, "rows": base}))
     gain = {c[0]: 0.1 * i for i, c in enumerate(CONDITIONS)}
@@ -340,9 +341,18 @@ def test_compare_table_from_finished_runs(tmp_path, capsys):
     con = {(c["a"], c["b"]): c for c in t["contrasts"]}
     pc = con[("oracle", "recorded")]["pesq"]
     assert pc["lo"] > 0 and pc["mean"] == pytest.approx(1.0, abs=0.02), pc
-    assert con[("sd_ind", "inear")]["pesq"]["mean"] == pytest.approx(gain["sd_ind"] - 0.5 + 0.115, abs=0.02)
+    assert con[("sd_ind", "inear")]["pesq"]["mean"] == pytest.approx(gain["sd_ind"] - 0.6 + 0.115, abs=0.02)
     line = next(ln for ln in md.splitlines() if ln.startswith("| positive control > recorded only (must hold) |"))
     assert line.endswith("| yes, a > b |"), line
+    # per test talker: the floors and each condition minus passthrough
+    pt = t["per_talker"]
+    assert sorted(pt) == ["x00", "x01"] and pt["x00"]["n"] == pt["x01"]["n"] == 12
+    assert pt["x01"]["inear"] - pt["x00"]["inear"] == pytest.approx(0.2)
+    assert pt["x00"]["outer"] == pytest.approx(1.0 + 0.01 * np.mean(range(12)))
+    want = pt["x01"]["outer"] + gain["oracle"] - pt["x01"]["inear"]
+    row = next(ln for ln in md.splitlines() if ln.startswith("| x01 | 12 |"))
+    assert pt["x01"]["conditions"]["oracle"] - pt["x01"]["inear"] == pytest.approx(want, abs=0.01)
+    assert f"{want:+.2f}"[:4] in row, row
     assert t["conditions"]["sd_ind"]["runs"]["0"]["best_epoch"] == 3
     pytest.importorskip("matplotlib", reason="matplotlib is not installed")
     assert (out / "compare.png").stat().st_size > 10_000 and (out / "curves.png").stat().st_size > 10_000
