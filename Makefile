@@ -15,7 +15,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: docs all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
-.PHONY: install-train train compare compare-shards golden golden-variants
+.PHONY: install-train train compare compare-shards compare-seen golden golden-variants
 
 all: models
 
@@ -168,6 +168,14 @@ compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
 	  --preset $(COMPARE_PRESET) --mask-bound $(COMPARE_MASK_BOUND) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --loss $(COMPARE_LOSS) \
 	  --replicates $(REPLICATES) --conditions $(COMPARE_CONDITIONS) --jobs $(COMPARE_JOBS) $(COMPARE_OPTS)
+
+# Issue 19's diagnosis: make compare's models scored on the test talkers' utterances through the
+# recorded train talkers' channels (the world's test_seen.jsonl; the same noise and SNRs as the test
+# set): runs/compare_seen/compare.md beside runs/compare/compare.md (per test talker included)
+compare-seen: $(OVAUG)
+	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_TEST_NOISE) \
+	  --set corpus.recordings=$(COMPARE_WORLD)/test_seen.jsonl --set pipeline.name=compare_seen --out-dir shards/compare_seen
+	$(BIN)/python bench/compare_other_test_set.py $(COMPARE_OUT) shards/compare_seen/test runs/compare_seen --jobs $(COMPARE_JOBS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)
