@@ -121,6 +121,16 @@ class TimeFreqL1(nn.Module):
         f = (self.stft(est, normalized=True).abs() - self.stft(ref, normalized=True).abs()).abs().mean()
         return t + f
 
+    def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """The loss of each sample, (B,)."""
+        t = _mean_per_sample((est - ref).abs())
+        f = _mean_per_sample((self.stft(est, normalized=True).abs() - self.stft(ref, normalized=True).abs()).abs())
+        return t + f
+
+
+def _mean_per_sample(x: torch.Tensor) -> torch.Tensor:
+    return x.reshape(x.shape[0], -1).mean(dim=1)
+
 
 def _mag(X: torch.Tensor, eps: float) -> torch.Tensor:
     # |X| with a floor inside the root, so that |X|**c (c < 1) has a finite gradient at X = 0
@@ -162,6 +172,13 @@ class CompressedComplexMSE(nn.Module):
         mag = (me - mr).pow(2).mean()
         return self.alpha * cplx + (1 - self.alpha) * mag
 
+    def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """The loss of each sample, (B,)."""
+        Ce, me = self._compressed(est)
+        Cr, mr = self._compressed(ref)
+        return (self.alpha * _mean_per_sample((Ce - Cr).abs().pow(2))
+                + (1 - self.alpha) * _mean_per_sample((me - mr).pow(2)))
+
 
 class MultiResSTFTMagL1(nn.Module):
     """Magnitude-only multi-resolution STFT L1 plus a small time-domain L1.
@@ -186,17 +203,54 @@ class MultiResSTFTMagL1(nn.Module):
                 for st in self.stfts) / len(self.stfts)
         return f + self.time_weight * (est - ref).abs().mean()
 
+    def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """The loss of each sample, (B,)."""
+        f = sum(_mean_per_sample((st(est, normalized=True).abs() - st(ref, normalized=True).abs()).abs())
+                for st in self.stfts) / len(self.stfts)
+        return f + self.time_weight * _mean_per_sample((est - ref).abs())
+
+
+class PerSampleNormalized(nn.Module):
+    """A loss with every sample weighed the same: each sample's loss divided by that of a silent
+    estimate (``base.per_sample(0, ref)``, held constant), then the mean over the batch.
+
+    The paper normalizes each noisy microphone signal by its own standard deviation and scales the
+    target by the outer one's (Sec. V-B), so a target's level in the trainer's units falls with
+    the SNR: at −10 dB its power is about 0.09 of what it is at +25 dB, and a plain mean over the
+    batch lets the high-SNR samples decide what the model learns (issue 19: the models stayed
+    below in-ear passthrough at the test SNRs ≤ 0 dB, docs/training.md). Divided by the loss of
+    silence, each sample's loss is relative to its own target, whatever its SNR: exactly so for the
+    L1 losses (homogeneous in the signals' scale); for ``compressed_complex_mse`` its floor inside
+    |X| (eps) leaves about 5 % per decade of level. ``eps`` keeps a silent target finite.
+    """
+
+    def __init__(self, base: nn.Module, eps: float = 1e-6):
+        super().__init__()
+        self.base, self.eps = base, eps
+
+    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        loss = self.base.per_sample(est, ref)
+        with torch.no_grad():
+            silent = self.base.per_sample(torch.zeros_like(ref), ref)
+        return (loss / (silent + self.eps)).mean()
+
 
 # The trainer's losses by name (--loss): time_freq_l1 is the paper's and the default (presets.DEFAULT_LOSS)
 LOSSES = {"time_freq_l1": TimeFreqL1, "compressed_complex_mse": CompressedComplexMSE,
           "mr_stft_mag_l1": MultiResSTFTMagL1}
 
 
+PER_SAMPLE_SUFFIX = "_per_sample"  # <loss>_per_sample: that loss, every sample weighed the same
+
+
 def make_loss(name: str = DEFAULT_LOSS) -> nn.Module:
-    """The loss module called ``name`` (a key of :data:`LOSSES`): ``loss(est, ref)`` on (B, N) signals."""
-    if name not in LOSSES:
-        raise ValueError(f"unknown loss {name!r}; known: {', '.join(LOSSES)}")
-    return LOSSES[name]()
+    """The loss module called ``name`` (a key of :data:`LOSSES`, or one with the suffix
+    ``_per_sample``: :class:`PerSampleNormalized` of it): ``loss(est, ref)`` on (B, N) signals."""
+    base = name[:-len(PER_SAMPLE_SUFFIX)] if name.endswith(PER_SAMPLE_SUFFIX) else name
+    if base not in LOSSES:
+        known = ", ".join([*LOSSES, *(n + PER_SAMPLE_SUFFIX for n in LOSSES)])
+        raise ValueError(f"unknown loss {name!r}; known: {known}")
+    return PerSampleNormalized(LOSSES[base]()) if base != name else LOSSES[base]()
 
 
 # Freezable parts for fine-tuning (paper Sec. V-C / Fig. 4)

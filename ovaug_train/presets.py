@@ -15,5 +15,8 @@ PRESETS: dict[str, dict] = {
 }
 
 # The trainer's losses (ovaug_train.model.LOSSES; named here so the CLI needs no torch to parse)
-LOSS_NAMES = ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")
+_BASE_LOSSES = ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")
+# each also as <loss>_per_sample: every sample's loss divided by that of a silent estimate
+# (model.PerSampleNormalized), so that low-SNR samples weigh as much as high-SNR ones
+LOSS_NAMES = (*_BASE_LOSSES, *(n + "_per_sample" for n in _BASE_LOSSES))
 DEFAULT_LOSS = "time_freq_l1"  # the paper's

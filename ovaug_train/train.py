@@ -29,7 +29,8 @@ import torch
 
 from .data import DataError, ShardSet, batches, has_split
 from .presets import PRESETS
-from .model import DEFAULT_LOSS, FTJNF, LOSSES, ModelConfig, count_parameters, make_loss, set_trainable
+from .model import DEFAULT_LOSS, FTJNF, ModelConfig, count_parameters, make_loss, set_trainable
+from .presets import LOSS_NAMES
 
 CKPT_FORMAT = "ovaug-trainer-checkpoint"
 CKPT_VERSION = 1
@@ -63,8 +64,8 @@ class TrainConfig:
     def resolved(self) -> "TrainConfig":
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
-        if self.loss not in LOSSES:
-            raise ValueError(f"unknown loss {self.loss!r}; known: {', '.join(LOSSES)}")
+        if self.loss not in LOSS_NAMES:
+            raise ValueError(f"unknown loss {self.loss!r}; known: {', '.join(LOSS_NAMES)}")
         p = PRESETS[self.preset]
         c = TrainConfig(**asdict(self))
         if self.init:

@@ -409,16 +409,46 @@ def test_each_loss_is_zero_for_the_reference_and_positive_otherwise():
     from ovaug_train.model import LOSSES, make_loss
     from ovaug_train.presets import LOSS_NAMES
 
-    assert tuple(LOSSES) == LOSS_NAMES  # the CLI's choices are the trainer's losses
+    # the CLI's choices are the trainer's losses, each also per sample
+    assert LOSS_NAMES == (*LOSSES, *(n + "_per_sample" for n in LOSSES))
     torch.manual_seed(0)
     ref = torch.randn(2, 8000)
-    for name in LOSSES:
+    for name in LOSS_NAMES:
         f = make_loss(name)
         assert float(f(ref, ref)) == 0.0, name
         for est in (0.5 * ref, ref + 0.05 * torch.randn_like(ref), torch.zeros_like(ref), _phase_rotated(ref, 1.0)):
             assert float(f(est, ref)) > 1e-4, name
     with pytest.raises(ValueError, match="unknown loss"):
         make_loss("l2")
+
+
+def test_a_per_sample_loss_weighs_every_sample_the_same_whatever_its_level():
+    """<loss>_per_sample: each sample's loss over that of a silent estimate. Scaling one sample's
+    target and estimate (a lower SNR in the trainer's units) leaves it unchanged; the plain loss,
+    a mean over the batch, moves with the louder sample. per_sample() of the plain losses averages
+    to their value."""
+    from ovaug_train.model import LOSSES, PerSampleNormalized, make_loss
+
+    torch.manual_seed(4)
+    ref = torch.randn(2, 8000)
+    est = ref + 0.3 * torch.randn_like(ref)
+    quiet = torch.tensor([[1.0], [0.1]])  # the second sample 20 dB lower
+    for name in LOSSES:
+        base, norm = make_loss(name), make_loss(name + "_per_sample")
+        assert isinstance(norm, PerSampleNormalized) and type(norm.base) is type(base)
+        assert float(base.per_sample(est, ref).mean()) == pytest.approx(float(base(est, ref)), rel=1e-5), name
+        a, b = float(norm(est, ref)), float(norm(quiet * est, quiet * ref))
+        # exact for the L1 losses; the compressed loss's floor (eps inside |X|) moves it a few %
+        assert b == pytest.approx(a, rel=0.1 if name == "compressed_complex_mse" else 1e-3), (name, a, b)
+        # the plain loss: the quiet sample's share drops
+        pa = base.per_sample(est, ref)
+        pb = base.per_sample(quiet * est, quiet * ref)
+        assert float(pb[1] / pb.sum()) < 0.5 * float(pa[1] / pa.sum()), name
+        # it is the mean of each sample's loss relative to silence
+        silent = base.per_sample(torch.zeros_like(ref), ref)
+        assert a == pytest.approx(float((base.per_sample(est, ref) / silent).mean()), rel=1e-4), name
+    with pytest.raises(ValueError, match="compressed_complex_mse_per_sample"):
+        make_loss("l2_per_sample")
 
 
 def test_time_freq_l1_is_the_papers_loss_unchanged():
