@@ -57,6 +57,9 @@ def main() -> int:
                 return 1
     conds = [c for c in CONDITIONS if any((a.out / c[0] / f"r{rep}" / "eval.json").is_file() for rep in reps)]
     t = collect(a.out, conds, reps, unproc)
+    trained = json.loads((a.run / "compare.json").read_text()).get("conditions", {})
+    for name, c in t["conditions"].items():  # how each model was trained: the run's own record
+        c["runs"] = trained.get(name, {}).get("runs", c["runs"])
     t["settings"] = {**settings, "test_shards": str(a.test), "models_of": str(a.run)}
     (a.out / "compare.json").write_text(json.dumps(t, indent=1) + "\n")
     md = table_markdown(t)
