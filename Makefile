@@ -135,13 +135,14 @@ COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 6 --test-per-talker 3 --c
 COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare
 COMPARE_OUT        ?= runs/compare
-# issue 19 (docs/training.md "The downstream comparison"): `small` with masks bounded at +-4
+# issue 19 (docs/training.md "The downstream comparison"): `medium` (40,004 parameters; `small`, 13,444, is
+# paired -0.03 PESQ below it, "Six test talkers") with masks bounded at +-4
 # (--mask-bound; the paper's tanh bound 1 cannot equalize the in-ear signal, bench/compare_floor_losses.py),
 # the paper's schedule under a 12-epoch cap, 2 replicates, the conditions the main contrasts need
 # (what fits 90 min on the 2 shared cores, docs/training.md; the floors noisy outer and in-ear
 # passthrough come free; the lowpass floor and the others: COMPARE_CONDITIONS="recorded si_ind
 # si_avg sd_ind sd_avg random_phoneme lowpass oracle sd_ind_otf sd_ind_ft" COMPARE_FT_STEPS=30)
-COMPARE_PRESET     ?= small
+COMPARE_PRESET     ?= medium
 COMPARE_MASK_BOUND ?= 4
 COMPARE_EPOCHS     ?= 12
 COMPARE_FT_STEPS   ?= 0

@@ -220,7 +220,7 @@ def test_replicate_pipeline_sets_the_seed_and_nothing_else(tmp_path):
 
 # --- the paper's own data: the recipe, dry run ---------------------------------------------------
 
-def _make_n(*overrides):
+def _make_n(*overrides, target="compare"):
     import shutil
     import subprocess
     from pathlib import Path
@@ -229,10 +229,17 @@ def _make_n(*overrides):
         pytest.skip("make is not installed")
     repo = Path(__file__).resolve().parents[1]
     # OVAUG/install-train point at existing files so that -n prints only the compare recipe
-    r = subprocess.run(["make", "-n", "-W", "pyproject.toml", "compare", *overrides, "BIN=/bin", "OVAUG=/bin/true"],
+    r = subprocess.run(["make", "-n", "-W", "pyproject.toml", target, *overrides, "BIN=/bin", "OVAUG=/bin/true"],
                        cwd=repo, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return r.stdout
+
+
+def test_make_compare_seen_scores_the_compare_models_on_the_seen_channel_test_set():
+    out = _make_n(target="compare-seen")
+    assert ("--set corpus.noise=data/compare_world/noise/test --set corpus.recordings=data/compare_world/test_seen.jsonl"
+            " --set pipeline.name=compare_seen --out-dir shards/compare_seen") in " ".join(out.replace("\\", " ").split())
+    assert "bench/compare_other_test_set.py runs/compare shards/compare_seen/test runs/compare_seen --jobs 2" in out
 
 
 def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_noise():
@@ -240,7 +247,7 @@ def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_nois
     assert "augment.recipes.compare_world --out data/compare_world" in out
     assert "--config pipelines/compare_oracle.toml --technique recorded --seed $r --out-dir shards/compare/r$r/oracle" in out
     assert "--set test --set corpus.noise=data/compare_world/noise/test --out-dir shards/compare" in out
-    assert "compare --config pipelines/compare.toml --shards shards/compare" in out and "--preset small --mask-bound 4 --epochs 12 --ft-steps 0" in out
+    assert "compare --config pipelines/compare.toml --shards shards/compare" in out and "--preset medium --mask-bound 4 --epochs 12 --ft-steps 0" in out
     assert "--replicates 0 1 --conditions recorded si_ind sd_ind random_phoneme oracle --jobs 2" in out
     assert "--loss compressed_complex_mse" in out  # COMPARE_LOSS (issue 19); the paper's one variable away
     assert "--loss time_freq_l1" in _make_n("COMPARE_LOSS=time_freq_l1")
