@@ -15,7 +15,7 @@ OPTS    := --config $(CONFIG) $(if $(WORKERS),--workers $(WORKERS)) $(if $(SEED)
 EFFORT  := $(if $(TALKERS),--talkers $(TALKERS)) $(if $(UTTERANCES),--utterances $(UTTERANCES))
 
 .PHONY: docs all install toy models shards shards-real evaluate evaluate-taps sweep bench test lint clean
-.PHONY: install-train train compare compare-shards compare-seen golden golden-variants
+.PHONY: install-train train compare compare-shards compare-seen compare-extra golden golden-variants
 
 all: models
 
@@ -177,6 +177,15 @@ compare-seen: $(OVAUG)
 	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_TEST_NOISE) \
 	  --set corpus.recordings=$(COMPARE_WORLD)/test_seen.jsonl --set pipeline.name=compare_seen --out-dir shards/compare_seen
 	$(BIN)/python bench/compare_other_test_set.py $(COMPARE_OUT) shards/compare_seen/test runs/compare_seen --jobs $(COMPARE_JOBS)
+
+# More held-out test talkers for the same models (issue 19): COMPARE_EXTRA_TALKERS new talkers x 3
+# utterances beside the world (its training data untouched), scored like compare-seen
+COMPARE_EXTRA_TALKERS ?= 12
+compare-extra: $(OVAUG)
+	$(BIN)/python bench/compare_extra_test_talkers.py $(COMPARE_WORLD) --talkers $(COMPARE_EXTRA_TALKERS) --per-talker 3
+	$(OVAUG) shards build --config $(COMPARE_CONFIG) --set test --set corpus.noise=$(COMPARE_TEST_NOISE) \
+	  --set corpus.recordings=$(COMPARE_WORLD)/test_extra.jsonl --set pipeline.name=compare_extra --out-dir shards/compare_extra
+	$(BIN)/python bench/compare_other_test_set.py $(COMPARE_OUT) shards/compare_extra/test runs/compare_extra --jobs $(COMPARE_JOBS)
 
 # The golden shards (tests/golden_shards.py): rewrite the recorded md5s and value fingerprints
 # after an intended DSP change (and say so in the commit message)

@@ -112,6 +112,28 @@ def test_the_corpus_talkers_cover_every_voice_variant():
     assert all(voices[t][1:] == voice_of(t, 0)[1:] for t in talkers)
 
 
+def test_extra_test_talkers_are_new_and_leave_the_world_as_it_was(world):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out, rec = world
+    before = {f: (out / f).read_bytes() for f in ("recordings.jsonl", "speech.jsonl", "oracle.jsonl", "DONE")}
+    repo = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(repo / "bench" / "compare_extra_test_talkers.py"), str(out),
+                        "--talkers", "2", "--per-talker", "1"], capture_output=True, text=True, cwd=repo)
+    assert r.returncode == 0, r.stderr
+    assert {f: (out / f).read_bytes() for f in before} == before
+    rows = _rows(out / "test_extra.jsonl")
+    test = [x for x in rows if x["split"] == "test"]
+    assert [x["speaker"] for x in test] == ["y00", "y01"]
+    world_rows = [x for f in ("recordings.jsonl", "speech.jsonl", "oracle.jsonl") for x in _rows(out / f)]
+    assert not {x["text"] for x in test} & {x["text"] for x in world_rows}, "an extra test sentence is in the world"
+    assert [x for x in rows if x["split"] != "test"] == [x for x in _rows(out / "recordings.jsonl") if x["split"] != "test"]
+    for x in test:
+        assert sf.read(out / x["sources"]["inear"])[0].size == x["num_samples"]
+
+
 def test_the_world_is_deterministic(world, tmp_path):
     out, rec = world
     again = generate_compare_world(tmp_path, seed=3, train_talkers=2, val_talkers=1, test_talkers=1, corpus_talkers=2,
@@ -240,6 +262,13 @@ def test_make_compare_seen_scores_the_compare_models_on_the_seen_channel_test_se
     assert ("--set corpus.noise=data/compare_world/noise/test --set corpus.recordings=data/compare_world/test_seen.jsonl"
             " --set pipeline.name=compare_seen --out-dir shards/compare_seen") in " ".join(out.replace("\\", " ").split())
     assert "bench/compare_other_test_set.py runs/compare shards/compare_seen/test runs/compare_seen --jobs 2" in out
+
+
+def test_make_compare_extra_adds_test_talkers_beside_the_world():
+    out = " ".join(_make_n(target="compare-extra").replace("\\", " ").split())
+    assert "bench/compare_extra_test_talkers.py data/compare_world --talkers 12 --per-talker 3" in out
+    assert "--set corpus.recordings=data/compare_world/test_extra.jsonl --set pipeline.name=compare_extra" in out
+    assert "bench/compare_other_test_set.py runs/compare shards/compare_extra/test runs/compare_extra" in out
 
 
 def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_noise():
