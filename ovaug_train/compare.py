@@ -348,10 +348,9 @@ def _unprocessed_ok(path: Path, test_hash: str, max_samples: int) -> bool:
         c = json.loads(path.read_text())
     except ValueError:
         return False
-    from .evaluate import CACHE_VERSION
+    from .evaluate import cache_matches
 
-    return (c.get("index_hash") == test_hash and c.get("max_samples") == max_samples
-            and c.get("version") == CACHE_VERSION)
+    return cache_matches(c, test_hash, max_samples)
 
 
 def utterance_of(key: str) -> str:

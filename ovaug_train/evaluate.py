@@ -75,13 +75,20 @@ def summarize(rows: list[dict]) -> dict:
 CACHE_VERSION = 2  # of the unprocessed scores' cache; 2: each row names its test talker
 
 
+def cache_matches(cache: dict, index_hash_: str, max_samples: int) -> bool:
+    """Whether an unprocessed-scores cache is of this test set (its index hash), this sample cap
+    and this cache version."""
+    return (cache.get("index_hash") == index_hash_ and cache.get("max_samples") == max_samples
+            and cache.get("version") == CACHE_VERSION)
+
+
 def unprocessed_rows(shards: str | Path, split: str = "test", cache: str | Path | None = None,
                      max_samples: int = 0) -> list[dict]:
     """Scores of the unprocessed noisy outer and in-ear signals (cached by the index's hash)."""
     h = index_hash(shards, split)
     if cache and Path(cache).is_file():
         c = json.loads(Path(cache).read_text())
-        if c.get("index_hash") == h and c.get("max_samples") == max_samples and c.get("version") == CACHE_VERSION:
+        if cache_matches(c, h, max_samples):
             return c["rows"]
     rows = []
     for i, ex in enumerate(ShardSet(shards, split).ordered()):

@@ -104,7 +104,19 @@ def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
 
 
-class TimeFreqL1(nn.Module):
+class _SampleLoss(nn.Module):
+    """A loss defined per sample (``per_sample(est, ref)`` -> (B,)); its value is their mean over
+    the batch (the same as the mean over all elements: every sample has the same length)."""
+
+    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        return self.per_sample(est, ref).mean()
+
+
+def _mean_per_sample(x: torch.Tensor) -> torch.Tensor:
+    return x.reshape(x.shape[0], -1).mean(dim=1)
+
+
+class TimeFreqL1(_SampleLoss):
     """Combined L1 loss in the time and the STFT-magnitude domain (paper: [Wang et al. 2023]).
 
     ``mean|ŝ - s| + mean| |STFT ŝ| - |STFT s| |`` with the STFT of the model (512 / 256,
@@ -116,11 +128,6 @@ class TimeFreqL1(nn.Module):
         super().__init__()
         self.stft = STFT(n_fft, hop)
 
-    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        t = (est - ref).abs().mean()
-        f = (self.stft(est, normalized=True).abs() - self.stft(ref, normalized=True).abs()).abs().mean()
-        return t + f
-
     def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """The loss of each sample, (B,)."""
         t = _mean_per_sample((est - ref).abs())
@@ -128,16 +135,12 @@ class TimeFreqL1(nn.Module):
         return t + f
 
 
-def _mean_per_sample(x: torch.Tensor) -> torch.Tensor:
-    return x.reshape(x.shape[0], -1).mean(dim=1)
-
-
 def _mag(X: torch.Tensor, eps: float) -> torch.Tensor:
     # |X| with a floor inside the root, so that |X|**c (c < 1) has a finite gradient at X = 0
     return (X.real ** 2 + X.imag ** 2 + eps).sqrt()
 
 
-class CompressedComplexMSE(nn.Module):
+class CompressedComplexMSE(_SampleLoss):
     """Compressed complex + magnitude spectral MSE (Braun & Tashev 2021; Ephrat et al. 2018).
 
     With ``S = STFT s``, ``Ŝ = STFT ŝ`` (the model's 512 / 256 sqrt-Hann STFT, scaled by
@@ -165,13 +168,6 @@ class CompressedComplexMSE(nn.Module):
         mc = m ** self.power
         return X * (mc / m), mc  # |X|^c e^{j∠X}, |X|^c
 
-    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        Ce, me = self._compressed(est)
-        Cr, mr = self._compressed(ref)
-        cplx = (Ce - Cr).abs().pow(2).mean()
-        mag = (me - mr).pow(2).mean()
-        return self.alpha * cplx + (1 - self.alpha) * mag
-
     def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """The loss of each sample, (B,)."""
         Ce, me = self._compressed(est)
@@ -180,7 +176,7 @@ class CompressedComplexMSE(nn.Module):
                 + (1 - self.alpha) * _mean_per_sample((me - mr).pow(2)))
 
 
-class MultiResSTFTMagL1(nn.Module):
+class MultiResSTFTMagL1(_SampleLoss):
     """Magnitude-only multi-resolution STFT L1 plus a small time-domain L1.
 
     ``L = (1/R) Σ_r mean| |STFT_r ŝ| − |STFT_r s| | + λ · mean|ŝ − s|`` over R = 3 resolutions
@@ -197,11 +193,6 @@ class MultiResSTFTMagL1(nn.Module):
         super().__init__()
         self.stfts = nn.ModuleList(STFT(n, n // 4) for n in ffts)
         self.time_weight = time_weight
-
-    def forward(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        f = sum((st(est, normalized=True).abs() - st(ref, normalized=True).abs()).abs().mean()
-                for st in self.stfts) / len(self.stfts)
-        return f + self.time_weight * (est - ref).abs().mean()
 
     def per_sample(self, est: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """The loss of each sample, (B,)."""

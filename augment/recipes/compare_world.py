@@ -266,9 +266,9 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
                               custom={"channel_talker": a}))
     corpus = [(f"c{i:02d}", "train") for i in range(corpus_talkers)] + \
              [(f"cv{i:02d}", "val") for i in range(corpus_val_talkers)]
-    voices = corpus_voices([t for t, s in corpus if s == "train"], seed)
+    voices = {**{t: voice_of(t, seed) for t, _ in corpus}, **corpus_voices([t for t, s in corpus if s == "train"], seed)}
     for talker, split in corpus:
-        spec = voices.get(talker) or voice_of(talker, seed)
+        spec = voices[talker]
         for j in range(per):
             uid, text = f"{talker}_s{j:02d}", next(texts)
             x, segs = _synth(text, spec)
@@ -287,7 +287,7 @@ def generate_compare_world(out: str | os.PathLike, seed: int = 0, train_talkers:
         raise ValueError(f"speech corpus {corpus_train_s:.0f} s is {ratio:.1f}x the recorded train pairs "
                          f"({rec_train_s:.0f} s), fewer than {min_ratio:g}x: raise corpus_per_talker")
     log(f"speech corpus: {len(sp_rows)} utterances, {corpus_train_s:.0f} s train = {ratio:.1f}x the recorded train pairs")
-    noise = _noise(out, seed, [voices.get(t) or voice_of(t, seed) for t, _ in corpus])
+    noise = _noise(out, seed, [voices[t] for t, _ in corpus])
     hr = _rng(seed, "hrtf")
     head = synthetic_head_hrirs(head_radius_m=float(hr.uniform(0.08, 0.095)), rng=hr)
     (out / "hrtf").mkdir(parents=True, exist_ok=True)
