@@ -71,7 +71,7 @@ def main() -> None:
                "in-ear equalized": stft.inverse(Yi * torch.from_numpy(g).to(Yi.dtype)[:, None], x.shape[-1])}
         for p, m in models.items():
             with torch.no_grad():
-                Y = m.stft(x[None])
+                Y = m.stft(torch.from_numpy(e.model_input(m.cfg.input_norm))[None])
                 M = m.masks(Y)
                 out[p] = m.stft.inverse((M * Y).sum(1), x.shape[-1])[0]
                 r = torch.view_as_real(M).abs()

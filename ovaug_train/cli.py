@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .presets import DEFAULT_LOSS, LOSS_NAMES, PRESETS
+from .presets import DEFAULT_LOSS, INPUT_NORMS, LOSS_NAMES, PRESETS
 
 
 def _presets_help() -> str:
@@ -39,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training and validation loss: time_freq_l1 (the paper's: time L1 + STFT-magnitude L1), "
                         "compressed_complex_mse (Braun & Tashev: |.|^0.3 magnitude MSE + 0.3 x compressed complex "
                         "MSE), mr_stft_mag_l1 (multi-resolution STFT-magnitude L1 + 0.1 x time L1) [time_freq_l1]")
+    t.add_argument("--input-norm", choices=INPUT_NORMS, default="",
+                   help="per_mic: each noisy microphone signal mean-variance normalized on its own (the paper); "
+                        "joint: both divided by the noisy outer signal's std, so the network sees how loud the "
+                        "in-ear signal is relative to the outer one (how noisy the outer one is) [per_mic, or --init's]")
     t.add_argument("--lr", type=float, default=0.0, help="initial learning rate [preset; its fine-tuning lr with --init]")
     t.add_argument("--batch-size", type=int, default=0, help="[preset]")
     t.add_argument("--epochs", type=int, default=0, help="at most this many epochs [preset]")
@@ -101,7 +105,8 @@ def _run(args) -> int:
                           t_hidden=args.t_hidden, mask_bound=args.mask_bound, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
                           max_steps=args.max_steps, crop_seconds=args.crop_seconds, lr_patience=args.lr_patience,
                           stop_patience=args.stop_patience, seed=args.seed, init=args.init, finetune=args.finetune,
-                          buffer=args.buffer, save_every=args.save_every, loss=args.loss)
+                          buffer=args.buffer, save_every=args.save_every, loss=args.loss,
+                          input_norm=args.input_norm)
         r = train(cfg, resume=args.resume, device=args.device, threads=args.threads, progress=not args.no_progress,
                   stop_after=args.stop_after)
         return 0 if r.get("status") else 1

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 
+from .presets import INPUT_NORMS
+
 MICS = ("outer", "inear")
 TRAIN_FIELDS = ("outer", "inear", "clean")
 AUDIO_EXT = ("flac", "npy", "wav")
@@ -134,6 +136,15 @@ class Example:
     scale: float  # target scale: the estimate divided by it is in the stored signal's units
     noisy: np.ndarray  # (2, N) the stored noisy outer, in-ear signals (not normalized)
     clean: np.ndarray  # (N,) the stored clean outer signal
+    inear_ratio: float = 1.0  # std of the noisy in-ear signal over that of the noisy outer one
+
+    def model_input(self, input_norm: str = "per_mic") -> np.ndarray:
+        """The network's input (2, N) under ``input_norm`` (see :data:`INPUT_NORMS`)."""
+        if input_norm == "per_mic":
+            return self.x
+        if input_norm == "joint":
+            return np.stack([self.x[0], self.x[1] * np.float32(self.inear_ratio)])
+        raise ValueError(f"unknown input normalization {input_norm!r}; known: {', '.join(INPUT_NORMS)}")
 
     @property
     def snr_db(self):
@@ -154,7 +165,7 @@ def example_from_signals(key: str, sig: dict, meta: dict) -> Example:
     mean, std, scale = normalization(meta, sig)
     x = np.stack([(sig[m] - mean[i]) / std[i] for i, m in enumerate(MICS)]).astype(np.float32)
     return Example(key, x, (sig["clean"] * scale).astype(np.float32), meta, scale,
-                   np.stack([sig[m] for m in MICS]), sig["clean"])
+                   np.stack([sig[m] for m in MICS]), sig["clean"], float(std[1] / std[0]))
 
 
 def _wanted(name: str) -> bool:
@@ -223,21 +234,26 @@ class ShardSet:
                 yield make_example(s)
 
 
-def crop(ex: Example, length: int | None, seed: int, epoch: int) -> tuple[np.ndarray, np.ndarray]:
-    """A random crop of ``length`` samples (from seed, epoch and the key), or the whole example."""
-    n = ex.x.shape[-1]
+def crop(ex: Example, length: int | None, seed: int, epoch: int,
+         input_norm: str = "per_mic") -> tuple[np.ndarray, np.ndarray]:
+    """A random crop of ``length`` samples (from seed, epoch and the key), or the whole example:
+    the model input under ``input_norm`` and the target."""
+    x = ex.model_input(input_norm)
+    n = x.shape[-1]
     if not length or length >= n:
-        return ex.x, ex.target
+        return x, ex.target
     start = int(_rng(seed, epoch, 2, key_seed(ex.key)).integers(n - length + 1))
-    return ex.x[:, start:start + length], ex.target[start:start + length]
+    return x[:, start:start + length], ex.target[start:start + length]
 
 
-def batches(examples, batch_size: int, crop_len: int | None = None, seed: int = 0, epoch: int = 0):
-    """Batches (x (B, 2, N), target (B, N), examples), cut to the shortest member."""
+def batches(examples, batch_size: int, crop_len: int | None = None, seed: int = 0, epoch: int = 0,
+            input_norm: str = "per_mic"):
+    """Batches (x (B, 2, N), target (B, N), examples), cut to the shortest member; x is the model
+    input under ``input_norm``."""
     buf = []
 
     def emit():
-        pairs = [crop(e, crop_len, seed, epoch) for e in buf]
+        pairs = [crop(e, crop_len, seed, epoch, input_norm) for e in buf]
         n = min(p[0].shape[-1] for p in pairs)
         x = np.stack([p[0][:, :n] for p in pairs])
         t = np.stack([p[1][:n] for p in pairs])

@@ -117,7 +117,7 @@ def evaluate(ckpt: str | Path, shards: str | Path, out: str | Path | None = None
     for i, ex in enumerate(ShardSet(shards, split).ordered()):
         if max_samples and i >= max_samples:
             break
-        est = enhance(model, ex.x, ex.scale, dev)
+        est = enhance(model, ex.model_input(model.cfg.input_norm), ex.scale, dev)
         r = dict(base[ex.key])
         r["enhanced"] = scores(ex.clean, est)
         rows.append(r)

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .presets import DEFAULT_LOSS
+from .presets import DEFAULT_INPUT_NORM, DEFAULT_LOSS
 
 FS = 16000
 N_FFT = 512
@@ -37,6 +37,9 @@ class ModelConfig:
     # lets M_i equalize the in-ear signal where it needs a gain above sqrt(2) in the normalized
     # units (bench/compare_floor_losses.py, docs/compare.md)
     mask_bound: float = 1.0
+    # how the inputs are normalized (presets.INPUT_NORMS; data.Example.model_input): the paper's
+    # per_mic, or joint (both by the noisy outer std: the in-ear level relative to the outer kept)
+    input_norm: str = DEFAULT_INPUT_NORM
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -20,3 +20,11 @@ _BASE_LOSSES = ("time_freq_l1", "compressed_complex_mse", "mr_stft_mag_l1")
 # (model.PerSampleNormalized), so that low-SNR samples weigh as much as high-SNR ones
 LOSS_NAMES = (*_BASE_LOSSES, *(n + "_per_sample" for n in _BASE_LOSSES))
 DEFAULT_LOSS = "time_freq_l1"  # the paper's
+
+# How the two microphones are normalized for the network (``ModelConfig.input_norm``,
+# ``Example.model_input``): per_mic: each noisy signal mean-variance normalized on its own (the
+# paper, Sec. V-B); joint: both divided by the noisy outer signal's std (each its own mean
+# removed), so that the input keeps the in-ear signal's level relative to the outer one, which
+# falls as the outer signal gets noisier. The target is scaled by 1 / std of the noisy outer in both.
+INPUT_NORMS = ("per_mic", "joint")
+DEFAULT_INPUT_NORM = "per_mic"  # the paper's

@@ -28,9 +28,8 @@ from pathlib import Path
 import torch
 
 from .data import DataError, ShardSet, batches, has_split
-from .presets import PRESETS
 from .model import DEFAULT_LOSS, FTJNF, ModelConfig, count_parameters, make_loss, set_trainable
-from .presets import LOSS_NAMES
+from .presets import DEFAULT_INPUT_NORM, INPUT_NORMS, LOSS_NAMES, PRESETS
 
 CKPT_FORMAT = "ovaug-trainer-checkpoint"
 CKPT_VERSION = 1
@@ -60,12 +59,15 @@ class TrainConfig:
     on_the_fly: str = ""  # a pipeline file: render the training data per epoch instead of reading `train`
     technique: str = ""  # with on_the_fly: the set's technique ("" = the pipeline's)
     loss: str = DEFAULT_LOSS  # the training and validation loss (model.LOSSES); the paper's: time_freq_l1
+    input_norm: str = ""  # presets.INPUT_NORMS; "" = the paper's per_mic (or the --init checkpoint's)
 
     def resolved(self) -> "TrainConfig":
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
         if self.loss not in LOSS_NAMES:
             raise ValueError(f"unknown loss {self.loss!r}; known: {', '.join(LOSS_NAMES)}")
+        if self.input_norm and self.input_norm not in INPUT_NORMS:
+            raise ValueError(f"unknown input normalization {self.input_norm!r}; known: {', '.join(INPUT_NORMS)}")
         p = PRESETS[self.preset]
         c = TrainConfig(**asdict(self))
         if self.init:
@@ -75,9 +77,15 @@ class TrainConfig:
                                  f"differ from --f-hidden/--t-hidden")
             c.f_hidden, c.t_hidden = mc["f_hidden"], mc["t_hidden"]
             c.mask_bound = mc.get("mask_bound", 1.0)
+            ck_norm = mc.get("input_norm", DEFAULT_INPUT_NORM)
+            if c.input_norm and c.input_norm != ck_norm:
+                raise ValueError(f"{self.init}: the checkpoint was trained with input normalization "
+                                 f"{ck_norm!r}, not {c.input_norm!r}")
+            c.input_norm = ck_norm
         c.f_hidden = c.f_hidden or p["f_hidden"]
         c.t_hidden = c.t_hidden or p["t_hidden"]
         c.mask_bound = c.mask_bound or p.get("mask_bound", 1.0)
+        c.input_norm = c.input_norm or DEFAULT_INPUT_NORM
         c.lr = c.lr or (p["finetune_lr"] if self.init else p["lr"])
         c.batch_size = c.batch_size or p["batch_size"]
         c.epochs = c.epochs or p["epochs"]
@@ -158,7 +166,7 @@ def _progress(total: int, initial: int, desc: str, enabled: bool):
 def validation_loss(model: FTJNF, data: ShardSet, loss_fn, batch_size: int, device) -> float:
     model.eval()
     tot, n = 0.0, 0
-    for x, t, exs in batches(data.ordered(), batch_size):
+    for x, t, exs in batches(data.ordered(), batch_size, input_norm=model.cfg.input_norm):
         est = model(torch.from_numpy(x).to(device))
         tot += float(loss_fn(est, torch.from_numpy(t).to(device))) * len(exs)
         n += len(exs)
@@ -206,7 +214,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
     _write_json(out / "config.json", asdict(cfg))
 
     torch.manual_seed(cfg.seed)
-    model = build_model(ModelConfig(cfg.f_hidden, cfg.t_hidden, mask_bound=cfg.mask_bound or 1.0))
+    model = build_model(ModelConfig(cfg.f_hidden, cfg.t_hidden, mask_bound=cfg.mask_bound or 1.0,
+                                    input_norm=cfg.input_norm or DEFAULT_INPUT_NORM))
     if cfg.init and ck is None:
         init = load_checkpoint(cfg.init)
         model.load_state_dict(init["model"])
@@ -248,7 +257,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
         log(f"{out}: {count_parameters(model)} parameters ({count_parameters(model, True)} trainable), "
             f"{len(train_set)} train samples ({per_epoch} batches of {cfg.batch_size}), "
             f"{len(val_set) if val_set else 0} val samples, device {dev}, {torch.get_num_threads()} threads, "
-            f"loss {cfg.loss}")
+            f"loss {cfg.loss}, input normalization {model.cfg.input_norm}")
 
     def snapshot() -> dict:
         return {"format": CKPT_FORMAT, "version": CKPT_VERSION, "model_config": model.cfg.to_dict(),
@@ -264,7 +273,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
         stream = train_set.epoch(cfg.seed, e, cfg.buffer, skip=state["batch"] * cfg.batch_size)
         interrupted = hit_max = False
         audio_s = 0.0
-        for x, t, exs in batches(stream, cfg.batch_size, crop_len, cfg.seed, e):
+        for x, t, exs in batches(stream, cfg.batch_size, crop_len, cfg.seed, e, model.cfg.input_norm):
             est = model(torch.from_numpy(x).to(dev))
             loss = loss_fn(est, torch.from_numpy(t).to(dev))
             opt.zero_grad(set_to_none=True)

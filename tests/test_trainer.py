@@ -547,3 +547,92 @@ def test_compare_passes_the_loss_to_every_run_and_records_it(tmp_path, monkeypat
         # the paper's loss is left out of the stamp: runs made before --loss stay valid
         assert stamp.get("loss") == (None if loss == "time_freq_l1" else loss)
         got.clear()
+
+
+def test_joint_input_normalization_keeps_the_in_ear_level_relative_to_the_outer(rp_shards):
+    from ovaug_train.data import example_from_signals
+
+    rng = np.random.default_rng(3)
+    outer = rng.standard_normal(4000) * 0.5 + 0.1
+    inear = rng.standard_normal(4000) * 0.05 - 0.02
+    ex = example_from_signals("k", {"outer": outer, "inear": inear, "clean": outer * 0.3}, {})
+    # per_mic (the paper): each signal at unit variance, whatever its level
+    assert ex.model_input("per_mic") is ex.x
+    assert np.std(ex.x[1]) == pytest.approx(1, abs=1e-4)
+    # joint: both divided by the noisy outer signal's std, each its own mean removed
+    j = ex.model_input("joint")
+    np.testing.assert_allclose(j[0], (outer - outer.mean()) / outer.std(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(j[1], (inear - inear.mean()) / outer.std(), rtol=1e-4, atol=1e-5)
+    assert ex.inear_ratio == pytest.approx(inear.std() / outer.std())
+    # the target's scale is the same in both
+    np.testing.assert_allclose(ex.target, outer * 0.3 / outer.std(), rtol=1e-5)
+    with pytest.raises(ValueError, match="unknown input normalization"):
+        ex.model_input("global")
+    # batches carry the chosen normalization
+    _, shards = rp_shards
+    exs = list(ShardSet(str(shards), "val").ordered())[:2]
+    xp, tp, _ = next(batches(exs, 2))
+    xj, tj, _ = next(batches(exs, 2, input_norm="joint"))
+    np.testing.assert_array_equal(xp[:, 0], xj[:, 0])
+    np.testing.assert_array_equal(tp, tj)
+    for b, e in enumerate(exs):
+        np.testing.assert_allclose(xj[b, 1], xp[b, 1] * e.inear_ratio, rtol=1e-6)
+    assert not np.allclose(xj[:, 1], xp[:, 1])
+
+
+def test_the_input_normalization_reaches_training_checkpoint_evaluation_and_fine_tuning(rp_shards, test_shards,
+                                                                                       tmp_path, capsys):
+    from ovaug_train.cli import main
+    from ovaug_train.evaluate import enhance, evaluate, scores
+    from ovaug_train.train import load_model
+
+    _, shards = rp_shards
+    assert TrainConfig(train=str(shards), out="x").resolved().input_norm == "per_mic"  # the paper's
+    with pytest.raises(ValueError, match="unknown input normalization"):
+        TrainConfig(train=str(shards), out="x", input_norm="global").resolved()
+    common = [str(shards), "--f-hidden", "8", "--t-hidden", "8", "--crop-seconds", "0.25", "--epochs", "1",
+              "--device", "cpu", "--threads", "1", "--no-progress"]
+    assert main(["train", *common, "--out", str(tmp_path / "j"), "--input-norm", "joint"]) == 0
+    assert "input normalization joint" in capsys.readouterr().err
+    assert main(["train", *common, "--out", str(tmp_path / "p")]) == 0
+    ck = load_checkpoint(tmp_path / "j" / "best.pt")
+    assert ck["model_config"]["input_norm"] == "joint"
+    assert load_checkpoint(tmp_path / "p" / "best.pt")["model_config"]["input_norm"] == "per_mic"
+    # the same seed's weights differ: the network saw other inputs
+    assert not torch.equal(ck["model"]["dense.weight"], load_checkpoint(tmp_path / "p" / "best.pt")["model"]["dense.weight"])
+    # evaluation feeds the checkpoint's normalization (not the paper's) to the network
+    model, _ = load_model(tmp_path / "j" / "best.pt")
+    ex = next(iter(ShardSet(test_shards, "test").ordered()))
+    r = evaluate(tmp_path / "j" / "best.pt", test_shards, max_samples=1, plot=False, log=_quiet)
+    want = scores(ex.clean, enhance(model, ex.model_input("joint"), ex.scale))
+    wrong = scores(ex.clean, enhance(model, ex.x, ex.scale))
+    assert r["rows"][0]["enhanced"]["pesq"] == pytest.approx(want["pesq"])
+    assert want["pesq"] != pytest.approx(wrong["pesq"], abs=1e-6)
+    # fine-tuning keeps the checkpoint's normalization; another one is refused
+    assert TrainConfig(train=str(shards), out="y", init=str(tmp_path / "j" / "best.pt")).resolved().input_norm == "joint"
+    with pytest.raises(ValueError, match="trained with input normalization 'joint'"):
+        TrainConfig(train=str(shards), out="y", init=str(tmp_path / "j" / "best.pt"), input_norm="per_mic").resolved()
+
+
+def test_compare_passes_the_input_normalization_to_every_run_and_records_it(tmp_path, monkeypatch):
+    import ovaug_train.compare as cmp
+    from ovaug_train.cli import main
+
+    root = tmp_path / "shards"
+    for folder, splits in (("r0/recorded", ("train", "val")), ("test", ("test",))):
+        (root / folder).mkdir(parents=True)
+        for split in splits:
+            (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
+    got = []
+    monkeypatch.setattr(cmp, "_schedule", lambda jobs, parallel, log: got.extend(jobs))
+    for norm, out in (("joint", tmp_path / "a"), ("per_mic", tmp_path / "b")):
+        main(["compare", "--shards", str(root), "--out", str(out), "--replicates", "0", "--conditions", "recorded",
+              "--input-norm", norm])
+        train_cmd = next(j.cmd for j in got if j.name == "train recorded r0")
+        assert train_cmd[train_cmd.index("--input-norm") + 1] == norm
+        assert json.loads((out / "compare.json").read_text())["settings"]["input_norm"] == norm
+        assert f"input normalization `{norm}`" in (out / "compare.md").read_text()
+        stamp = json.loads((out / "recorded" / "r0" / "job.json").read_text())
+        # the paper's is left out of the stamp: runs made before --input-norm stay valid
+        assert stamp.get("input_norm") == (None if norm == "per_mic" else norm)
+        got.clear()
