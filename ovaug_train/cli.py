@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="per_mic: each noisy microphone signal mean-variance normalized on its own (the paper); "
                         "joint: both divided by the noisy outer signal's std, so the network sees how loud the "
                         "in-ear signal is relative to the outer one (how noisy the outer one is) [per_mic, or --init's]")
+    t.add_argument("--inear-eq", action="store_true",
+                   help="add a learned per-bin complex gain to the in-ear mask (M_i + g, not the paper's), started "
+                        "at the train split's least-squares in-ear equalizer [off; with --init: the checkpoint's]")
     t.add_argument("--lr", type=float, default=0.0, help="initial learning rate [preset; its fine-tuning lr with --init]")
     t.add_argument("--batch-size", type=int, default=0, help="[preset]")
     t.add_argument("--epochs", type=int, default=0, help="at most this many epochs [preset]")
@@ -106,7 +109,7 @@ def _run(args) -> int:
                           max_steps=args.max_steps, crop_seconds=args.crop_seconds, lr_patience=args.lr_patience,
                           stop_patience=args.stop_patience, seed=args.seed, init=args.init, finetune=args.finetune,
                           buffer=args.buffer, save_every=args.save_every, loss=args.loss,
-                          input_norm=args.input_norm)
+                          input_norm=args.input_norm, inear_eq=args.inear_eq)
         r = train(cfg, resume=args.resume, device=args.device, threads=args.threads, progress=not args.no_progress,
                   stop_after=args.stop_after)
         return 0 if r.get("status") else 1

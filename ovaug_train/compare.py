@@ -94,6 +94,8 @@ def add_compare_parser(sub) -> None:
                    help="every run's training and validation loss (ovaug-train train --loss) [time_freq_l1, the paper's]")
     c.add_argument("--input-norm", choices=INPUT_NORMS, default=DEFAULT_INPUT_NORM,
                    help="every run's input normalization (ovaug-train train --input-norm) [per_mic, the paper's]")
+    c.add_argument("--inear-eq", action="store_true",
+                   help="every run with the learned in-ear equalizer (ovaug-train train --inear-eq) [off, the paper's network]")
     c.add_argument("--replicates", "--seeds", dest="replicates", type=int, nargs="+", default=[0, 1, 2],
                    help="replicate R: the shards <root>/r<R>/ (pipeline seed R) and trainer seed R [0 1 2]")
     c.add_argument("--max-steps", type=int, default=0, help="optimizer steps per training run at most [0: no cap]")
@@ -268,7 +270,8 @@ def run_compare(args) -> int:
                          "init": init, "ft_part": args.ft_part if init else None, "device": args.device,
                          # the paper's loss is not named, so runs made before --loss existed stay valid
                          **({"loss": args.loss} if args.loss != DEFAULT_LOSS else {}),
-                         **({"input_norm": args.input_norm} if args.input_norm != DEFAULT_INPUT_NORM else {})}
+                         **({"input_norm": args.input_norm} if args.input_norm != DEFAULT_INPUT_NORM else {}),
+                         **({"inear_eq": True} if args.inear_eq else {})}
                 fresh = not _stamp_ok(run, stamp)
                 cmd = py + ["train", *data_args, "--out", str(run), "--preset", args.preset, "--seed", str(rep),
                             "--threads", "1", "--device", args.device, "--no-progress", "--resume", "--loss", args.loss]
@@ -276,8 +279,8 @@ def run_compare(args) -> int:
                     cmd += ["--max-steps", str(steps)]
                 if args.mask_bound and not init:  # fine-tuning keeps its source model's bound
                     cmd += ["--mask-bound", f"{args.mask_bound:g}"]
-                if not init:  # and its input normalization
-                    cmd += ["--input-norm", args.input_norm]
+                if not init:  # and its input normalization and in-ear equalizer
+                    cmd += ["--input-norm", args.input_norm] + (["--inear-eq"] if args.inear_eq else [])
                 if args.epochs:
                     cmd += ["--epochs", str(args.epochs)]
                 deps = []
@@ -304,14 +307,14 @@ def run_compare(args) -> int:
                                  else 3))
         log(f"compare: {len([j for j in jobs if j.name.startswith('train')])} training runs, preset {args.preset}, "
             f"replicates {reps}, epochs {args.epochs or 'preset'}, steps {args.max_steps or 'no cap'} "
-            f"(fine-tuning {args.ft_steps or 'no cap'}), loss {args.loss}, input normalization {args.input_norm}, {args.jobs} parallel jobs; shards {root}, output {out}")
+            f"(fine-tuning {args.ft_steps or 'no cap'}), loss {args.loss}, input normalization {args.input_norm}{', in-ear equalizer' if args.inear_eq else ''}, {args.jobs} parallel jobs; shards {root}, output {out}")
         _schedule(jobs, args.jobs, log)
     wall = time.perf_counter() - t_start
     failed = [j.name for j in jobs if j.status in ("failed", "skipped")]
     table = collect(out, conds, reps, unproc, n_boot=args.bootstrap)
     table["wall_seconds_this_invocation"] = round(wall, 1)
     table["settings"] = {"preset": args.preset, "mask_bound": args.mask_bound, "loss": args.loss,
-                         "input_norm": args.input_norm, "replicates": reps, "max_steps": args.max_steps, "epochs": args.epochs,
+                         "input_norm": args.input_norm, "inear_eq": args.inear_eq, "replicates": reps, "max_steps": args.max_steps, "epochs": args.epochs,
                          "ft_steps": args.ft_steps, "ft_part": args.ft_part, "shards": str(root), "config": str(args.config),
                          "device": args.device, "jobs": args.jobs, "bootstrap": args.bootstrap}
     table["job_seconds"] = {j.name: round(j.seconds, 1) for j in jobs if j.seconds}
@@ -514,7 +517,8 @@ def table_markdown(t: dict) -> str:
     lines = [f"Own-voice reconstruction on the held-out test talkers ({t.get('n_test', '?')} test samples = "
              f"{t.get('n_test_utterances', '?')} utterances x SNRs), preset `{st.get('preset')}`"
              f"{bound}, loss `{st.get('loss', DEFAULT_LOSS)}`, input normalization "
-             f"`{st.get('input_norm', DEFAULT_INPUT_NORM)}`, {len(reps)} replicates "
+             f"`{st.get('input_norm', DEFAULT_INPUT_NORM)}`{', learned in-ear equalizer' if st.get('inear_eq') else ''}, "
+             f"{len(reps)} replicates "
              "(a replicate redraws the simulated data, pipeline seed R, and the trainer seed R). Δ = enhanced − noisy "
              "outer, paired per test sample; mean [95 % bootstrap interval over test utterances and replicates].", "",
              "| condition | ΔPESQ | ΔSTOI | ΔESTOI | PESQ | STOI | epochs (best) per replicate |",

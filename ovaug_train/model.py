@@ -10,6 +10,12 @@ with tanh: the real and imaginary parts of two complex masks M_o, M_i, and
 
 is transformed back by the inverse STFT (weighted overlap-add). With F-LSTM 512 and T-LSTM 128
 the network has 1,390,084 parameters (the paper: "approximately 1.4 M").
+
+Two options that are not the paper's (``ModelConfig``): ``input_norm="joint"`` (data.py
+``Example.model_input``) and ``inear_eq``: a learned per-bin complex gain ``g(k)`` added to the
+in-ear mask, ``Ŝ_o = M_o Y_o + (M_i + g) Y_i``, which training starts at the train split's
+least-squares in-ear equalizer (``train.inear_equalizer``), so that the network begins from a
+linear in-ear path and learns corrections to it.
 """
 
 from __future__ import annotations
@@ -40,6 +46,10 @@ class ModelConfig:
     # how the inputs are normalized (presets.INPUT_NORMS; data.Example.model_input): the paper's
     # per_mic, or joint (both by the noisy outer std: the in-ear level relative to the outer kept)
     input_norm: str = DEFAULT_INPUT_NORM
+    # a learned per-bin complex gain g(k) added to the in-ear mask, M_i + g (not in the paper):
+    # an SNR-independent linear in-ear path (with input_norm joint) that training starts at the
+    # train split's least-squares equalizer (train.inear_equalizer); False = the paper's network
+    inear_eq: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -83,6 +93,8 @@ class FTJNF(nn.Module):
         self.f_lstm = nn.LSTM(4, cfg.f_hidden, batch_first=True)
         self.t_lstm = nn.LSTM(cfg.f_hidden, cfg.t_hidden, batch_first=True)
         self.dense = nn.Linear(cfg.t_hidden, 4)
+        if cfg.inear_eq:  # zeros: no draw from the generator, the other layers' initialization unchanged
+            self.inear_gain = nn.Parameter(torch.zeros(cfg.n_fft // 2 + 1, 2))
 
     def masks(self, Y: torch.Tensor) -> torch.Tensor:
         """Y: (B, 2, F, T) complex STFT of outer and in-ear -> masks (B, 2, F, T) complex."""
@@ -94,7 +106,11 @@ class FTJNF(nn.Module):
         h = h.reshape(B, T, F, -1).transpose(1, 2).reshape(B * F, T, -1)  # per bin, along time
         h, _ = self.t_lstm(h)  # (B*F, T, Ht)
         m = (self.cfg.mask_bound * torch.tanh(self.dense(h))).reshape(B, F, T, 2, 2)  # (mic, re/im)
-        return torch.view_as_complex(m.permute(0, 3, 1, 2, 4).contiguous())  # (B, 2, F, T)
+        M = torch.view_as_complex(m.permute(0, 3, 1, 2, 4).contiguous())  # (B, 2, F, T)
+        if self.cfg.inear_eq:
+            g = torch.view_as_complex(self.inear_gain)[None, :, None]  # (1, F, 1)
+            M = torch.stack([M[:, 0], M[:, 1] + g], dim=1)
+        return M
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         """y: (B, 2, N) normalized noisy outer and in-ear signals -> (B, N) estimated outer own voice."""

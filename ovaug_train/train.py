@@ -25,6 +25,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from .data import DataError, ShardSet, batches, has_split
@@ -60,6 +61,7 @@ class TrainConfig:
     technique: str = ""  # with on_the_fly: the set's technique ("" = the pipeline's)
     loss: str = DEFAULT_LOSS  # the training and validation loss (model.LOSSES); the paper's: time_freq_l1
     input_norm: str = ""  # presets.INPUT_NORMS; "" = the paper's per_mic (or the --init checkpoint's)
+    inear_eq: bool = False  # ModelConfig.inear_eq (a fine-tuning run takes the checkpoint's)
 
     def resolved(self) -> "TrainConfig":
         if self.preset not in PRESETS:
@@ -82,6 +84,7 @@ class TrainConfig:
                 raise ValueError(f"{self.init}: the checkpoint was trained with input normalization "
                                  f"{ck_norm!r}, not {c.input_norm!r}")
             c.input_norm = ck_norm
+            c.inear_eq = bool(mc.get("inear_eq", False))
         c.f_hidden = c.f_hidden or p["f_hidden"]
         c.t_hidden = c.t_hidden or p["t_hidden"]
         c.mask_bound = c.mask_bound or p.get("mask_bound", 1.0)
@@ -163,6 +166,23 @@ def _progress(total: int, initial: int, desc: str, enabled: bool):
 
 
 @torch.no_grad()
+def inear_equalizer(examples, input_norm: str, stft) -> torch.Tensor:
+    """The least-squares per-bin complex gain from the model's in-ear input to its target over
+    ``examples`` (whole samples): ``g(k) = Σ conj(X_i) T / Σ |X_i|²`` summed over frames and
+    samples, in the model's units; (F, 2) real/imaginary, the start of ``FTJNF.inear_gain``."""
+    num = den = 0
+    for ex in examples:
+        X = stft(torch.from_numpy(np.ascontiguousarray(ex.model_input(input_norm)[1]))).to(torch.complex128)
+        T = stft(torch.from_numpy(ex.target)).to(torch.complex128)
+        num = num + (X.conj() * T).sum(-1)
+        den = den + (X.abs() ** 2).sum(-1)
+    if isinstance(num, int):
+        raise DataError("no training samples for the in-ear equalizer")
+    g = num / den.clamp_min(1e-20)
+    return torch.view_as_real(g).float()
+
+
+@torch.no_grad()
 def validation_loss(model: FTJNF, data: ShardSet, loss_fn, batch_size: int, device) -> float:
     model.eval()
     tot, n = 0.0, 0
@@ -215,7 +235,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
 
     torch.manual_seed(cfg.seed)
     model = build_model(ModelConfig(cfg.f_hidden, cfg.t_hidden, mask_bound=cfg.mask_bound or 1.0,
-                                    input_norm=cfg.input_norm or DEFAULT_INPUT_NORM))
+                                    input_norm=cfg.input_norm or DEFAULT_INPUT_NORM, inear_eq=cfg.inear_eq))
     if cfg.init and ck is None:
         init = load_checkpoint(cfg.init)
         model.load_state_dict(init["model"])
@@ -251,6 +271,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str = "cpu", thread
         val_set = ShardSet(cfg.val, "val") if has_split(cfg.val, "val") else None
     if val_set is None:
         log(f"{cfg.val}: no val split; the best checkpoint is chosen by the training loss")
+    if cfg.inear_eq and ck is None and not cfg.init:
+        with torch.no_grad():
+            model.inear_gain.copy_(inear_equalizer(train_set.ordered(), model.cfg.input_norm, model.stft))
+        g = torch.view_as_complex(model.inear_gain.detach()).abs()
+        log(f"in-ear equalizer from the {len(train_set)} train samples: |g| median {float(g.median()):.3g}, "
+            f"max {float(g.max()):.3g}")
     crop_len = int(round(cfg.crop_seconds * 16000)) or None
     per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     if ck is None:

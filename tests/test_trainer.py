@@ -635,4 +635,57 @@ def test_compare_passes_the_input_normalization_to_every_run_and_records_it(tmp_
         stamp = json.loads((out / "recorded" / "r0" / "job.json").read_text())
         # the paper's is left out of the stamp: runs made before --input-norm stay valid
         assert stamp.get("input_norm") == (None if norm == "per_mic" else norm)
+        assert "--inear-eq" not in train_cmd and "inear_eq" not in stamp
         got.clear()
+    main(["compare", "--shards", str(root), "--out", str(tmp_path / "c"), "--replicates", "0", "--conditions",
+          "recorded", "--input-norm", "joint", "--inear-eq"])
+    assert "--inear-eq" in next(j.cmd for j in got if j.name == "train recorded r0")
+    assert json.loads((tmp_path / "c" / "recorded" / "r0" / "job.json").read_text())["inear_eq"] is True
+    assert "learned in-ear equalizer" in (tmp_path / "c" / "compare.md").read_text()
+
+
+def test_the_in_ear_equalizer_adds_a_per_bin_gain_to_the_in_ear_mask_only():
+    torch.manual_seed(0)
+    a = FTJNF(ModelConfig(8, 8))
+    torch.manual_seed(0)
+    b = FTJNF(ModelConfig(8, 8, inear_eq=True))
+    assert count_parameters(b) == count_parameters(a) + 257 * 2
+    x = torch.randn(2, 2, 4000)
+    with torch.no_grad():
+        # at g = 0 it is the paper's network (the other layers drawn as before)
+        assert torch.equal(a(x), b(x))
+        g = torch.randn(257, 2)
+        b.inear_gain.copy_(g)
+        Y = b.stft(x)
+        dM = b.masks(Y) - a.masks(Y)
+    np.testing.assert_allclose(dM[:, 0].abs().numpy(), 0, atol=1e-6)
+    np.testing.assert_allclose(dM[:, 1].numpy(), np.broadcast_to(torch.view_as_complex(g).numpy()[None, :, None],
+                                                                   dM[:, 1].shape), atol=1e-5)
+
+
+def test_the_in_ear_equalizer_starts_at_the_least_squares_gain(rp_shards, tmp_path):
+    from ovaug_train.data import example_from_signals
+    from ovaug_train.model import STFT
+    from ovaug_train.train import inear_equalizer
+
+    rng = np.random.default_rng(1)
+    exs = []
+    for i in range(3):
+        inear = rng.standard_normal(8000)
+        # the target (clean outer) a known gain of the in-ear signal, plus an unrelated part
+        clean = -0.4 * inear + 0.02 * rng.standard_normal(8000)
+        exs.append(example_from_signals(f"k{i}", {"outer": rng.standard_normal(8000), "inear": inear,
+                                                   "clean": clean}, {}))
+    g = torch.view_as_complex(inear_equalizer(exs, "joint", STFT()))
+    np.testing.assert_allclose(g.numpy(), -0.4, atol=0.01)  # the least-squares gain, every bin
+    # training starts from it and stores it; fine-tuning keeps the network's form
+    _, shards = rp_shards
+    r = train(_cfg(shards, tmp_path / "eq", epochs=1, max_steps=1, lr=1e-12, input_norm="joint", inear_eq=True),
+              device="cpu", threads=1, progress=False, log=_quiet)
+    assert r["steps"] == 1
+    ck = load_checkpoint(tmp_path / "eq" / "best.pt")
+    assert ck["model_config"]["inear_eq"] is True
+    start = inear_equalizer(ShardSet(str(shards), "train").ordered(), "joint", STFT())
+    np.testing.assert_allclose(ck["model"]["inear_gain"].numpy(), start.numpy(), rtol=1e-4, atol=1e-6)
+    assert TrainConfig(train=str(shards), out="y", init=str(tmp_path / "eq" / "best.pt")).resolved().inear_eq is True
+    assert load_checkpoint(tmp_path / "eq" / "best.pt")["train_config"]["inear_eq"] is True
