@@ -154,6 +154,7 @@ COMPARE_JOBS       ?= 2
 # "Two other losses"); the paper's: COMPARE_LOSS=time_freq_l1; also mr_stft_mag_l1
 COMPARE_LOSS       ?= compressed_complex_mse
 COMPARE_INPUT_NORM ?= per_mic
+COMPARE_INEAR_EQ   ?= 0
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass
@@ -169,7 +170,7 @@ compare-shards: $(OVAUG)
 compare: install-train compare-shards
 	$(BIN)/ovaug-train compare --config $(COMPARE_CONFIG) --shards $(COMPARE_SHARDS) --out $(COMPARE_OUT) \
 	  --preset $(COMPARE_PRESET) --mask-bound $(COMPARE_MASK_BOUND) --epochs $(COMPARE_EPOCHS) --ft-steps $(COMPARE_FT_STEPS) --loss $(COMPARE_LOSS) \
-	  --input-norm $(COMPARE_INPUT_NORM) --replicates $(REPLICATES) --conditions $(COMPARE_CONDITIONS) --jobs $(COMPARE_JOBS) $(COMPARE_OPTS)
+	  --input-norm $(COMPARE_INPUT_NORM) $(if $(filter 1,$(COMPARE_INEAR_EQ)),--inear-eq) --replicates $(REPLICATES) --conditions $(COMPARE_CONDITIONS) --jobs $(COMPARE_JOBS) $(COMPARE_OPTS)
 
 # Issue 19's diagnosis: make compare's models scored on the test talkers' utterances through the
 # recorded train talkers' channels (the world's test_seen.jsonl; the same noise and SNRs as the test

@@ -525,28 +525,41 @@ def test_the_loss_option_reaches_the_training(rp_shards, tmp_path, capsys):
         TrainConfig(train=str(shards), out="x", loss="l2").resolved()
 
 
-def test_compare_passes_the_loss_to_every_run_and_records_it(tmp_path, monkeypatch):
+def _compare_dry_run(tmp_path, monkeypatch, out: str, *args):
+    """``ovaug-train compare`` on an empty recorded-only shard root with the scheduler stubbed:
+    the train command of recorded r0, the settings in compare.json, compare.md, the run's stamp."""
     import ovaug_train.compare as cmp
     from ovaug_train.cli import main
 
     root = tmp_path / "shards"
-    for folder, splits in (("r0/recorded", ("train", "val")), ("test", ("test",))):
-        (root / folder).mkdir(parents=True)
-        for split in splits:
-            (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
+    if not root.exists():
+        for folder, splits in (("r0/recorded", ("train", "val")), ("test", ("test",))):
+            (root / folder).mkdir(parents=True)
+            for split in splits:
+                (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
     got = []
     monkeypatch.setattr(cmp, "_schedule", lambda jobs, parallel, log: got.extend(jobs))
-    for loss, out in (("compressed_complex_mse", tmp_path / "a"), ("time_freq_l1", tmp_path / "b")):
-        main(["compare", "--shards", str(root), "--out", str(out), "--replicates", "0", "--conditions", "recorded",
-              "--loss", loss])
-        train_cmd = next(j.cmd for j in got if j.name == "train recorded r0")
-        assert train_cmd[train_cmd.index("--loss") + 1] == loss
-        assert json.loads((out / "compare.json").read_text())["settings"]["loss"] == loss
-        assert f"loss `{loss}`" in (out / "compare.md").read_text()
-        stamp = json.loads((out / "recorded" / "r0" / "job.json").read_text())
-        # the paper's loss is left out of the stamp: runs made before --loss stay valid
-        assert stamp.get("loss") == (None if loss == "time_freq_l1" else loss)
-        got.clear()
+    main(["compare", "--shards", str(root), "--out", str(tmp_path / out), "--replicates", "0", "--conditions",
+          "recorded", *args])
+    o = tmp_path / out
+    return (next(j.cmd for j in got if j.name == "train recorded r0"),
+            json.loads((o / "compare.json").read_text())["settings"], (o / "compare.md").read_text(),
+            json.loads((o / "recorded" / "r0" / "job.json").read_text()))
+
+
+@pytest.mark.parametrize("flag, key, values, papers, md", [
+    ("--loss", "loss", ("compressed_complex_mse", "time_freq_l1"), "time_freq_l1", "loss `{}`"),
+    ("--input-norm", "input_norm", ("joint", "per_mic"), "per_mic", "input normalization `{}`")])
+def test_compare_passes_a_training_option_to_every_run_and_records_it(tmp_path, monkeypatch, flag, key, values,
+                                                                      papers, md):
+    for v in values:
+        train_cmd, settings, text, stamp = _compare_dry_run(tmp_path, monkeypatch, v, flag, v)
+        assert train_cmd[train_cmd.index(flag) + 1] == v
+        assert settings[key] == v
+        assert md.format(v) in text
+        # the paper's value is left out of the stamp: runs made before the option stay valid
+        assert stamp.get(key) == (None if v == papers else v)
+        assert "--inear-eq" not in train_cmd and "inear_eq" not in stamp
 
 
 def test_joint_input_normalization_keeps_the_in_ear_level_relative_to_the_outer(rp_shards):
@@ -614,34 +627,10 @@ def test_the_input_normalization_reaches_training_checkpoint_evaluation_and_fine
         TrainConfig(train=str(shards), out="y", init=str(tmp_path / "j" / "best.pt"), input_norm="per_mic").resolved()
 
 
-def test_compare_passes_the_input_normalization_to_every_run_and_records_it(tmp_path, monkeypatch):
-    import ovaug_train.compare as cmp
-    from ovaug_train.cli import main
-
-    root = tmp_path / "shards"
-    for folder, splits in (("r0/recorded", ("train", "val")), ("test", ("test",))):
-        (root / folder).mkdir(parents=True)
-        for split in splits:
-            (root / folder / f".{split}-shardindex.json").write_text('{"shardlist": []}')
-    got = []
-    monkeypatch.setattr(cmp, "_schedule", lambda jobs, parallel, log: got.extend(jobs))
-    for norm, out in (("joint", tmp_path / "a"), ("per_mic", tmp_path / "b")):
-        main(["compare", "--shards", str(root), "--out", str(out), "--replicates", "0", "--conditions", "recorded",
-              "--input-norm", norm])
-        train_cmd = next(j.cmd for j in got if j.name == "train recorded r0")
-        assert train_cmd[train_cmd.index("--input-norm") + 1] == norm
-        assert json.loads((out / "compare.json").read_text())["settings"]["input_norm"] == norm
-        assert f"input normalization `{norm}`" in (out / "compare.md").read_text()
-        stamp = json.loads((out / "recorded" / "r0" / "job.json").read_text())
-        # the paper's is left out of the stamp: runs made before --input-norm stay valid
-        assert stamp.get("input_norm") == (None if norm == "per_mic" else norm)
-        assert "--inear-eq" not in train_cmd and "inear_eq" not in stamp
-        got.clear()
-    main(["compare", "--shards", str(root), "--out", str(tmp_path / "c"), "--replicates", "0", "--conditions",
-          "recorded", "--input-norm", "joint", "--inear-eq"])
-    assert "--inear-eq" in next(j.cmd for j in got if j.name == "train recorded r0")
-    assert json.loads((tmp_path / "c" / "recorded" / "r0" / "job.json").read_text())["inear_eq"] is True
-    assert "learned in-ear equalizer" in (tmp_path / "c" / "compare.md").read_text()
+def test_compare_passes_the_in_ear_equalizer_to_every_run_and_records_it(tmp_path, monkeypatch):
+    train_cmd, settings, md, stamp = _compare_dry_run(tmp_path, monkeypatch, "c", "--input-norm", "joint", "--inear-eq")
+    assert "--inear-eq" in train_cmd and stamp["inear_eq"] is True and settings["inear_eq"] is True
+    assert "learned in-ear equalizer" in md
 
 
 def test_the_in_ear_equalizer_adds_a_per_bin_gain_to_the_in_ear_mask_only():
