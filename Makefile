@@ -125,7 +125,7 @@ train: install-train
 # models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
 # The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
 #   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
-#   COMPARE_MASK_BOUND=1 COMPARE_LOSS=time_freq_l1 COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
+#   COMPARE_MASK_BOUND=1 COMPARE_LOSS=time_freq_l1 COMPARE_INPUT_NORM=per_mic COMPARE_INEAR_EQ=0 COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
 #   COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
@@ -153,8 +153,12 @@ COMPARE_JOBS       ?= 2
 # shards it lifts every corpus-set model and the positive control over recorded-only, docs/training.md
 # "Two other losses"); the paper's: COMPARE_LOSS=time_freq_l1; also mr_stft_mag_l1
 COMPARE_LOSS       ?= compressed_complex_mse
-COMPARE_INPUT_NORM ?= per_mic
-COMPARE_INEAR_EQ   ?= 0
+# the network's input and in-ear path (issue 19, docs/training.md "Input normalization and an in-ear
+# equalizer"): both mics by the noisy outer std (joint) and a learned in-ear equalizer (1); with them
+# the positive control beats in-ear passthrough on 18 held-out talkers. The paper's network:
+# COMPARE_INPUT_NORM=per_mic COMPARE_INEAR_EQ=0
+COMPARE_INPUT_NORM ?= joint
+COMPARE_INEAR_EQ   ?= 1
 COMPARE_OPTS       ?=
 COMPARE_TECHNIQUES := recorded speech_independent_individual speech_independent_averaged \
                       speech_dependent_individual speech_dependent_averaged random_phoneme lowpass

@@ -280,6 +280,10 @@ def test_make_compare_dry_run_builds_the_world_the_oracle_and_held_out_test_nois
     assert "--replicates 0 1 --conditions recorded si_ind sd_ind random_phoneme oracle --jobs 2" in out
     assert "--loss compressed_complex_mse" in out  # COMPARE_LOSS (issue 19); the paper's one variable away
     assert "--loss time_freq_l1" in _make_n("COMPARE_LOSS=time_freq_l1")
+    # the input normalization and the in-ear equalizer (issue 19); the paper's network one setting away
+    assert "--input-norm joint --inear-eq --replicates" in out
+    paper = _make_n("COMPARE_INPUT_NORM=per_mic", "COMPARE_INEAR_EQ=0")
+    assert "--input-norm per_mic --replicates" in " ".join(paper.split()) and "--inear-eq" not in paper
 
 
 def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_preset_on_cuda():
@@ -289,11 +293,13 @@ def test_the_hearpiece_recipe_dry_run_has_no_world_no_oracle_and_runs_the_paper_
     assert (cfg.corpus.toy, cfg.spatial.outer_receiver, cfg.spatial.inear_receiver) == (False, "outer", "inear")
     out = _make_n("COMPARE_CONFIG=pipelines/hearpiece_compare.toml", "COMPARE_WORLD=", "COMPARE_ORACLE=",
                   "COMPARE_TEST_NOISE=/data/dns5/noise_test", "COMPARE_PRESET=paper", "COMPARE_EPOCHS=100",
-                  "COMPARE_MASK_BOUND=1", "COMPARE_LOSS=time_freq_l1", "COMPARE_OPTS=--device cuda")
+                  "COMPARE_MASK_BOUND=1", "COMPARE_LOSS=time_freq_l1", "COMPARE_INPUT_NORM=per_mic",
+                  "COMPARE_INEAR_EQ=0", "COMPARE_OPTS=--device cuda")
     assert "compare_world" not in out and "compare_oracle" not in out
     assert "--config pipelines/hearpiece_compare.toml --set test --set corpus.noise=/data/dns5/noise_test" in out
     assert "--preset paper --mask-bound 1 --epochs 100" in out and "--device cuda" in out
     assert "--loss time_freq_l1" in out  # the paper's loss
+    assert "--input-norm per_mic" in out and "--inear-eq" not in out  # and its network
 
 
 def test_a_few_hundred_steps_on_a_tiny_set_beat_the_noisy_input():
