@@ -58,7 +58,7 @@ def main() -> int:
         t = torch.from_numpy(ex.target)
         n = x.shape[-1]
         Yo, Yi, T = stft(x[0]), stft(x[1]), stft(t)
-        g_own = (Yi.conj() * T).sum(-1) / (Yi.abs() ** 2).sum(-1).clamp_min(1e-20)
+        g_own = torch.view_as_complex(inear_equalizer([ex], "joint", stft)).to(torch.complex64)
         A = torch.stack([Yo, Yi], -1).to(torch.complex128)  # (F, L, 2)
         w = torch.linalg.lstsq(A, T.to(torch.complex128)[..., None]).solution  # (F, 2, 1)
         est = {"fixed in-ear equalizer (train split)": stft.inverse(g_fixed[:, None] * Yi, n),
