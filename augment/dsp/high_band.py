@@ -52,7 +52,7 @@ from functools import lru_cache
 import numpy as np
 
 from augment.constants import AUDIO_FS, TRANSIENT_BAND_HZ, TRANSIENT_DB
-from .stft import wola_analysis, wola_synthesis
+from .stft import frames_of_buffer, padded_frames_buffer, spectra_of_frames, synthesis_from_frames, wola_analysis
 
 HB_FS = AUDIO_FS  # Hz (16 kHz), rate of the high-band transfer and of the signals it is applied to
 HB_FRAME = 512  # samples at HB_FS = 32 ms STFT frame (the downstream system's, paper Sec. V-B)
@@ -352,12 +352,16 @@ def crossover_weights(freqs_hz: np.ndarray | None = None, low_hz: float = CROSSO
 
 
 @lru_cache(maxsize=1)
-def _default_crossover() -> tuple[np.ndarray, np.ndarray]:
-    """:func:`crossover_weights` on the high-band grid, computed once (read-only)."""
+def _default_crossover() -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`crossover_weights` on the high-band grid, computed once (read-only), and the bins
+    ``k1 <= k2`` where the transition lies: ``L == 1, W == 0`` below ``k1``, ``L == 0, W == 1``
+    from ``k2`` on (exactly)."""
     low, high = crossover_weights()
     low.setflags(write=False)
     high.setflags(write=False)
-    return low, high
+    k1 = int(np.flatnonzero(low != 1.0)[0])  # below: L == 1, so W == 1 - 1 == 0
+    k2 = int(np.flatnonzero(low != 0.0)[-1]) + 1  # from here L == 0, so W == 1 - 0 == 1
+    return low, high, k1, k2
 
 
 def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: np.ndarray | None = None,
@@ -374,6 +378,10 @@ def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: 
             added as ``W · sqrt(v e) Z``; None: none.
     Returns:
         shape (N,), time-aligned with ``x``.
+
+    Computed in the FFT's frame-major layout, and per bin only the terms that are not exactly
+    zero: below the crossover ``L = 1, W = 0`` (the low band's spectrum itself), above it
+    ``L = 0, W = 1`` (``Hhb · So``); the same values as the formula over all bins (issue 23).
     """
     y_low, x = np.asarray(y_low, float), np.asarray(x, float)
     hb_rtf = np.asarray(hb_rtf)
@@ -381,11 +389,16 @@ def join_high_band(y_low: np.ndarray, x: np.ndarray, hb_rtf: np.ndarray, inc_v: 
         raise ValueError(f"low band and outer signal differ in shape: {y_low.shape} vs {x.shape}")
     if hb_rtf.shape != (HB_BINS,):
         raise ValueError(f"high-band transfer must have shape ({HB_BINS},), got {hb_rtf.shape}")
-    low, high = _default_crossover()
-    Ylow, X = wola_analysis(np.stack([y_low, x]), HB_FRAME, HB_HOP)  # one call for both
-    Y = low[:, None] * Ylow + (high * hb_rtf)[:, None] * X
+    low, high, k1, k2 = _default_crossover()
+    padded, where = padded_frames_buffer((2,), len(x), HB_FRAME, HB_HOP)
+    padded[0, where], padded[1, where] = y_low, x
+    S = spectra_of_frames(frames_of_buffer(padded, HB_FRAME, HB_HOP), HB_FRAME)  # (2, L, K): one call for both
+    Y, X = S[0], S[1]  # Y: the low band's spectrum, overwritten by the joined one
+    t = slice(k1, k2)
+    Y[:, t] = low[t] * Y[:, t] + (high[t] * hb_rtf[t]) * X[:, t]
+    np.multiply(high[k2:] * hb_rtf[k2:], X[:, k2:], out=Y[:, k2:])
     if inc_z is not None:
         from .coherence import incoherent_spectrum
 
-        Y = Y + high[:, None] * incoherent_spectrum(X, inc_v, inc_z)
-    return wola_synthesis(Y, len(x), HB_FRAME, HB_HOP)
+        Y = Y + high * incoherent_spectrum(X.T, inc_v, inc_z).T
+    return synthesis_from_frames(Y, len(x), HB_FRAME, HB_HOP)

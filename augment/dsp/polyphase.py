@@ -178,6 +178,6 @@ def _range_of_blocks(plan: BlockPlan, x: np.ndarray, x_start: int, n_total: int,
     for s in range(1, D):
         Y += X[:, s, None, :] * F[None, :, s, :]
     y = np.fft.irfft(Y, n=FFT_SIZE, axis=-1)[:, :, span - 1 : span - 1 + BLOCK_Q]  # (nb, U, Q)
-    y = y.transpose(0, 2, 1).reshape(-1)  # outputs [b0 Q U, b1 Q U)
+    y = y.transpose(0, 2, 1).reshape(-1)  # outputs [b0 Q U, b1 Q U): a new array (the reshape copies)
     off = b0 * BLOCK_Q * U
-    return y[m0 - off : m1 - off].copy()
+    return y[m0 - off : m1 - off]  # a view of it (no second copy)

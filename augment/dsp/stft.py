@@ -50,15 +50,29 @@ def frame_centres(n_samples: int, fs: float, hop: int = HOP) -> np.ndarray:
     return np.arange(n_frames(n_samples, hop)) * hop / float(fs)
 
 
-def _frames(x: np.ndarray, frame_length: int, hop: int) -> np.ndarray:
-    """Zero-padded frames of the last axis: shape (..., L, frame_length)."""
-    n = x.shape[-1]
-    L = n_frames(n, hop)
+def padded_frames_buffer(shape: tuple[int, ...], n_samples: int, frame_length: int = FRAME_LENGTH,
+                         hop: int = HOP) -> tuple[np.ndarray, slice]:
+    """The zero buffer :func:`_frames` frames a signal of ``n_samples`` from, shape
+    ``shape + (total,)``, and the slice of its last axis the signal goes into: a caller that writes
+    its signals there directly (:func:`frames_of_buffer`) saves a copy of them."""
+    L = n_frames(n_samples, hop)
     pad_front = frame_length - hop
     total = (L - 1) * hop + frame_length
-    padded = np.zeros(x.shape[:-1] + (total,), dtype=np.result_type(x.dtype, np.float64))
-    padded[..., pad_front : pad_front + n] = x
+    return np.zeros(tuple(shape) + (total,)), slice(pad_front, pad_front + int(n_samples))
+
+
+def frames_of_buffer(padded: np.ndarray, frame_length: int = FRAME_LENGTH, hop: int = HOP) -> np.ndarray:
+    """The frames of a :func:`padded_frames_buffer`, a view, shape (..., L, frame_length)."""
     return np.lib.stride_tricks.sliding_window_view(padded, frame_length, axis=-1)[..., ::hop, :]
+
+
+def _frames(x: np.ndarray, frame_length: int, hop: int) -> np.ndarray:
+    """Zero-padded frames of the last axis: shape (..., L, frame_length)."""
+    padded, where = padded_frames_buffer(x.shape[:-1], x.shape[-1], frame_length, hop)
+    if np.result_type(x.dtype, np.float64) != np.float64:
+        padded = padded.astype(np.result_type(x.dtype, np.float64))
+    padded[..., where] = x
+    return frames_of_buffer(padded, frame_length, hop)
 
 
 def wola_analysis(x: np.ndarray, frame_length: int = FRAME_LENGTH, hop: int = HOP) -> np.ndarray:
@@ -67,11 +81,23 @@ def wola_analysis(x: np.ndarray, frame_length: int = FRAME_LENGTH, hop: int = HO
     Args:
         x: time signal, shape (..., N).
     Returns:
-        complex spectra, shape (..., K, L) with K = frame_length // 2 + 1 and L = n_frames(N).
+        complex spectra, shape (..., K, L) with K = frame_length // 2 + 1 and L = n_frames(N)
+        (a view of :func:`frame_spectra`'s frame-major array).
     """
+    return np.swapaxes(frame_spectra(x, frame_length, hop), -1, -2)
+
+
+def frame_spectra(x: np.ndarray, frame_length: int = FRAME_LENGTH, hop: int = HOP) -> np.ndarray:
+    """:func:`wola_analysis` in frame-major layout, shape (..., L, K), contiguous: the layout the
+    FFT writes, for chains that combine spectra per frame and synthesize them again
+    (:func:`synthesis_from_frames`) without a transposed copy."""
     x = np.asarray(x)
-    frames = _frames(x, frame_length, hop) * sqrt_hann(frame_length)
-    return np.swapaxes(np.fft.rfft(frames, axis=-1), -1, -2)
+    return spectra_of_frames(_frames(x, frame_length, hop), frame_length)
+
+
+def spectra_of_frames(frames: np.ndarray, frame_length: int = FRAME_LENGTH) -> np.ndarray:
+    """Windowed spectra of frames (:func:`frames_of_buffer`), frame-major, shape (..., L, K)."""
+    return np.fft.rfft(np.multiply(frames, sqrt_hann(frame_length)), axis=-1)
 
 
 def wola_synthesis(
@@ -85,13 +111,20 @@ def wola_synthesis(
     Returns:
         real time signal, shape (..., N), aligned with the analysed input to the sample.
     """
-    X = np.asarray(X)
-    frames = np.fft.irfft(np.swapaxes(X, -1, -2), n=frame_length, axis=-1) * sqrt_hann(frame_length)
+    return synthesis_from_frames(np.swapaxes(np.asarray(X), -1, -2), n_samples, frame_length, hop)
+
+
+def synthesis_from_frames(Y: np.ndarray, n_samples: int, frame_length: int = FRAME_LENGTH,
+                          hop: int = HOP) -> np.ndarray:
+    """:func:`wola_synthesis` of frame-major spectra, shape (..., L, K) (:func:`frame_spectra`'s
+    layout); the same values. Returns shape (..., N)."""
+    frames = np.fft.irfft(Y, n=frame_length, axis=-1)
+    frames *= sqrt_hann(frame_length)
     L = frames.shape[-2]
     total = (L - 1) * hop + frame_length
     out = np.zeros(frames.shape[:-2] + (total,))
     # With 50 % overlap every output sample gets exactly two frames: add even and odd frames
-    # as two non-overlapping blocks each (vectorized overlap-add).
+    # as two non-overlapping blocks each (vectorized overlap-add, into views of the output).
     ratio = frame_length // hop
     if frame_length % hop == 0:
         for r in range(ratio):
@@ -100,8 +133,9 @@ def wola_synthesis(
             if m == 0:
                 continue
             start = r * hop
-            block = sub.reshape(sub.shape[:-2] + (m * frame_length,))
-            out[..., start : start + m * frame_length] += block
+            # splitting the last axis of a unit-stride slice: always a view of ``out``
+            view = out[..., start : start + m * frame_length].reshape(sub.shape)
+            view += sub
     else:  # pragma: no cover - not used on the paper's grid
         for l in range(L):
             out[..., l * hop : l * hop + frame_length] += frames[..., l, :]

@@ -100,6 +100,32 @@ def _noise(path: str, mtime_ns: int, budget: int | None = None) -> np.ndarray:
         _NOISE_CACHE.popitem(last=False)
     return x
 
+#: frame labels a shard worker keeps (an utterance renders ``samples_per_utterance`` samples)
+LABEL_CACHE_ENTRIES = 1024
+_LABEL_CACHE: OrderedDict = OrderedDict()
+
+
+def _frame_labels(work_dir: str, item_id: str, n5: int, labels: tuple[str, ...]) -> np.ndarray:
+    """:func:`augment.io.workdir.frame_labels`, cached per process (read-only arrays, keyed by the
+    label file's mtime too: a rewritten file is read again); the values never depend on the cache."""
+    from augment.io.workdir import label_path
+
+    try:
+        mtime = os.stat(label_path(Path(work_dir), item_id)).st_mtime_ns
+    except OSError:  # no labels: frame_labels names the file and the command to run
+        mtime = None
+    key = (work_dir, item_id, int(n5), labels, mtime)
+    got = _LABEL_CACHE.get(key)
+    if got is not None:
+        _LABEL_CACHE.move_to_end(key)
+        return got
+    got = frame_labels(Path(work_dir), item_id, n5, _inventory(labels))
+    got.setflags(write=False)
+    _LABEL_CACHE[key] = got
+    if len(_LABEL_CACHE) > LABEL_CACHE_ENTRIES:
+        _LABEL_CACHE.popitem(last=False)
+    return got
+
 # --- rendering ------------------------------------------------------------------------------
 
 
@@ -190,8 +216,7 @@ def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int, epoch: int = 0) 
         rtfs = ModelRTFs(model.si, model.sd, model.hb if ctx.high_band else None,
                          model.incoherent(ctx.incoherent_envelope) if ctx.coherence_matched else None, pool)
     if technique in LABEL_TECHNIQUES:
-        labels = frame_labels(Path(ctx.speech_work_dir), spec.source_id, model_length(n_speech),
-                              _inventory(ctx.labels))
+        labels = _frame_labels(ctx.speech_work_dir, spec.source_id, model_length(n_speech), ctx.labels)
     return talker, rtfs, labels
 
 
@@ -254,17 +279,26 @@ def render_sample_of(spec: SampleSpec, ctx: Context, epoch: int = 0) -> tuple[di
     }
     return signals, typed_meta(meta)
 
+#: s between a shard job's progress reports (the parent polls every 0.2 s: stages/progress.py)
+TICK_S = 0.1
+
+
 def shard_job(args, tick=None):
     """Render and write one shard; returns its info and the failed samples. ``tick(n)``, if
     given, hears the number of samples rendered so far (per-sample progress)."""
     from augment.io.shards.write import make_sample, write_shard
 
+    import time
+
     split, index, specs, ctx, out_dir, ihash, fault_tolerant = args
     name = shard_name(split, index)
     samples, failures, stats = [], [], []
+    last_tick = time.monotonic()
     for n_done, spec in enumerate(specs):
-        if tick is not None and n_done:
+        # the count as often as the parent reads it (a file write per sample cost ~0.5 ms)
+        if tick is not None and n_done and time.monotonic() - last_tick >= TICK_S:
             tick(n_done)
+            last_tick = time.monotonic()
         try:
             signals, meta = render_sample_of(spec, ctx)
         except OutputError:
