@@ -118,6 +118,33 @@ def test_crossover_is_complementary_leaves_the_low_band_and_keeps_time_alignment
         simulate_inear(click, "lowpass", hb_rtf=np.ones(HB_BINS))
 
 
+@pytest.mark.parametrize("incoherent", [False, True])
+def test_join_computes_the_crossover_formula_over_every_bin_bit_for_bit(incoherent):
+    """join_high_band skips the terms that are exactly zero (issue 23); the result is the
+    module docstring's formula over all bins, L * STFT[y_low] + W * Hhb * So (+ W * incoherent),
+    computed here the plain way, to the last bit."""
+    from augment.dsp.coherence import incoherent_spectrum
+    from augment.dsp.high_band import HB_FRAME, HB_HOP, _default_crossover
+    from augment.dsp.stft import wola_analysis, wola_synthesis
+
+    low, high, k1, k2 = _default_crossover()
+    assert 0 < k1 < k2 < HB_BINS and np.all(low[:k1] == 1.0) and np.all(low[k2:] == 0.0)
+    assert np.all(high[:k1] == 0.0) and np.all(high[k2:] == 1.0) and np.all((low[k1:k2] > 0) & (low[k1:k2] < 1))
+    rng = np.random.default_rng(11)
+    n = 3 * AUDIO_FS + 517
+    y_low, x = rng.standard_normal(n), rng.standard_normal(n)
+    hb = rng.standard_normal(HB_BINS) + 1j * rng.standard_normal(HB_BINS)
+    Ylow, X = wola_analysis(np.stack([y_low, x]), HB_FRAME, HB_HOP)
+    Y = low[:, None] * Ylow + (high * hb)[:, None] * X
+    inc = ()
+    if incoherent:
+        v = rng.uniform(0.0, 0.1, HB_BINS)
+        z = rng.standard_normal((X.shape[1], HB_BINS)) + 1j * rng.standard_normal((X.shape[1], HB_BINS))
+        Y = Y + high[:, None] * incoherent_spectrum(X, v, z)
+        inc = (v, z)
+    assert np.array_equal(join_high_band(y_low, x, hb, *inc), wola_synthesis(Y, n, HB_FRAME, HB_HOP))
+
+
 def test_segment_fast_path_equals_the_whole_utterance_with_the_high_band():
     rng = np.random.default_rng(3)
     f5 = np.fft.rfftfreq(128, 1 / MODEL_FS)

@@ -182,3 +182,30 @@ def test_split_stats(tmp_path):
     assert path.name == ".val-stats.json"  # hidden: loaders that scan the folder see only shards
     assert json.loads(path.read_text()) == {"hist": [0, 1, 2], "n": 3, "snr_mean": 1.5}
     assert sorted(p.name for p in tmp_path.iterdir()) == [".val-stats.json"]
+
+
+def test_shard_workers_cache_frame_labels_and_read_a_rewritten_label_file_again(tmp_path):
+    """The frame labels a worker keeps per utterance (issue 23) are frame_labels' values,
+    read-only, re-read when the label file changes, and a missing file still names itself."""
+    import os
+
+    from augment.align.inventory import GERMAN_INVENTORY
+    from augment.errors import LabelError
+    from augment.io.workdir import frame_labels, label_path
+    from augment.stages import shards as S
+
+    syms = GERMAN_INVENTORY.symbols
+    p = label_path(tmp_path, "utt one")
+    p.parent.mkdir(parents=True)
+    p.write_text(json.dumps({"phones": [[syms[3], 0.1, 0.2], [syms[5], 0.3, 0.1]], "method": "test"}))
+    n5 = 5000
+    a = S._frame_labels(str(tmp_path), "utt one", n5, syms)
+    assert np.array_equal(a, frame_labels(tmp_path, "utt one", n5, GERMAN_INVENTORY)) and a.max() == 5
+    assert not a.flags.writeable and S._frame_labels(str(tmp_path), "utt one", n5, syms) is a
+    st = os.stat(p)
+    p.write_text(json.dumps({"phones": [[syms[7], 0.1, 0.2]], "method": "test"}))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a rewrite within the same tick still counts
+    b = S._frame_labels(str(tmp_path), "utt one", n5, syms)
+    assert b.max() == 7 and np.array_equal(b, frame_labels(tmp_path, "utt one", n5, GERMAN_INVENTORY))
+    with pytest.raises(LabelError, match="no labels for utterance gone"):
+        S._frame_labels(str(tmp_path), "gone", n5, syms)

@@ -142,3 +142,27 @@ def test_accumulate_rejects_bad_labels():
         accumulate_spectra(Y, Y, np.array([0, 1, 2, 3, 9]), 4)
     with pytest.raises(ValueError, match="frame labels"):
         accumulate_spectra(Y, Y, np.zeros(4, int), 4)
+
+
+@pytest.mark.parametrize("shape,frame,hop", [((1000,), FRAME_LENGTH, HOP), ((2, 4801), 512, 256)])
+def test_frame_major_layout_gives_the_wola_values_bit_for_bit(shape, frame, hop):
+    """frame_spectra / synthesis_from_frames (issue 23: no transposed copies) are the same
+    computation as wola_analysis / wola_synthesis, and the framing buffer the high-band join
+    writes into frames exactly as wola_analysis pads."""
+    from augment.dsp.stft import (frame_spectra, frames_of_buffer, padded_frames_buffer, spectra_of_frames,
+                                  synthesis_from_frames)
+
+    x = np.random.default_rng(3).standard_normal(shape)
+    S = frame_spectra(x, frame, hop)
+    assert S.flags.c_contiguous and S.shape == x.shape[:-1] + (n_frames(x.shape[-1], hop), frame // 2 + 1)
+    assert np.array_equal(np.swapaxes(S, -1, -2), wola_analysis(x, frame, hop))
+    Y = S * (1.0 + 0.5j)  # any per-frame product
+    assert np.array_equal(synthesis_from_frames(Y, x.shape[-1], frame, hop),
+                          wola_synthesis(np.swapaxes(Y, -1, -2), x.shape[-1], frame, hop))
+    buf, where = padded_frames_buffer(x.shape[:-1], x.shape[-1], frame, hop)
+    buf[..., where] = x
+    assert np.array_equal(spectra_of_frames(frames_of_buffer(buf, frame, hop), frame), S)
+    # the overlap-add writes into the output, never into the spectra's frames: Y is unchanged
+    before = Y.copy()
+    synthesis_from_frames(Y, x.shape[-1], frame, hop)
+    assert np.array_equal(Y, before)
