@@ -164,9 +164,12 @@ def _range_of_blocks(plan: BlockPlan, x: np.ndarray, x_start: int, n_total: int,
     b0, b1 = _blocks(plan, m0, m1)
     a, b = input_range(plan, m0, m1)
     lo, hi = max(a, 0), min(b, n_total)
-    xp = np.zeros(b - a)
-    if lo < hi:
-        xp[lo - a : hi - a] = x[lo - x_start : hi - x_start]
+    if lo == a and hi == b:  # inside the signal: the phases straight from x (one copy)
+        xp = x[a - x_start : b - x_start]
+    else:  # zeros outside it
+        xp = np.zeros(b - a)
+        if lo < hi:
+            xp[lo - a : hi - a] = x[lo - x_start : hi - x_start]
     comp = np.ascontiguousarray(xp.reshape(-1, D).T)  # (D, (b1 - b0) Q + span - 1): x_s[t]
     nb = b1 - b0
     st = comp.strides

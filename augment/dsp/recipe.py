@@ -50,7 +50,8 @@ from .simulate import frame_rtfs, model_length, simulate_inear, simulate_inear_s
 from .coherence import draw_incoherent
 from .high_band import CROSSOVER_HIGH_HZ, CROSSOVER_LOW_HZ, HB_HOP
 from augment.dsp.hrir import DeviceHRIRs
-from augment.dsp.spatial import add_white_noise, draw_spatial_mode, draw_white_noise_level_db, spatialize
+from augment.dsp.spatial import (add_white_noise, draw_spatial_mode, draw_white_noise_level_db,
+                                  pseudo_diffuse_noise_from_file, spatialize)
 from .stft import n_frames
 
 CLIP_LIMIT = 0.99  # peak limit of the joint rescale (full scale = 1.0)
@@ -174,13 +175,16 @@ def render_sample(
     else:
         clean_inear = cut_segment(clean_inear_full, start, seg_len)
     noise_start = choose_noise_segment(noise, seg_len, rng)
-    v = cut_segment(noise, noise_start, seg_len, pad="wrap")
     from_file = diffuse_copies == "file_offsets"
     if not from_file and diffuse_copies != "circular_shifts":
         raise ValueError(f"diffuse_copies must be 'file_offsets' or 'circular_shifts', got {diffuse_copies!r}")
     mode = draw_spatial_mode(rng, n_directions=device.n_directions, n_samples=seg_len, fs=fs,
                              noise_length=len(noise) if from_file else None)
-    v_outer, v_inear = spatialize(v, device, mode, noise_file=noise)
+    if mode.get("offsets_samples") is not None:  # diffuse copies from the file: the crop is not used
+        v_outer, v_inear = pseudo_diffuse_noise_from_file(noise, device, mode["offsets_samples"], seg_len)
+    else:
+        v_outer, v_inear = spatialize(cut_segment(noise, noise_start, seg_len, pad="wrap"), device, mode,
+                                      noise_file=noise)
     offsets = mode.get("offsets_samples")  # diffuse from file offsets: one per direction
     white_db = draw_white_noise_level_db(rng)
     v_inear, _ = add_white_noise(v_inear, white_db, rng)

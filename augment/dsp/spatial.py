@@ -125,9 +125,12 @@ def point_source_noise(noise, device: DeviceHRIRs, direction_index: int) -> tupl
         return y[0], y[1]
     # circular convolution = linear filtering of the crop preceded by its own last L - 1 samples,
     # by overlap-save blocks with the device's cached block spectra (one direction)
+    # (the crop's tail and the crop written straight into the float32 overlap-save buffer)
     lead = device.n_taps - 1
-    u = np.concatenate([x[n - lead :], x]) if lead else x
-    y = _overlap_save(u[None], device, n, slice(k, k + 1))
+    u = np.zeros((1, _overlap_save_length(n, device.n_taps)), np.float32)
+    u[0, :lead] = x[n - lead :]
+    u[0, lead : lead + n] = x
+    y = _overlap_save(u, device, n, slice(k, k + 1))
     return y[0], y[1]
 
 
@@ -177,7 +180,9 @@ def _overlap_save(u: np.ndarray, device: DeviceHRIRs, n: int, dirs: slice) -> np
     for j in range(1, d):
         Y += H[:, j, None] * X[j]
     y = sfft.irfft(Y, n=F, axis=-1)[:, :, L - 1 :]  # (2, nb, S)
-    return y.reshape(2, nb * S)[:, :n].astype(np.float64)
+    out = np.empty((2, nb * S))
+    out.reshape(2, nb, S)[...] = y  # one pass: the blocks' valid outputs, float32 -> float64 (exact)
+    return out[:, :n]
 
 def _positions(values, d: int, modulus: int, name: str) -> np.ndarray:
     """``values`` as D integer sample positions modulo ``modulus``, shape (D,) int64; a wrong

@@ -241,11 +241,13 @@ def speech_items(cfg: Config):
                        crop=crop_of(r)) for r in records]
     return records, items, work
 
-def prepare_speech(cfg: Config, workers, need_labels: bool):
-    """Downsample (and label) the single-channel speech corpus; returns its usable records."""
+def prepare_speech(cfg: Config, workers, need_labels: bool, items_of=None):
+    """Downsample (and label) the single-channel speech corpus; returns its usable records.
+    ``items_of``: :func:`speech_items` of ``cfg`` when the caller has it already (the manifest is
+    then not read again)."""
     from augment.stages.align import align_items
 
-    records, items, work = speech_items(cfg)
+    records, items, work = items_of or speech_items(cfg)
     st = run_downsample(items, work, failures_for(cfg, "downsample"), workers, "downsample speech")
     ok = [r for r in records if st.get(r.id) != "failed"]
     if need_labels:
@@ -299,8 +301,6 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
              overwrite: bool = False) -> ShardPlan:
     """Prepare the inputs of a set (models, speech, labels, noise) and plan its samples
     (``cfg`` taken as :func:`set_config` makes it)."""
-    from ..io.model_store import load_models
-
     cfg = set_config(cfg, technique, test_set)
     technique = cfg.simulate.technique
     if test_set:
@@ -309,6 +309,7 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         raise StageError(f"unknown technique {technique!r}; choose one of {', '.join(SHARD_TECHNIQUES)}")
     p = cfg.pipeline
     workers, seed = workers_for(cfg), int(p.seed)
+    speech_of = None  # speech_items(cfg), read once
     from ..config import corpus_source
 
     # every source this set needs is named before any work starts (no models built in vain)
@@ -320,17 +321,19 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
         # a stereo or odd-rate speech file stops the run now, not after the models (fault-tolerant
         # runs skip and log it in the downsample stage instead); the toy corpus is made first
         ensure_toy_corpus(cfg, echo, overwrite)
-        _, items, work = speech_items(cfg)
-        check_headers(items, work, "speech files")
+        speech_of = speech_items(cfg)
+        check_headers(speech_of[1], speech_of[2], "speech files")
     rep = build_models(cfg, echo, overwrite=overwrite)  # up to date: no work
     models_path = Path(rep.output)
     recordings, _, _ = load_recordings(cfg)
     recordings = [r for r in recordings if rep.downsample.get(r.id) != "failed"]
     speech = []
     if technique != "recorded":
-        speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES)
+        speech = prepare_speech(cfg, workers, need_labels=technique in LABEL_TECHNIQUES, items_of=speech_of)
     noise = prepare_noise(cfg, workers)
-    models = load_models(models_path)
+    from .shards import models_of
+
+    models = models_of(models_path)
     from augment.stages.selection import effective_config
 
     cfg = effective_config(cfg, models)  # the settings the selection chose (explicit keys kept)
@@ -413,10 +416,11 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
     with OutputLock(plan.out_dir, f"ovaug shards build ({plan.technique})"):
         claim_folder(plan.out_dir, output_origin(cfg, "shards"), overwrite, run_inputs(cfg, models=True),
                      writes=SHARD_WRITES)
-        from ..io.model_store import load_models
         from augment.stages.selection import effective_config
 
-        return write_set(effective_config(cfg, load_models(plan.ctx.models_path)), plan, verify)
+        from .shards import models_of
+
+        return write_set(effective_config(cfg, models_of(plan.ctx.models_path)), plan, verify)
 
 
 def claim_evaluation_folder(cfg: Config, out: Path, force: bool = False) -> None:

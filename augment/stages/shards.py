@@ -64,6 +64,12 @@ def _models(path: str, mtime_ns: int):
 
     return load_models(path)
 
+
+def models_of(path) -> object:
+    """The model file at ``path``, loaded once per process while its mtime stays (planning, the
+    selection's settings and the shard jobs of a 1-worker run share one load)."""
+    return _models(str(path), os.stat(path).st_mtime_ns)
+
 @lru_cache(maxsize=4)
 def _noise_list(path: str) -> list:
     return json.loads(Path(path).read_text())
