@@ -382,3 +382,32 @@ def test_log_file_of_ovaug_is_appended_to(tmp_path):
         assert run(["--log-file", empty, "manifest", "--help"]).exit_code == 0
     finally:
         _close_log_handlers()
+
+
+def test_folders_of_audio_a_manifest_lists_are_inputs_and_follow_the_manifests_changes(tmp_path):
+    """The guard's light reading of manifests (issue 23: only the paths, no validation): pairs'
+    ``sources`` and speech ``source`` folders, relative to the manifest, .gz too; what precedes a
+    broken line is kept; a rewritten manifest is read again."""
+    import gzip
+
+    from augment.io.guard import RunInputs
+
+    for d in ("pairs", "speech", "later"):
+        (tmp_path / d).mkdir()
+    m = tmp_path / "rec.jsonl"
+    m.write_text(json.dumps({"id": "a", "sources": {"outer": "pairs/a_o.wav", "inear": "pairs/a_i.wav"}}) + "\n\n"
+                 + "{broken\n" + json.dumps({"id": "b", "source": "later/b.wav"}) + "\n")
+    g = tmp_path / "speech.jsonl.gz"
+    with gzip.open(g, "wt", encoding="utf-8") as f:
+        f.write(json.dumps({"id": "s", "source": str(tmp_path / "speech" / "s.wav")}) + "\n")
+    inputs = RunInputs(manifests=[m, g])
+    assert "listed in" in inputs.input_named(tmp_path / "pairs") and "a_o.wav" in inputs.input_named(tmp_path / "pairs")
+    assert "s.wav" in inputs.input_named(tmp_path / "speech")
+    (tmp_path / "pairs" / "mine.txt").write_text("x")
+    assert "pairs" in inputs.folder_around(tmp_path / "pairs" / "mine.txt")
+    assert inputs.input_named(tmp_path / "later") is None  # after the broken line: not read
+    st = os.stat(m)
+    m.write_text(json.dumps({"id": "b", "source": "later/b.wav"}) + "\n")
+    os.utime(m, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    fresh = RunInputs(manifests=[m])
+    assert "b.wav" in fresh.input_named(tmp_path / "later") and fresh.input_named(tmp_path / "pairs") is None

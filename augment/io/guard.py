@@ -32,6 +32,7 @@ import logging
 import os
 import re
 from collections.abc import Iterable
+from functools import lru_cache
 from pathlib import Path
 
 from .. import __version__
@@ -122,22 +123,40 @@ class RunInputs:
 
 def _listed_audio_folders(manifest: Path) -> dict[Path, str]:
     """``{folder: one audio file in it}`` of the audio files a manifest lists (resolved against
-    the manifest's folder); an unreadable manifest lists nothing here (the stage names it)."""
+    the manifest's folder); an unreadable manifest lists what it could read (the stage names it).
+
+    Only each line's ``sources`` / ``source`` paths are read (``json.loads``, no record
+    validation: this runs before every write of a run), once per manifest version and process."""
+    try:
+        st = os.stat(manifest)
+    except OSError:
+        return {}
+    return dict(_audio_folders_of(str(manifest), st.st_mtime_ns, st.st_size))
+
+
+@lru_cache(maxsize=32)
+def _audio_folders_of(manifest: str, mtime_ns: int, size: int) -> tuple[tuple[Path, str], ...]:
     from ..errors import OvaugError
-    from .manifest.jsonl import read_manifest
     from .manifest.records import resolve
+    from .text import iter_text_lines
 
     out: dict[Path, str] = {}
+    parent = Path(manifest).parent
     try:
-        for rec in read_manifest(manifest):
-            paths = getattr(rec, "sources", None) or {"": getattr(rec, "source", "")}
+        for line in iter_text_lines(manifest):
+            if not line.strip():
+                continue
+            d = json.loads(line)
+            if not isinstance(d, dict):
+                continue
+            paths = d.get("sources") if isinstance(d.get("sources"), dict) else {"": d.get("source")}
             for p in paths.values():
-                if p:
-                    f = resolve(p, manifest.parent)
+                if isinstance(p, str) and p:
+                    f = resolve(p, parent)
                     out.setdefault(Path(f).parent, str(f))
     except (OvaugError, OSError, ValueError):
         pass
-    return out
+    return tuple(out.items())
 
 
 NO_INPUTS = RunInputs()

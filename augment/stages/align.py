@@ -132,8 +132,9 @@ def is_current(item: AlignItem, work_dir: Path, backend: str, tg_dir: str, inven
         data = json.loads(label_path(work_dir, item.id).read_text())
         if backend == "forced" and data.get("method") != "forced":  # a fallback of older versions
             return False
-        return data.get("fingerprint") in (_fingerprint(item, work_dir, backend, tg_dir, inventory),
-                                           _fingerprint(item, work_dir, backend, tg_dir, inventory, False))
+        got = data.get("fingerprint")  # the current form first; the older one only when it differs
+        return (got == _fingerprint(item, work_dir, backend, tg_dir, inventory)
+                or got == _fingerprint(item, work_dir, backend, tg_dir, inventory, False))
     except (OSError, ValueError):
         return False
 

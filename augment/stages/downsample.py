@@ -54,7 +54,8 @@ def is_current(work_dir: Path, item: AudioItem) -> bool:
         import json
 
         data = json.loads(stamp.read_text())
-        ok = data.get("fingerprint") in (_fingerprint(item, work_dir), _fingerprint(item))
+        got = data.get("fingerprint")  # the relative form first; the absolute one only for older stamps
+        ok = got == _fingerprint(item, work_dir) or got == _fingerprint(item)
     except (OSError, ValueError):
         return False
     return ok and all(
