@@ -136,3 +136,25 @@ def test_subset_set_config_reloads_to_the_same_hash(toy_root):
     p.write_text(config_toml(cfg), encoding="utf-8")
     assert config_hash(load_config(p)) == config_hash(cfg)
     assert hashlib.md5(p.read_bytes()).hexdigest() == hashlib.md5(config_toml(cfg).encode()).hexdigest()
+
+
+def test_card_reads_languages_and_licences_without_building_records(tmp_path):
+    """The card reads a manifest's ``language`` (absent: the records' default) and
+    ``custom.license`` / ``licence`` from the raw lines (issue 23); an unreadable manifest gives none."""
+    import json
+    from types import SimpleNamespace
+
+    from augment.io.manifest.records import DEFAULT_LANGUAGE
+    from augment.stages.card import _languages, _manifest_licences
+
+    m = tmp_path / "speech.jsonl"
+    m.write_text("\n".join(json.dumps(d) for d in (
+        {"id": "a", "split": "train", "source": "a.wav", "language": "en-GB", "custom": {"license": "CC-BY-4.0"}},
+        {"id": "b", "split": "train", "source": "b.wav", "custom": {"licence": "CC0-1.0"}},
+        {"id": "c", "split": "train", "source": "c.wav", "language": None})) + "\n")
+    cfg = SimpleNamespace(corpus=SimpleNamespace(text_encoding=""))
+    assert _languages(cfg, [str(m)]) == sorted({"en", DEFAULT_LANGUAGE})
+    assert _manifest_licences(str(m)) == ["CC-BY-4.0", "CC0-1.0"]
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"id": "x", "custom": {"license": "MIT"}}\n{broken\n')
+    assert _manifest_licences(str(bad)) == [] and _languages(cfg, [str(tmp_path / "none.jsonl")]) == []

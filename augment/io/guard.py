@@ -137,18 +137,13 @@ def _listed_audio_folders(manifest: Path) -> dict[Path, str]:
 @lru_cache(maxsize=32)
 def _audio_folders_of(manifest: str, mtime_ns: int, size: int) -> tuple[tuple[Path, str], ...]:
     from ..errors import OvaugError
+    from .manifest.jsonl import manifest_objects
     from .manifest.records import resolve
-    from .text import iter_text_lines
 
     out: dict[Path, str] = {}
     parent = Path(manifest).parent
     try:
-        for line in iter_text_lines(manifest):
-            if not line.strip():
-                continue
-            d = json.loads(line)
-            if not isinstance(d, dict):
-                continue
+        for d in manifest_objects(manifest):
             paths = d.get("sources") if isinstance(d.get("sources"), dict) else {"": d.get("source")}
             for p in paths.values():
                 if isinstance(p, str) and p:

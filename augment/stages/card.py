@@ -135,17 +135,19 @@ def config_toml(cfg: Config, header: str = "") -> str:
 
 
 def _manifest_licences(path: str, encoding: str | None = None) -> list[str]:
-    """Distinct ``custom.license`` / ``custom.licence`` values of a manifest (empty if none)."""
-    from augment.io.manifest.jsonl import read_manifest
+    """Distinct ``custom.license`` / ``custom.licence`` values of a manifest (empty if none; read
+    unvalidated: the stage validated it)."""
+    from augment.errors import OvaugError
+    from augment.io.manifest.jsonl import manifest_objects
 
     found: set[str] = set()
     try:
-        for r in read_manifest(path, encoding=encoding):
-            c = r.custom or {}
+        for r in manifest_objects(path, encoding):
+            c = r.get("custom") if isinstance(r.get("custom"), dict) else {}
             for k in ("license", "licence"):
                 if isinstance(c.get(k), str) and c[k]:
                     found.add(c[k])
-    except (OSError, ValueError):
+    except (OSError, ValueError, OvaugError):
         return []
     return sorted(found)
 
@@ -279,17 +281,20 @@ def _first_sample_meta(out_dir: Path, split: str) -> dict | None:
 
 
 def _languages(cfg: Config, used: list[str]) -> list[str]:
-    """The ``language`` values of the records of the manifests a set was made from."""
-    from augment.io.manifest.jsonl import read_manifest
+    """The ``language`` values of the records of the manifests a set was made from (read
+    unvalidated: the stage validated them)."""
+    from augment.errors import OvaugError
+    from augment.io.manifest.jsonl import manifest_objects
+    from augment.io.manifest.records import DEFAULT_LANGUAGE
 
     found: set[str] = set()
     for path in used:
         try:
-            for r in read_manifest(path, encoding=cfg.corpus.text_encoding or None):
-                lang = getattr(r, "language", None)
+            for r in manifest_objects(path, cfg.corpus.text_encoding or None):
+                lang = r.get("language") or DEFAULT_LANGUAGE  # absent or null: the records' default
                 if isinstance(lang, str) and lang:
                     found.add(lang.split("-")[0].split("_")[0].lower())
-        except (OSError, ValueError):
+        except (OSError, ValueError, OvaugError):
             continue
     return sorted(found)
 

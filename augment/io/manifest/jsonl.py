@@ -60,6 +60,20 @@ def read_manifest(source: PathLike | IO[str], kind: Any = None, encoding: str | 
     else:
         yield from _read_stream(source, str(getattr(source, "name", "<stream>")), kind)
 
+def manifest_objects(path: PathLike, encoding: str | None = None) -> Iterator[dict]:
+    """The JSON objects of a manifest's lines, unvalidated (no records are built): for readers
+    that need a field or two of a manifest a stage has validated, or that must tolerate a bad one
+    (the input guard, the dataset card). Lines that are not objects are skipped; malformed JSON
+    raises ``ValueError`` (``json.JSONDecodeError``), a file that is not there ``OSError``."""
+    from augment.io.text import iter_text_lines
+
+    for line in iter_text_lines(path, encoding):
+        if line.strip():
+            d = json.loads(line)
+            if isinstance(d, dict):
+                yield d
+
+
 def _read_stream(stream: Iterable[str], name: str, kind: Any) -> Iterator[Record]:
     cls = _kind_class(kind)
     for lineno, line in enumerate(stream, start=1):
