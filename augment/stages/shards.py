@@ -108,7 +108,6 @@ def _noise(path: str, mtime_ns: int, budget: int | None = None) -> np.ndarray:
 
 #: frame labels a shard worker keeps (an utterance renders ``samples_per_utterance`` samples)
 LABEL_CACHE_ENTRIES = 1024
-_LABEL_CACHE: OrderedDict = OrderedDict()
 
 
 def _frame_labels(work_dir: str, item_id: str, n5: int, labels: tuple[str, ...]) -> np.ndarray:
@@ -120,16 +119,13 @@ def _frame_labels(work_dir: str, item_id: str, n5: int, labels: tuple[str, ...])
         mtime = os.stat(label_path(Path(work_dir), item_id)).st_mtime_ns
     except OSError:  # no labels: frame_labels names the file and the command to run
         mtime = None
-    key = (work_dir, item_id, int(n5), labels, mtime)
-    got = _LABEL_CACHE.get(key)
-    if got is not None:
-        _LABEL_CACHE.move_to_end(key)
-        return got
+    return _frame_labels_of(work_dir, item_id, int(n5), labels, mtime)
+
+
+@lru_cache(maxsize=LABEL_CACHE_ENTRIES)
+def _frame_labels_of(work_dir: str, item_id: str, n5: int, labels: tuple[str, ...], mtime_ns) -> np.ndarray:
     got = frame_labels(Path(work_dir), item_id, n5, _inventory(labels))
     got.setflags(write=False)
-    _LABEL_CACHE[key] = got
-    if len(_LABEL_CACHE) > LABEL_CACHE_ENTRIES:
-        _LABEL_CACHE.popitem(last=False)
     return got
 
 # --- rendering ------------------------------------------------------------------------------
@@ -212,7 +208,7 @@ def model_inputs(spec: SampleSpec, ctx: Context, n_speech: int, epoch: int = 0) 
     technique = ctx.technique
     if technique != "lowpass":
         mp = Path(ctx.models_path)
-        model = _models(str(mp), mp.stat().st_mtime_ns).model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
+        model = models_of(mp).model(talker if technique in INDIVIDUAL_TECHNIQUES else None)
         if ctx.high_band and model.hb is None:
             raise StageError(f"{mp}: the model file has no high-band transfer; rebuild it with "
                              "`ovaug models build --force` or set [simulate] high_band = false")
