@@ -5,7 +5,9 @@ a terminal's bar, idle stages show nothing."""
 from __future__ import annotations
 
 import logging
+import os
 import time
+from pathlib import Path
 
 import pytest
 
@@ -84,3 +86,32 @@ def test_log_file_gets_the_lines_behind_a_terminal_bar(tmp_path, monkeypatch):
     text = log.read_text()
     assert "shards x: 1/3 samples" in text and "shards x: 2/3 samples" in text, text
     assert "shards x: 3/3 samples (100 %)" in text, text
+
+
+def test_a_killed_runs_unit_folder_is_removed_by_the_next_run(tmp_path, monkeypatch):
+    """A SIGKILLed run cannot remove its ``ovaug-progress-<pid>-*`` folder; the next run's
+    progress removes it, and keeps the folders of live processes and anything else."""
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    child = subprocess.Popen(
+        [sys.executable, "-c", "import time\nfrom augment.stages.progress import Progress, UnitProgress\n"
+         "u = UnitProgress(Progress('x', 1, 'items', bar=False), [1])\nprint(u.folder, flush=True)\ntime.sleep(60)"],
+        env=env, stdout=subprocess.PIPE, text=True)
+    killed = Path(child.stdout.readline().strip())
+    assert killed.is_dir() and killed.parent == tmp_path and f"-{child.pid}-" in killed.name
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    live = tmp_path / f"{progress.FOLDER_PREFIX}{os.getpid()}-keep"
+    other = tmp_path / f"{progress.FOLDER_PREFIX}notapid"
+    live.mkdir()
+    other.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert list(progress_map(abs, [-1, 2], 1, "after a kill", show=False)) == [1, 2]
+    assert not killed.exists(), "the killed run's folder was left behind"
+    assert live.is_dir() and other.is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name]), \
+        "the run's own folder was not removed at its end"

@@ -132,6 +132,55 @@ def _job_file(folder: str, index: int) -> str:
     return os.path.join(folder, str(int(index)))
 
 
+FOLDER_PREFIX = "ovaug-progress-"  # + the parent's pid + "-" + mkdtemp's random part
+
+
+def _pid_alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # e.g. another user's process: alive
+        return True
+    return True
+
+
+def remove_stale_progress_folders(tmp: str) -> list[str]:
+    """Remove the unit-count folders (:class:`UnitProgress`) in ``tmp`` whose parent process is
+    gone: a run that was SIGKILLed (or lost its machine) cannot remove its own. Only this user's
+    folders named ``ovaug-progress-<pid>-*`` whose ``<pid>`` no longer runs are touched (a pid
+    reused by another process keeps its folder until that one ends). Returns the removed paths."""
+    import os
+    import shutil
+
+    removed = []
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return removed
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    for name in names:
+        if not name.startswith(FOLDER_PREFIX):
+            continue
+        pid, sep, _ = name[len(FOLDER_PREFIX):].partition("-")
+        if not sep or not pid.isdigit() or _pid_alive(int(pid)):
+            continue
+        path = os.path.join(tmp, name)
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        import stat
+
+        if not stat.S_ISDIR(st.st_mode) or (uid is not None and st.st_uid != uid):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
 class UnitTicker:
     """What a job (in any process on this machine) calls with the number of its units done so
     far, e.g. ``tick(3)`` after its third sample: it overwrites ``<folder>/<index>``, which the
@@ -156,13 +205,15 @@ class UnitProgress:
     finished job had not reported. A context manager (removes its folder)."""
 
     def __init__(self, prog: Progress, weights: list[int]):
+        import os
         import tempfile
         import threading
 
         self.prog, self.weights = prog, list(weights)
         self.reported = [0] * len(self.weights)
         self.finished: set[int] = set()
-        self.folder = tempfile.mkdtemp(prefix="ovaug-progress-")
+        remove_stale_progress_folders(tempfile.gettempdir())
+        self.folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}-")
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._poll, name="ovaug-progress", daemon=True)
