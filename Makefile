@@ -102,7 +102,7 @@ bench: $(OVAUG)
 	$(BIN)/python bench/long_inputs.py --out bench/long_inputs.json
 	$(BIN)/python bench/online_throughput.py --out bench/online.json
 
-# Reference trainer (ovaug_train/, README "Train a model on the shards"). install-train adds the
+# Reference trainer (ovaug_train/, docs/training.md). install-train adds the
 # 'train' extra (torch, pesq, pystoi, tqdm); torch itself only if it is missing (TORCH= picks the
 # requirement, e.g. TORCH=torch==2.13.0, or a CPU build with PIP_INDEX_URL).
 TORCH  ?= torch
@@ -118,19 +118,19 @@ RUN    ?= runs/toy/$(TECHNIQUE)-$(PRESET)
 train: install-train
 	$(BIN)/ovaug-train train $(SHARDS) --out $(RUN) --preset $(PRESET) $(if $(SEED),--seed $(SEED))
 
-# The paper's downstream comparison (issue 19, README "The downstream comparison"): the comparison
+# The paper's downstream comparison (issue 19, docs/training.md "The downstream comparison"): the comparison
 # world (augment/recipes/compare_world.py) -> per replicate R the shards of every technique with
 # pipeline seed R (other crops, noise, SNRs, directions, talkers a) and the positive control's
 # (pipelines/compare_oracle.toml) -> the test set once (held-out noise COMPARE_TEST_NOISE) ->
 # models of COMPARE_PRESET per condition and replicate (trainer seed R), bootstrap intervals, one table.
-# The paper's own data (README): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
+# The paper's own data (docs/training.md): make compare COMPARE_CONFIG=pipelines/hearpiece_compare.toml
 #   COMPARE_WORLD= COMPARE_ORACLE= COMPARE_TEST_NOISE=/data/dns5/noise_test COMPARE_PRESET=paper
 #   COMPARE_MASK_BOUND=1 COMPARE_LOSS=time_freq_l1 COMPARE_INPUT_NORM=per_mic COMPARE_INEAR_EQ=0 COMPARE_EPOCHS=100 COMPARE_FT_STEPS=0 REPLICATES="0 1 2" COMPARE_JOBS=4 COMPARE_OPTS="--device cuda"
 #   COMPARE_CONDITIONS="recorded si_ind si_avg sd_ind sd_avg random_phoneme lowpass sd_ind_otf sd_ind_ft"
 COMPARE_CONFIG     ?= pipelines/compare.toml
 COMPARE_ORACLE     ?= pipelines/compare_oracle.toml
 COMPARE_WORLD      ?= data/compare_world
-# the measured run (README): 3 recorded train talkers, 6 x 3 test utterances, 16 + 3 corpus talkers (every voice variant)
+# the measured run (docs/training.md): 3 recorded train talkers, 6 x 3 test utterances, 16 + 3 corpus talkers (every voice variant)
 COMPARE_WORLD_OPTS ?= --train-talkers 3 --test-talkers 6 --test-per-talker 3 --corpus-talkers 16 --corpus-val-talkers 3
 COMPARE_TEST_NOISE ?= $(COMPARE_WORLD)/noise/test
 COMPARE_SHARDS     ?= shards/compare

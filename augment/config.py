@@ -111,8 +111,9 @@ class MixConfig:
 
 @dataclass
 class SpatialConfig:
-    # device receivers by name or index in the SOFA files; "" = head HRIRs: receiver 0 is
-    # the outer mic and the in-ear mic is derived (derived_inear).
+    # device receivers by name or index in the SOFA files; "" = a file with receivers named
+    # "outer" and "inear" is used as a device set, any other as head HRIRs: receiver 0 is the
+    # outer mic and the in-ear mic is derived (derived_inear).
     # The toy sets have device receivers "outer" and "inear" (set for toy = true).
     outer_receiver: str = ""
     inear_receiver: str = ""

@@ -16,7 +16,7 @@ def _presets_help() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="ovaug-train", description="Reference FT-JNF own-voice reconstruction trainer for ovaug shards: train, evaluate, compare. README: \"Train a model on the shards\".")
+    ap = argparse.ArgumentParser(prog="ovaug-train", description="Reference FT-JNF own-voice reconstruction trainer for ovaug shards: train, evaluate, compare. docs/training.md.")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     t = sub.add_parser("train", help="train (or resume, or fine-tune) an FT-JNF model on a shard folder",
@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--technique", default="", help="with --on-the-fly: the set's technique [the pipeline's]")
     t.add_argument("--out", required=True, help="run folder (checkpoints, history)")
     t.add_argument("--val", default="", help="shard folder with a val split (.val-shardindex.json) [default: the train folder]")
-    t.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    t.add_argument("--preset", choices=sorted(PRESETS), default="small", help="network size and schedule (above) [small]")
     t.add_argument("--f-hidden", type=int, default=0, help="F-LSTM units [preset]")
     t.add_argument("--t-hidden", type=int, default=0, help="T-LSTM units [preset]")
     t.add_argument("--mask-bound", type=float, default=0.0,
@@ -68,15 +68,15 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="PESQ / STOI / ESTOI of a checkpoint on test shards",
                        description="Wideband PESQ, STOI and ESTOI of the enhanced outer signal vs the clean outer "
                                    "signal, per SNR and overall, beside the unprocessed outer and in-ear signals.")
-    e.add_argument("checkpoint")
+    e.add_argument("checkpoint", help="a checkpoint of ovaug-train train (best.pt or last.pt)")
     e.add_argument("shards", help="test shard folder (ovaug shards build --set test), e.g. shards/toy/test")
     e.add_argument("--out", default="", help="folder for eval.json, eval.md, eval.png [the checkpoint's folder]")
-    e.add_argument("--split", default="test")
-    e.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    e.add_argument("--threads", type=int, default=0)
+    e.add_argument("--split", default="test", help="the split of the shard folder to score [test]")
+    e.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="[auto: cuda if available]")
+    e.add_argument("--threads", type=int, default=0, help="torch CPU threads [torch's default]")
     e.add_argument("--max-samples", type=int, default=0, help="only the first N samples (0 = all)")
     e.add_argument("--unprocessed-cache", default="", help="JSON cache of the unprocessed signals' scores")
-    e.add_argument("--no-plot", action="store_true")
+    e.add_argument("--no-plot", action="store_true", help="do not write eval.png")
 
     from .compare import add_compare_parser
 

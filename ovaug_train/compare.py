@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .data import has_split
-from .presets import DEFAULT_INPUT_NORM, DEFAULT_LOSS, INPUT_NORMS, LOSS_NAMES
+from .presets import DEFAULT_INPUT_NORM, DEFAULT_LOSS, INPUT_NORMS, LOSS_NAMES, PRESETS
 
 # (name, label, shard folder below <root>/r<R>/ (None: on the fly), initialized from) in table order
 CONDITIONS = (
@@ -72,7 +72,7 @@ METRICS = ("pesq", "stoi", "estoi")
 
 def shard_root_from_config(path: str | Path) -> Path:
     """``[shards] out_dir`` of an ovaug pipeline file, or ``shards/<name>`` (name: [pipeline] name
-    or the file's stem), the rule ovaug applies (README, Configuration)."""
+    or the file's stem), the rule ovaug applies (docs/commands.md, "Configuration")."""
     cfg = tomllib.loads(Path(path).read_text())
     out = cfg.get("shards", {}).get("out_dir", "")
     if out:
@@ -87,7 +87,7 @@ def add_compare_parser(sub) -> None:
                    help="ovaug pipeline file whose shards are used (and rendered for the on-the-fly condition)")
     c.add_argument("--shards", default="", help="shard root with r<R>/<technique>/ and test/ [from --config: shards/<name>]")
     c.add_argument("--out", default="runs/compare", help="output folder [runs/compare]")
-    c.add_argument("--preset", default="medium")
+    c.add_argument("--preset", choices=sorted(PRESETS), default="medium", help="every run's size preset (ovaug-train train --preset) [medium]")
     c.add_argument("--mask-bound", type=float, default=0.0,
                    help="the masks' real and imaginary parts within +-B (B tanh; the paper: 1) [0: the preset's]")
     c.add_argument("--loss", choices=sorted(LOSS_NAMES), default=DEFAULT_LOSS,
@@ -103,11 +103,12 @@ def add_compare_parser(sub) -> None:
     c.add_argument("--epochs", type=int, default=0,
                    help="epoch cap of every run [0: the preset's; the paper's schedule ends the runs: halve the lr "
                         "after 3 epochs without improvement, stop after 6]")
-    c.add_argument("--ft-part", choices=("all", "dense", "t_lstm", "f_lstm"), default="all")
+    c.add_argument("--ft-part", choices=("all", "dense", "t_lstm", "f_lstm"), default="all",
+                   help="the layers the fine-tuning condition trains (ovaug-train train --finetune) [all]")
     c.add_argument("--conditions", nargs="+", default=[c[0] for c in CONDITIONS],
                    choices=[c[0] for c in CONDITIONS], metavar="NAME", help="a subset of: %(choices)s")
     c.add_argument("--jobs", type=int, default=2, help="parallel jobs, one torch thread each [2]")
-    c.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    c.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="[cpu]")
     c.add_argument("--max-test-samples", type=int, default=0, help="evaluate on the first N test samples only")
     c.add_argument("--bootstrap", type=int, default=BOOTSTRAP, help=f"bootstrap resamples [{BOOTSTRAP}]")
     c.add_argument("--table-only", action="store_true", help="only (re)write the table from finished runs")

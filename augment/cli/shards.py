@@ -32,7 +32,7 @@ def shards() -> None:
 @click.option("--talkers", type=int, default=None, help="Recording-effort subset of the models: train talkers (0 = all).")
 @click.option("--utterances", type=int, default=None, help="Recording-effort subset of the models: utterances per talker (0 = all).")
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: from config, 0.5]")
-@click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: flac24]")
+@click.option("--format", "fmt", type=click.Choice(["flac24", "npy"]), default=None, help="Audio encoding. [default: from config, flac24]")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None,
               help="Shard root; the set goes to <root>/<technique>[-T<N>-U<M>]/. [default: from config, shards/<name>]")
 @click.option("--force", is_flag=True, help="Overwrite a shard folder (or models, work folder) made from other inputs, "

@@ -243,7 +243,8 @@ def models_plot(file, talker, out, force) -> None:
 @click.argument("in_wav", type=click.Path(dir_okay=False, exists=True))
 @click.argument("out_wav", type=click.Path(dir_okay=False))
 @click.option("--models", "models_file", type=click.Path(dir_okay=False), required=True, help="Model file (HDF5).")
-@click.option("--technique", type=click.Choice(TECHNIQUES), default="speech_dependent_individual")
+@click.option("--technique", type=click.Choice(TECHNIQUES), default="speech_dependent_individual", show_default=True,
+              help="Simulation technique (docs/stages.md \"Simulate\").")
 @click.option("--talker", default=None, help="Model talker a for individual techniques. [default: the first]")
 @click.option("--alpha", type=float, default=None, help="RTF smoothing constant, eq. (11). [default: the model file's]")
 @click.option("--text", default=None, help="Transcript, for forced alignment (else the phone loop).")

@@ -30,7 +30,7 @@ the simulated in-ear level is the recorded one, and its coherence with the outer
 with :mod:`augment.fidelity`: within 0.06 per octave band 125 Hz–2 kHz, 0.08 at 63 Hz, which is one
 31 Hz bin of the evaluation grid). Scaling with the frame's energy over *all* bins (rather than
 with the outer power in the bin or an octave around it) is the choice that transfers best to
-talkers outside the model (estimation-talker cross-validation of ``ovaug evaluate``; README,
+talkers outside the model (estimation-talker cross-validation of ``ovaug evaluate``; docs/measured.md,
 "Fidelity on real pairs").
 
 **Envelope-following part** (issue #20, ``[simulate] incoherent_envelope`` β, default 0.5;

@@ -28,7 +28,7 @@ with ``y5k`` the paper's 5 kHz-model output at 16 kHz (every technique, unchange
 the outer STFT. With the default resampler (:mod:`augment.dsp.resample`, ``"sharp"``) the 5 kHz path
 is flat to 2.3 kHz (±0.02 dB) and alias-free to −60 dB up to 2.4 kHz; with ``"scipy-default"`` (the
 filter before issue #8) it is flat (±0.04 dB) below 2.1 kHz with aliasing < −50 dB, and at 2.4 kHz
-−6 dB with aliasing at −13 dB (white noise, README "High band"). So the low band is kept where it
+−6 dB with aliasing at −13 dB (white noise, docs/stages.md "High band"). So the low band is kept where it
 is clean and the resampler's transition band, aliasing and images above 2.4 kHz are replaced by
 the high band. Real gains per bin delay
 nothing, so the bands stay time-aligned (each carries its own estimated phase); with equal
@@ -37,7 +37,7 @@ roll-off inside the transition band (≤ 0.06 dB at 2.35 kHz with ``"sharp"``, �
 2.27 kHz with ``"scipy-default"``; measured, ``bench/resampler_response.py``); what the join changes
 below 1.9 kHz is ≤ −84 dB (white noise, Welch).
 
-Choices measured (README "Measured", high band): no smoothing of the sums over frequency
+Choices measured (docs/measured.md, high band): no smoothing of the sums over frequency
 (pooling ±2 or ±6 bins changed the toy's full-band LSD by ≤ 0.06 dB and made TAPS and EBEN worse);
 the least-squares phase, not a magnitude-only transfer with a fitted delay (equal level errors
 and LSDs within 0.3 dB, the toy's high-band coherence 0.728 vs 0.711; its impulse response is less

@@ -259,7 +259,7 @@ class RTFModelSet:
             # the talkers' own residuals summed: the in-ear power a talker's own transfer leaves
             # unexplained. The residual of the pooled transfer would also count the differences
             # between the talkers' transfers as incoherent power, which no recorded pair has
-            # (toy, talker split: SI averaged LSD 11.95 dB with it; README "Coherence-matched model").
+            # (toy, talker split: SI averaged LSD 11.95 dB with it; docs/stages.md "Coherence-matched model").
             own = [self.model_ls(t) if ls else self.model(t) for t in self.talkers]
             m.residual = np.sum([o.residual for o in own], axis=0)
             m.si_residual = np.sum([o.si_residual for o in own], axis=0)

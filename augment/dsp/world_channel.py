@@ -15,7 +15,7 @@ the pass band, so the in-ear channel keeps energy above 2.5 kHz) are the talker'
 ``r_c`` the class's. The multiplicative ``z`` makes the channel partially coherent with the outer
 microphone: the expected magnitude-squared coherence of the own-voice parts in a band where
 ``H`` is constant is ``1 / (1 + q_t(f))``, falling with frequency (``s > 0``), as in the recorded
-TAPS pairs (README: octave-band MSC 0.06-0.50, 63 Hz-2 kHz); with ``H`` changing with the
+TAPS pairs (docs/stages.md: octave-band MSC 0.06-0.50, 63 Hz-2 kHz); with ``H`` changing with the
 phonemes it is lower still. Body noise (low-passed Gaussian noise) and a microphone noise floor
 are added by :func:`world_inear`.
 
