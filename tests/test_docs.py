@@ -32,6 +32,39 @@ def test_readme_is_short_and_holds_the_two_commands():
         assert (REPO / target).is_file(), f"README.md links {target}, which does not exist"
 
 
+# text that sends a reader to a section: README "Spatialize", docs/stages.md "High band" (with or
+# without a comma, the quotes straight or curly, over a line break with a comment's "# ")
+_SECTION_REF = re.compile(r'(?<![\w/"\'.])(README(?:\.md)?|docs/[\w-]+\.md)(?:,\s*|\s+)(?:#\s*)?["\u201c]([A-Z][^"\u201d\n]*(?:\n#?\s*[^"\u201d\n]+)?)["\u201d]')
+_REF_SOURCES = ("augment", "ovaug_train", "pipelines", "manifests", "docs", "bench", "tests")
+
+
+def _sections(page: Path) -> set[str]:
+    """The headings and bold run-in headings (``**High band** (...)``) of a markdown page."""
+    text = page.read_text(encoding="utf-8")
+    heads = {h.strip() for h in re.findall(r"^#+\s+(.+)$", text, re.M)}
+    heads |= {b.strip().rstrip(".") for b in re.findall(r"\*\*([^*]+?)\*\*", text)}
+    return {re.sub(r"\s+", " ", h) for h in heads}
+
+
+def test_references_to_a_named_section_find_it():
+    """A "see README 'X'" in the code, pipelines or docs names a heading (or a bold run-in
+    heading) that exists in that page: sections move out of the README into docs/."""
+    files = [REPO / "README.md", REPO / "Makefile"]
+    for d in _REF_SOURCES:
+        files += [f for f in (REPO / d).rglob("*") if f.suffix in (".py", ".md", ".toml") and f.is_file()]
+    dead = []
+    for f in files:
+        if f.name == "test_docs.py":
+            continue
+        text = f.read_text(encoding="utf-8", errors="replace")
+        for page, name in _SECTION_REF.findall(text):
+            target = REPO / (page if page.endswith(".md") else "README.md")
+            name = re.sub(r"\s+", " ", re.sub(r"\n#?", " ", name)).strip()
+            if not target.is_file() or not any(name == h or h.startswith(name) for h in _sections(target)):
+                dead.append(f"{f.relative_to(REPO)}: {page} \"{name}\"")
+    assert not dead, "references to sections that do not exist:\n" + "\n".join(dead)
+
+
 def test_every_page_is_in_the_navigation_and_every_entry_exists():
     nav = re.findall(r"^\s+- [^:]+: (\S+\.md)\s*$", (REPO / "mkdocs.yml").read_text(), re.M)
     pages = sorted(p.name for p in DOCS.glob("*.md"))

@@ -1,4 +1,4 @@
-"""The layers of the package and who may import whom (README "Code layout", issue #12).
+"""The layers of the package and who may import whom (docs/code-layout.md, issue #12).
 
     cli ─► stages ─► { dsp, align, io, recipes }      io ─► dsp (data types only)
                 only stages/pipeline chains stages     dsp ─► nothing of ours but constants and errors

@@ -1,4 +1,4 @@
-"""The reference trainer (ovaug_train/, README "Train a model on the shards") on toy shards.
+"""The reference trainer (ovaug_train/, docs/training.md) on toy shards.
 
 Skipped, with the reason, where torch (or pesq / pystoi for the evaluation tests) cannot be
 imported: CI installs the on-disk CPU build of torch when it can (.ci/run) and the rest from
