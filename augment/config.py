@@ -213,6 +213,12 @@ def _merge(base: dict, over: dict, where: str, origin: str) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
         if k not in base:
+            if not where:  # a table name
+                import difflib
+
+                near = difflib.get_close_matches(k, base, n=1)
+                hint = f" (did you mean [{near[0]}]?)" if near else ""
+                raise ConfigError(f"{origin}: unknown section [{k}]{hint}; known: {', '.join(base)}")
             raise ConfigError(f"{origin}: unknown key [{where}] {k!r}; known: {', '.join(base)}")
         if isinstance(base[k], dict):
             if not isinstance(v, dict):
@@ -408,8 +414,9 @@ def _schema() -> dict:
     from .constants import TECHNIQUES
 
     return {
-        ("pipeline", "name"): (lambda v: set(v) <= _NAME_CHARS,
-                               "letters, digits, '.', '_' or '-' (it names output folders)"),
+        ("pipeline", "name"): (lambda v: set(v) <= _NAME_CHARS and not v.startswith("."),
+                               "letters, digits, '.', '_' or '-', not starting with '.' (it names output folders: "
+                               "'..' would put them beside work/ and shards/)"),
         ("pipeline", "seed"): _range(0, integer=True),
         ("pipeline", "workers"): (lambda v: _is_int(v) and (v >= 1 or v == -1), "an integer ≥ 1, or -1 for all cores"),
         ("pipeline", "backend"): _choices("loky", "dask"),

@@ -45,3 +45,21 @@ def test_load_config_still_checks_ranges(tmp_path):
     p.write_text("[mix]\nsnr_min_db = 30\nsnr_max_db = 10\n")
     with pytest.raises(ConfigError, match=r"bad.toml: \[mix\] snr_min_db = 30 is above snr_max_db"):
         load_config(p)
+
+
+@pytest.mark.parametrize("name", ["..", ".", ".hidden"])
+def test_a_pipeline_name_that_would_leave_the_output_folders_is_refused(tmp_path, name):
+    """[pipeline] name = ".." made work/../ and shards/../<technique>/: the user's project folder."""
+    p = tmp_path / "dots.toml"
+    p.write_text(f'[pipeline]\nname = "{name}"\n')
+    with pytest.raises(ConfigError, match=r"dots.toml: \[pipeline\] name = .*not starting with '\.'"):
+        load_config(p)
+    p.write_text('[pipeline]\nname = "my.device_2"\n')
+    assert load_config(p).pipeline.name == "my.device_2"
+
+
+def test_a_misspelt_section_is_named_as_a_section(tmp_path):
+    p = tmp_path / "sec.toml"
+    p.write_text("[shard]\nmax_count = 3\n")
+    with pytest.raises(ConfigError, match=r"sec.toml: unknown section \[shard\] \(did you mean \[shards\]\?\)"):
+        load_config(p)

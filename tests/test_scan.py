@@ -219,3 +219,22 @@ def test_manifest_speech_talker_from_name_and_per_file(tmp_path):
     assert "4 talkers (one per file)" in res.output
     res = run(main, ["manifest", "speech", str(root), str(out2), "--talker-per-file", "--talker-from-name", "(x)"])
     assert res.exit_code == 2
+
+
+def test_scans_skip_folders_ovaug_made_below_the_root(tmp_path):
+    """Another run's work folder or shard set inside a noise or speech folder (it carries
+    .ovaug-origin.json) holds resampled speech and recordings: never noise, never corpus."""
+    root = tmp_path / "noise"
+    _wav(root / "dishes.wav")
+    other = root / "w"
+    _wav(other / "speech" / "audio" / "16k" / "c04_s01.outer.flac")
+    _wav(other / "audio" / "16k" / "t04_u00.inear.flac")
+    (other / ".ovaug-origin.json").write_text("{}")
+    got = scan_audio(root, EXTS)
+    assert got.files == [root / "dishes.wav"]
+    assert got.skipped == {"ovaug output folder": 1}
+    assert "1 ovaug output folder" in got.summary()
+    assert noise_files(str(root)) == [root / "dishes.wav"]
+    # the root itself may be one (a folder of ovaug's, scanned on purpose)
+    assert scan_audio(other, EXTS).files == [other / "audio" / "16k" / "t04_u00.inear.flac",
+                                             other / "speech" / "audio" / "16k" / "c04_s01.outer.flac"]

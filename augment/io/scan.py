@@ -5,7 +5,9 @@
 * it never enters hidden folders (``.git``, ``.venv``, ``.Trash``: name starts with ``.``),
   ``__pycache__``, ``site-packages``, any Python virtual environment (a folder holding
   ``pyvenv.cfg``, whatever its name), nor the folders passed in ``exclude`` (a run's own work and
-  output folders, so a rerun never reads its own resampled copies back as inputs);
+  output folders, so a rerun never reads its own resampled copies back as inputs), nor any
+  folder below ``root`` that ovaug made (it holds ``.ovaug-origin.json``: another run's work
+  folder or shard set, whose resampled speech and recordings are no one's noise or corpus);
 * it skips hidden files (``.DS_Store``, ...), macOS resource forks (``._x.wav``, written beside
   every file copied from a Mac to a non-Mac volume; they end in ``.wav`` but hold no audio),
   dangling symlinks and files whose extension is not an audio one -- and counts each reason, so
@@ -25,6 +27,7 @@ from pathlib import Path
 from typing import Union
 
 from ..errors import OvaugError
+from .origin import MARKER as OUTPUT_MARKER  # the record of a folder ovaug writes
 
 __all__ = ["ScanError", "ScanResult", "scan_audio", "SKIP_REASONS"]
 
@@ -40,6 +43,7 @@ SKIP_REASONS: tuple[str, ...] = (
     "hidden folder",
     "Python folder",
     "excluded folder",
+    "ovaug output folder",
     "unreadable folder",
     "repeated folder",
 )
@@ -50,6 +54,7 @@ _PLURAL = {
     "hidden folder": "hidden folders",
     "Python folder": "Python folders",
     "excluded folder": "excluded folders",
+    "ovaug output folder": "ovaug output folders",
     "unreadable folder": "unreadable folders",
     "repeated folder": "repeated folders",
 }
@@ -129,6 +134,8 @@ def scan_audio(root: PathLike, extensions: Iterable[str], exclude: Iterable[Path
                 result._skip("Python folder")
             elif any(_inside(real, e) for e in excluded):
                 result._skip("excluded folder")
+            elif os.path.isfile(os.path.join(path, OUTPUT_MARKER)):
+                result._skip("ovaug output folder")
             elif real in seen:
                 result._skip("repeated folder")
             else:
