@@ -79,6 +79,11 @@ PAIR_MAX_HIGH_LEVEL_EXCESS_DB = 6.0  # dB, the in-ear may be at most this much l
 PAIR_MAX_LAG_MS = 10.0  # ms, |lag| of the in-ear re the outer (GCC-PHAT, 100 Hz-2 kHz) allowed
 #   (real pairs: within 4.9 ms, EBEN's clocks drift by 6.8 ms over 36 s; 20 ms delays: >= 15 ms)
 PAIR_LAG_SEARCH_MS = 300.0  # ms, lags searched either side
+PAIR_MIN_LAG_PEAK = 6.0  # GCC-PHAT peak (standard deviations of the correlation over the searched lags)
+#   below which outer and in-ear share no distinct lag: not one take (real pairs: 8.5-47, EBEN in 85 dB
+#   noise lowest; an outer with another take's in-ear, 14 real and toy pairs: 3.6-5.3, except toy
+#   pairs of one synthetic voice speaking the same sentence, 6.9-10.9; white noise over N lags:
+#   about sqrt(2 ln N) = 4.3 for the 9601 lags at 16 kHz)
 PAIR_LAG_BAND_HZ = (100.0, 2000.0)  # Hz, band of the lag's cross-correlation
 PAIR_COPY_MIN_MSC = 0.99  # median outer/in-ear coherence (100 Hz-7 kHz) at or above which, with
 PAIR_COPY_MAX_DEV_DB = 1.0  # dB, |H| within this of 0 dB everywhere, the in-ear is a copy of the outer

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from augment.constants import PAIR_MAX_LAG_MS
+from augment.constants import PAIR_MAX_LAG_MS, PAIR_MIN_LAG_PEAK
 from augment.dsp.plausibility import aligned_pair, pair_plausibility
 
 from conftest import SHARED_DATA, write_config
-from test_bad_input import corpus, expect_error, inear, outer, run  # noqa: F401, F811
+from test_bad_input import corpus, expect_error, inear, no_partial_output, outer, run  # noqa: F401, F811
 
 PAIRED = SHARED_DATA / "paired_body"
 
@@ -93,6 +93,39 @@ def test_a_lead_is_reported_as_a_lead_and_aligned_pair_undoes_a_lag():
     assert len(a) == len(b) == fs - 480 and np.array_equal(a, b)
 
 
+def _another_takes_inear(xo, xi_other):
+    """The in-ear file of another take, cut or zero-padded to the outer's length."""
+    y = np.zeros(len(xo))
+    y[: min(len(xo), len(xi_other))] = xi_other[: len(xo)]
+    return y
+
+
+def test_another_takes_inear_shares_no_distinct_lag(toy_root):
+    """An outer file with the in-ear file of another talker or take: its GCC-PHAT lag is noise
+    (here and there within ±10 ms by chance), so the pair is refused for that, not for a lag."""
+    rec = toy_root / "toy" / "recordings"
+    for a, b in [("t01/t01_u00", "t03/t03_u00"), ("t02/t02_u00", "t04/t04_u01"), ("t05/t05_u00", "t01/t01_u01")]:
+        xo, fs = sf.read(rec / f"{a}_outer.flac")
+        own = pair_plausibility(xo, sf.read(rec / f"{a}_inear.flac")[0][: len(xo)], fs)
+        assert own.ok and own.lag_peak >= PAIR_MIN_LAG_PEAK + 10, (a, own)
+        m = pair_plausibility(xo, _another_takes_inear(xo, sf.read(rec / f"{b}_inear.flac")[0]), fs)
+        assert m.lag_peak < PAIR_MIN_LAG_PEAK, (a, b, m.lag_peak)
+        assert [p for p in m.problems if p.startswith("outer and in-ear share no distinct lag")], (a, b, m.problems)
+        assert not [p for p in m.problems if "outer by" in p], m.problems  # a lag of noise is no lag
+
+
+@pytest.mark.skipif(not PAIRED.is_dir(), reason=f"{PAIRED} not found (the real TAPS / EBEN pairs)")
+def test_real_outer_with_another_real_pairs_inear_is_refused():
+    pairs = _real_pairs()
+    for (n1, po, _), (n2, _, pi) in zip(pairs, pairs[1:] + pairs[:1]):
+        xo, fs = sf.read(po)
+        xi, fi = sf.read(pi)
+        if fi != fs:
+            continue
+        m = pair_plausibility(xo, _another_takes_inear(xo, xi), fs)
+        assert any(p.startswith("outer and in-ear share no distinct lag") for p in m.problems), (n1, n2, m)
+
+
 # --- the build: where the pairs are read -----------------------------------------------------
 
 
@@ -128,6 +161,22 @@ def test_delayed_inear_stops_the_build_and_align_lag_auto_shifts_it(corpus):
     stamp = json.loads((root / "work" / "bad" / "audio" / "stamps" / "t01_u00.json").read_text())
     assert stamp["inear_shift_samples"] in range(1600, 1610) and abs(stamp["pair"]["lag_ms"]) < 1
     assert stamp["num_samples_in"] == len(xi) - stamp["inear_shift_samples"]
+
+
+def test_another_talkers_inear_is_refused_with_align_lag_auto_too(corpus):
+    """The audit's case: a pair whose in-ear file is another talker's measured a lag of 164 ms, and
+    align_lag = "auto" shifted it by that and built the models."""
+    root, cfg = corpus
+    xo, fs = sf.read(outer(root))
+    other, _ = sf.read(root / "toy" / "recordings" / "t02" / "t02_u01_inear.flac")
+    _rewrite(inear(root), _another_takes_inear(xo, other), fs)
+    for extra in ([], ["--align-lag", "auto"]):
+        r = run(["models", "build", "--config", str(cfg), *extra])
+        assert r.exit_code == 1, r.output
+        assert f"{outer(root)} + {inear(root)} (t01_u00): implausible outer/in-ear pair" in r.output, r.output
+        assert "share no distinct lag" in r.output and "another recording" in r.output, r.output
+        assert 'align_lag = "auto"' not in r.output, r.output  # no advice to shift by a lag of noise
+        no_partial_output(root)
 
 
 def test_pair_check_warn_uses_the_pair_and_logs_the_evidence(corpus):

@@ -15,6 +15,10 @@ copied and delayed variants, ``bench/pair_plausibility.py``):
   100 Hz–2 kHz within ±``PAIR_LAG_SEARCH_MS`` (300 ms), positive when the in-ear is later, must be
   within ±``PAIR_MAX_LAG_MS`` (10 ms). Real pairs: within 4.9 ms (EBEN's two recorders drift
   apart by 6.8 ms over 36 s, so a long take has no single lag); a 20 ms delay measures ≥ 15 ms.
+* **one take**: that peak must stand at least ``PAIR_MIN_LAG_PEAK`` (6) standard deviations above
+  the correlation over the searched lags; otherwise the two files share no distinct lag (another
+  take's or talker's in-ear file: 3.6–5.3; real pairs: 8.5–47), and the lag it found means nothing
+  (it is not reported as one, and ``align_lag = "auto"`` does not shift by it).
 * **copy**: a sample-for-sample copy, or a pair whose median magnitude-squared coherence over
   100 Hz–7 kHz is ≥ ``PAIR_COPY_MIN_MSC`` (0.99) with ``|H| = |P_io / P_oo|`` within
   ``PAIR_COPY_MAX_DEV_DB`` (1 dB) of 0 dB in every bin there (real pairs: MSC ≤ 0.96, |H| off
@@ -36,6 +40,7 @@ from ..constants import (
     PAIR_LOW_BAND_HZ,
     PAIR_MAX_HIGH_LEVEL_EXCESS_DB,
     PAIR_MAX_LAG_MS,
+    PAIR_MIN_LAG_PEAK,
     PAIR_MIN_HIGH_SHARE_DROP_DB,
 )
 
@@ -152,7 +157,12 @@ def pair_plausibility(outer: np.ndarray, inear: np.ndarray, fs: int) -> PairPlau
     if level > PAIR_MAX_HIGH_LEVEL_EXCESS_DB:
         problems.append(f"the in-ear is {level:.1f} dB louder than the outer above {hi_band[0] / 1e3:g} kHz "
                         f"(limit +{PAIR_MAX_HIGH_LEVEL_EXCESS_DB:g} dB; swapped files?)")
-    if abs(lag_ms) > PAIR_MAX_LAG_MS:
+    if peak < PAIR_MIN_LAG_PEAK and not identical:
+        problems.append(f"outer and in-ear share no distinct lag: the GCC-PHAT peak over {PAIR_LAG_BAND_HZ[0]:g} Hz–"
+                        f"{PAIR_LAG_BAND_HZ[1] / 1e3:g} kHz is {peak:.1f} standard deviations (one take: ≥ "
+                        f"{PAIR_MIN_LAG_PEAK:g}; files of different takes or talkers: about 4–5): is the in-ear "
+                        "file of another recording?")
+    elif abs(lag_ms) > PAIR_MAX_LAG_MS:
         problems.append(f"in-ear {'lags' if lag > 0 else 'leads'} outer by {abs(lag_ms):.1f} ms "
                         f"(limit ±{PAIR_MAX_LAG_MS:g} ms; GCC-PHAT over {PAIR_LAG_BAND_HZ[0]:g} Hz–"
                         f"{PAIR_LAG_BAND_HZ[1] / 1e3:g} kHz, peak {peak:.1f} standard deviations)")

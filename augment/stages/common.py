@@ -444,11 +444,12 @@ def read_item(item: AudioItem) -> tuple[dict[str, np.ndarray], int, dict]:
     signals = {c: x[:n] for c, x in signals.items()}
     info: dict = {}
     if item.pair_check and {"outer", "inear"} <= set(signals):
+        from augment.constants import PAIR_MIN_LAG_PEAK
         from augment.dsp.plausibility import aligned_pair, pair_plausibility
 
         m = pair_plausibility(signals["outer"], signals["inear"], fs0)
         shift = 0
-        if item.align_lag == "auto" and m.lag_samples:
+        if item.align_lag == "auto" and m.lag_samples and m.lag_peak >= PAIR_MIN_LAG_PEAK:  # a lag of one take
             shift = m.lag_samples
             signals["outer"], signals["inear"] = aligned_pair(signals["outer"], signals["inear"], shift)
             m = pair_plausibility(signals["outer"], signals["inear"], fs0)
