@@ -245,6 +245,8 @@ def test_moving_the_project_keeps_every_output_up_to_date(toy_root, tmp_path, mo
         else:
             os.rename(tmp_path / "copied", moved)
         monkeypatch.chdir(moved)
+        c = run(["check", "--config", "p.toml"])  # the audit: check refused the copied work folder the build took
+        assert c.exit_code == 0 and "was made by" not in c.output, c.output
         r = run(args)
         assert r.exit_code == 0, r.output
         assert "0 shards written, 12 up to date" in r.output, r.output

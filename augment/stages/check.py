@@ -343,14 +343,17 @@ def _languages(cfg: Config, records, rep: CheckReport) -> None:
 
 
 def _outputs(cfg: Config, rep: CheckReport) -> None:
-    from ..io.origin import check_origin, output_origin, read_folder_origin
-    from augment.stages.common import claim_model_file
+    from ..io.origin import claim_folder, output_origin
+    from augment.stages.common import WORK_WRITES, claim_model_file, run_inputs
 
     p, e, sh = cfg.pipeline, cfg.estimate, cfg.shards
     lines = [f"pipeline {p.name!r}: work {p.work_dir}/, models {e.output}, "
              f"shards {sh.out_dir}/<technique>{subset_suffix(cfg)}/"]
     try:
-        check_origin(read_folder_origin(Path(p.work_dir)), output_origin(cfg, "work"), f"{p.work_dir}/", False)
+        # the build's own decision (augment.stages.common.claim_work_folder), writing nothing: a
+        # project copied or moved with its work folder is up to date here as there
+        claim_folder(p.work_dir, output_origin(cfg, "work"), False, run_inputs(cfg), writes=WORK_WRITES,
+                     check_only=True)
         claim_model_file(cfg, Path(e.output), False)
     except OvaugError as err:
         rep.problems.append(str(err))
