@@ -69,6 +69,31 @@ def test_latin1_is_an_error_with_offset_line_and_guess(tmp_path):
     assert [line.rstrip("\n") for line in iter_text_lines(p, "latin-1")][1] == GERMAN
 
 
+def test_a_named_encoding_leaves_utf8_and_utf16_files_intact(tmp_path):
+    """The audit's folder: one latin-1 transcript, the others UTF-8 without a mark or UTF-16 with
+    one; --encoding latin-1 gave 'KÃ¶nnen' and 'ÿþD\x00i\x00e' for them, which check passed."""
+    files = {"latin1": GERMAN.encode("latin-1"), "utf8": GERMAN.encode(), "utf16": GERMAN.encode("utf-16"),
+             "ascii": b"Guten Tag."}
+    for name, data in files.items():
+        (tmp_path / f"{name}.txt").write_bytes(data)
+        text = read_text_file(tmp_path / f"{name}.txt", "latin-1")
+        assert text == (GERMAN if name != "ascii" else "Guten Tag."), (name, text)
+    assert read_text_file(tmp_path / "utf8.txt", "cp1252") == GERMAN
+
+
+def test_nul_characters_are_utf16_without_a_mark(tmp_path):
+    f = tmp_path / "u.txt"
+    f.write_bytes("Guten Tag.".encode("utf-16-le"))  # no byte-order mark: valid UTF-8 and latin-1 bytes
+    for enc in (None, "latin-1"):
+        with pytest.raises(TextEncodingError, match=r"u.txt: holds NUL characters \(line 1\): it looks like UTF-16"):
+            read_text_file(f, enc)
+    assert read_text_file(f, "utf-16-le") == "Guten Tag."
+    m = tmp_path / "m.jsonl"
+    m.write_bytes(b'{"id": "a"}\n{"id": "b\x00"}\n')
+    with pytest.raises(TextEncodingError, match=r"m.jsonl: holds NUL characters \(line 2\)"):
+        list(iter_text_lines(m))
+
+
 def test_guess_tells_cp1252_and_utf16_apart():
     assert guess_encoding("„Zitat“ – gut".encode("cp1252")) == "cp1252 (Windows-1252)"
     assert guess_encoding("Grüße".encode("latin-1")) == "latin-1/cp1252"
@@ -94,6 +119,9 @@ def paired(tmp_path):
         _wav(root / "t1" / f"{u}_inear.wav", 2)
     (root / "t1" / "u1.txt").write_bytes(GERMAN.encode("latin-1"))
     (root / "t1" / "u2.txt").write_bytes(BOM + "Straße".encode())
+    _wav(root / "t1" / "u3_outer.wav", 3)
+    _wav(root / "t1" / "u3_inear.wav", 4)
+    (root / "t1" / "u3.txt").write_bytes("Können Sie mir sagen, wie spät es ist?".encode())  # UTF-8, no mark
     return root
 
 
@@ -105,7 +133,8 @@ def test_latin1_transcript_of_paired_recordings(paired, tmp_path):
     r = _invoke(["manifest", "paired", str(paired), str(out), "--encoding", "latin-1"])
     assert r.exit_code == 0, r.output
     texts = {d["id"]: d["text"] for d in map(json.loads, out.read_text(encoding="utf-8").splitlines())}
-    assert texts == {"t1_u1": GERMAN, "t1_u2": "Straße"}  # UTF-8 out, BOM stripped
+    assert texts == {"t1_u1": GERMAN, "t1_u2": "Straße",  # UTF-8 out, BOM stripped
+                     "t1_u3": "Können Sie mir sagen, wie spät es ist?"}  # the UTF-8 file not read as latin-1
 
 
 def test_latin1_splits_tsv(paired, tmp_path):
@@ -143,7 +172,7 @@ def test_latin1_manifest_validate_and_check(paired, tmp_path):
     r = _invoke(["manifest", "validate", str(latin)])
     _one_line_error(r, str(latin), "line 1", "latin-1", "--encoding latin-1")
     r = _invoke(["manifest", "validate", str(latin), "--encoding", "latin-1"])
-    assert r.exit_code == 0 and "2 recordings OK" in r.output, r.output
+    assert r.exit_code == 0 and "3 recordings OK" in r.output, r.output
 
     _wav(tmp_path / "noise" / "n.wav", 5, seconds=2.0)
     cfg = tmp_path / "own.toml"
@@ -156,7 +185,7 @@ def test_latin1_manifest_validate_and_check(paired, tmp_path):
     cfg.write_text(body.replace("toy = false\n", 'toy = false\ntext_encoding = "latin-1"\n'), encoding="utf-8")
     r = _invoke(["check", "--config", str(cfg)])
     assert "not UTF-8" not in r.output, r.output
-    assert f"{latin}: 2 pairs" in r.output, r.output
+    assert f"{latin}: 3 pairs" in r.output, r.output
 
 
 def test_latin1_comment_in_the_pipeline_config(tmp_path):

@@ -11,7 +11,13 @@ Every text file a user gives goes through :func:`read_text_file` or :func:`iter_
 - with an ``encoding`` (``--encoding latin-1``, ``[corpus] text_encoding = "latin-1"``) the bytes
   are decoded with it, strictly (a byte it cannot decode is a one-line error too), except that a
   file starting with the UTF-8 byte-order mark is UTF-8 whatever encoding is named (one folder
-  may mix latin-1 files with UTF-8 files from a Windows editor; the mark is unambiguous).
+  may mix latin-1 files with UTF-8 files from a Windows editor; the mark is unambiguous), one
+  starting with a UTF-16 mark is UTF-16, and (:func:`read_text_file`, a whole file) one whose bytes
+  are valid UTF-8 with non-ASCII characters is UTF-8: read as latin-1 or cp1252 those byte pairs
+  become "Ã¶"-like letter-and-symbol pairs, which no text in those encodings holds, so
+  ``--encoding latin-1`` for the latin-1 files of a folder leaves its UTF-8 files intact;
+- text holding NUL characters (U+0000, what UTF-16 without a mark looks like as UTF-8 or latin-1)
+  is a :class:`TextEncodingError` too: no transcript or manifest holds one.
 
 Nothing is ever decoded by guessing: a wrong guess would put wrong characters into the text given
 to G2P without a word.
@@ -90,11 +96,26 @@ def _error(path: object, data: bytes, start: int, hint: str, encoding: str | Non
 
 def _decode(data: bytes, path: object, encoding: str | None, hint: str, offset: int = 0,
             line: int | None = None) -> str:
-    """``data`` decoded strictly with ``encoding`` (``None``: UTF-8), else :func:`_error`."""
+    """``data`` decoded strictly with ``encoding`` (``None``: UTF-8), else :func:`_error`; text
+    with a NUL character is an error too (UTF-16 read as a one-byte encoding)."""
     try:
-        return data.decode(encoding or "utf-8")
+        text = data.decode(encoding or "utf-8")
     except UnicodeDecodeError as e:
         raise _error(path, data, e.start, hint, encoding, offset, line) from None
+    if "\x00" in text:
+        at = text.index("\x00")
+        n = (line if line is not None else text.count("\n", 0, at) + 1)
+        raise TextEncodingError(f"{path}: holds NUL characters (line {n}): it looks like UTF-16 without a "
+                                "byte-order mark; save the file as UTF-8 or name its encoding (utf-16-le / utf-16-be)")
+    return text
+
+
+def _valid_utf8(data: bytes) -> bool:
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
 
 
 def _strip_bom(text: str) -> str:
@@ -125,6 +146,11 @@ def read_text_file(path: str | os.PathLike, encoding: str | None = None,
         raise OvaugError(f"{p}: cannot read the file ({getattr(e, 'strerror', None) or e})") from None
     if data.startswith(UTF8_BOM):  # the mark says UTF-8, whatever encoding was named
         data, encoding = data[len(UTF8_BOM):], None
+    elif encoding is not None and not encoding.startswith("utf"):
+        if data[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):  # the mark says UTF-16
+            encoding = "utf-16"
+        elif not data.isascii() and _valid_utf8(data):  # UTF-8 beside the named encoding's files
+            encoding = None
     return _strip_bom(_decode(data, p, encoding, hint))
 
 
