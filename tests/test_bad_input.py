@@ -67,6 +67,15 @@ def test_truncated_flac(corpus):
     expect_error(root, cfg, inear(root), "unreadable audio (LibsndfileError:")
 
 
+def test_an_empty_file_is_named_empty(corpus):
+    """libsndfile says only "Format not recognised" for a 0-byte file."""
+    root, cfg = corpus
+    inear(root).write_bytes(b"")
+    expect_error(root, cfg, inear(root), "unreadable audio (an empty file: 0 bytes)")
+    r = run(["check", "--config", str(cfg)])
+    assert r.exit_code == 1 and f"{inear(root)}: unreadable audio" in r.output and "0 bytes" in r.output, r.output
+
+
 def test_unsupported_sample_rate(corpus):
     root, cfg = corpus
     for p in (outer(root), inear(root)):

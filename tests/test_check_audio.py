@@ -144,3 +144,20 @@ def test_partial_per_talker_hrtf_sets_name_the_talkers_without_one(corpus):
     r = run(["check", "--config", str(cfg)])
     assert r.exit_code == 0, r.output
     assert f"t03: {hrtf / 'default.sofa'}" in r.output and f"t02: {hrtf / 't02.sofa'}" in r.output
+
+
+def test_each_problem_is_named_once(corpus):
+    """The audit: a missing in-ear file and a stereo noise file were each listed twice (the header
+    probe and the full read), the noise one the second time with the speech-only downmix advice."""
+    root, cfg = corpus
+    inear(root).unlink()
+    x, fs = sf.read(next((root / "toy" / "noise").glob("*.flac")))
+    sf.write(root / "toy" / "noise" / "stereo.wav", np.stack([x, 0.5 * x], 1), fs)
+    r = run(["check", "--config", str(cfg)])
+    assert r.exit_code == 1, r.output
+    problems = [line for line in r.output.splitlines() if line.startswith("  - ")]
+    assert len(problems) == len(set(problems)) == 2, r.output
+    assert "2 problems:" in r.output
+    assert sum(str(inear(root)) in p and "missing file" in p for p in problems) == 1, problems
+    assert sum("stereo.wav: expected mono audio, found 2 channels" in p for p in problems) == 1, problems
+    assert "downmix" not in r.output.split("2 problems:")[1], r.output

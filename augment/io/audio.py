@@ -20,6 +20,17 @@ CLIP_MAX_FRACTION = 0.001  # more clipped samples than this fraction make an inp
 class AudioError(OvaugError, ValueError):
     """An audio file that cannot be used; the message names the file and the cause."""
 
+def unreadable_cause(path, exc: BaseException) -> str:
+    """Why libsndfile could not open ``path``, in words: an empty (0-byte) file is named as one
+    (libsndfile says only "Format not recognised"), else its message."""
+    try:
+        if os.path.getsize(path) == 0:
+            return "an empty file: 0 bytes"
+    except OSError:
+        pass
+    return f"{type(exc).__name__}: {exc}"
+
+
 def read_mono(path: str | os.PathLike, expect_fs: int | None = None, downmix: bool = False,
               start: int | None = None, stop: int | None = None) -> tuple[np.ndarray, int]:
     """Read a mono audio file as float64 with checks that name the file and the cause.
@@ -57,7 +68,7 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None, downmix: bo
     except AudioError:
         raise
     except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
-        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+        raise AudioError(f"{p}: unreadable audio ({unreadable_cause(p, e)})") from None
     want = (b - a) if crop else declared
     if 0 < want and len(x) < want:
         raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, "
@@ -136,7 +147,7 @@ def scan_mono(path: str | os.PathLike, on_block: Callable[[np.ndarray, int], Non
     except AudioError:
         raise
     except Exception as e:  # soundfile raises LibsndfileError / RuntimeError / TypeError
-        raise AudioError(f"{p}: unreadable audio ({type(e).__name__}: {e})") from None
+        raise AudioError(f"{p}: unreadable audio ({unreadable_cause(p, e)})") from None
     if 0 < declared and n < declared:
         raise AudioError(f"{p}: truncated audio: the header declares {declared} samples, {n} could be read")
     if n == 0:

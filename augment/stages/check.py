@@ -18,6 +18,7 @@ from ..config import (Config, ConfigError, corpus_source, flac_bits, shard_bytes
                       subset_suffix)
 from ..constants import AUDIO_FS
 from ..errors import OvaugError
+from ..io.audio import unreadable_cause
 
 
 @dataclass
@@ -38,10 +39,11 @@ class CheckReport:
         for title, lines in self.sections:
             out.append(f"{title}:")
             out += [f"  {line}" for line in lines]
-        out += [f"note: {n}" for n in self.notes]
-        if self.problems:
-            out.append(f"{len(self.problems)} problem{'s' if len(self.problems) > 1 else ''}:")
-            out += [f"  - {p}" for p in self.problems]
+        out += [f"note: {n}" for n in dict.fromkeys(self.notes)]
+        problems = list(dict.fromkeys(self.problems))  # one line per problem, where two checks find it
+        if problems:
+            out.append(f"{len(problems)} problem{'s' if len(problems) > 1 else ''}:")
+            out += [f"  - {p}" for p in problems]
         else:
             out.append("no problems found")
         return "\n".join(out)
@@ -194,12 +196,14 @@ def _noise(cfg: Config, rep: CheckReport) -> int:
         try:
             info = sf.info(str(p))
         except Exception as e:
-            rep.problems.append(f"{p}: unreadable audio ({e})")
+            rep.problems.append(f"{p}: unreadable audio ({unreadable_cause(p, e)})")
+            rep.header_bad.add(noise_id(p, root))
             continue
         seconds += info.frames / info.samplerate
         rates[info.samplerate] += 1
         if info.channels != 1:
             rep.problems.append(f"{p}: expected mono audio, found {info.channels} channels")
+            rep.header_bad.add(noise_id(p, root))  # named here; not read again as audio
     rep.sections.append(("noise", [f"{root}: {scan.summary()}", f"{_hours(seconds)}, {_rates(rates)}"]))
     return [(noise_id(p, root), p) for p in scan.files]
 
@@ -296,7 +300,7 @@ def _audio(cfg: Config, records, speech, noise, rep: CheckReport) -> None:
                                          downmix=bool(c.downmix))
                                for r in speech if r.id not in rep.header_bad and hasattr(r, "source")]),
         ("noise files", [AudioItem(nid, (("noise", str(p)),), ("16k",), MIN_NOISE_SECONDS, "noise recording")
-                         for nid, p in noise]),
+                         for nid, p in noise if nid not in rep.header_bad]),
     ]
     paired_as_speech = [r.id for r in speech if not hasattr(r, "source")]
     if paired_as_speech:

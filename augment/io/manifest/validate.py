@@ -9,6 +9,7 @@ from typing import Any
 import soundfile as sf
 
 from augment.constants import MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS
+from augment.io.audio import unreadable_cause
 from augment.io.manifest.jsonl import read_manifest
 from augment.io.manifest.records import (
     AudioValidationError,
@@ -30,7 +31,7 @@ def _probe(path: Path, what: str, require_mono: bool, problems: list[str]) -> An
     try:
         info = sf.info(str(path))
     except Exception as exc:  # libsndfile raises several types; the message is what matters
-        problems.append(f"{path}: unreadable audio ({what}): {exc}")
+        problems.append(f"{path}: unreadable audio ({what}): {unreadable_cause(path, exc)}")
         return None
     if require_mono and info.channels != 1:
         problems.append(f"{path}: expected mono audio ({what}), file has {info.channels} channels")
