@@ -356,6 +356,17 @@ def corpus_source(cfg: Config, key: str, what: str) -> Path:
     return Path(v)
 
 
+def manifest_not_found(path: Path, key: str, what: str) -> str:
+    """The one line for a ``[corpus] recordings`` / ``speech`` that is not a manifest file: a folder
+    gets the command that makes its manifest (the audit: ``recordings = "my_data/recordings"``)."""
+    if path.is_dir():
+        cmd = "ovaug manifest paired" if key == "recordings" else "ovaug manifest speech"
+        out = path.with_name(path.name + ".jsonl")
+        return (f"{path}: is a folder, but [corpus] {key} names the JSONL manifest of the {what}: make it with "
+                f"`{cmd} {path} {out}` and set [corpus] {key} = \"{out}\"")
+    return f"{path}: {what} manifest not found (set [corpus] {key})"
+
+
 # --- schema ---------------------------------------------------------------------------------
 
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")

@@ -114,6 +114,19 @@ def test_a_non_toy_pipeline_must_name_every_source(tmp_path, monkeypatch, toy_ro
     assert not (tmp_path / "work").exists() and not (tmp_path / "models").exists()
 
 
+def test_a_folder_given_as_a_manifest_gets_the_command_that_makes_one(tmp_path, toy_root):
+    rec, sp = toy_root / "toy" / "recordings", toy_root / "toy" / "speech"
+    cfg = tmp_path / "own.toml"
+    cfg.write_text(f'[corpus]\ntoy = false\nrecordings = "{rec}"\nspeech = "{sp}"\n'
+                   f'noise = "{toy_root}/toy/noise"\nhrtf = "{toy_root}/toy/hrtf"\n')
+    r = run(["check", "--config", str(cfg)])
+    assert r.exit_code == 1, r.output
+    assert f"{rec}: is a folder, but [corpus] recordings names the JSONL manifest" in r.output, r.output
+    assert f"`ovaug manifest paired {rec} {rec}.jsonl`" in r.output and f"`ovaug manifest speech {sp} {sp}.jsonl`" in r.output
+    r = run(["models", "build", "--config", str(cfg)])
+    assert r.exit_code == 1 and f"{rec}: is a folder" in r.output and "ovaug manifest paired" in r.output, r.output
+
+
 # --- outputs named after the pipeline, never clobbered -----------------------------------------
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import os
 from pathlib import Path
 
-from ..config import (Config, ConfigError, corpus_source, flac_bits, shard_bytes_per_sample, shard_fields,
+from ..config import (Config, ConfigError, corpus_source, flac_bits, manifest_not_found, shard_bytes_per_sample, shard_fields,
                       subset_suffix)
 from ..constants import AUDIO_FS
 from ..errors import OvaugError
@@ -102,7 +102,7 @@ def _manifest(cfg: Config, key: str, what: str, rep: CheckReport, require_mono: 
     try:
         path = corpus_source(cfg, key, f"the JSONL manifest of the {what}")
         if not path.is_file():
-            raise ConfigError(f"{path}: {what} manifest not found (set [corpus] {key})")
+            raise ConfigError(manifest_not_found(path, key, what))
         records = list(read_manifest(path, encoding=cfg.corpus.text_encoding or None))
     except OvaugError as e:
         rep.problems.append(str(e))

@@ -310,11 +310,11 @@ def load_recordings(cfg: Config):
     from augment.io.manifest.jsonl import manifest_hash, read_manifest
     from augment.io.manifest.validate import validate_recordings
 
-    from ..config import corpus_source
+    from ..config import corpus_source, manifest_not_found
 
     path = corpus_source(cfg, "recordings", "the JSONL manifest of the paired recordings (ovaug manifest paired)")
     if not path.is_file():
-        raise StageError(f"{path}: recordings manifest not found (set [corpus] recordings)")
+        raise StageError(manifest_not_found(path, "recordings", "paired recordings"))
     records = validate_recordings(read_manifest(path, encoding=cfg.corpus.text_encoding or None), path.parent,
                                   check_audio=False)
     if not records:

@@ -224,11 +224,11 @@ def speech_items(cfg: Config):
     from augment.io.manifest.jsonl import read_manifest
     from augment.io.manifest.records import resolve
 
-    from ..config import corpus_source
+    from ..config import corpus_source, manifest_not_found
 
     path = corpus_source(cfg, "speech", "the JSONL manifest of the speech corpus (ovaug manifest speech / commonvoice)")
     if not path.is_file():
-        raise StageError(f"{path}: speech manifest not found (set [corpus] speech)")
+        raise StageError(manifest_not_found(path, "speech", "speech corpus"))
     records = list(read_manifest(path, encoding=cfg.corpus.text_encoding or None))
     if not records:
         raise StageError(f"{path}: the speech manifest is empty")
