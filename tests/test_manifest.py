@@ -463,3 +463,18 @@ def test_build_speech_manifest_folder(tmp_path):
     assert {r.speaker for r in recs.values()} == {"spkA"}  # first sub-folder, also for spkA/sub/
     assert recs["spkA_sub_x2"].sampling_rate == 8000 and recs["spkA_sub_x2"].num_samples == 800
     assert recs["spkA_sub_x2"].source == "corpus/spkA/sub/x2.flac"
+
+
+def test_validate_names_the_kind_and_refuses_an_empty_manifest(tmp_path, toy_root):
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    r = CliRunner().invoke(main, ["manifest", "validate", str(toy_root / "toy" / "speech.jsonl"), "--no-audio"])
+    assert r.exit_code == 0 and "12 speech utterances OK" in r.output and "recordings" not in r.output, r.output
+    r = CliRunner().invoke(main, ["manifest", "validate", str(toy_root / "toy" / "recordings.jsonl"), "--no-audio"])
+    assert r.exit_code == 0 and "10 paired recordings OK" in r.output, r.output
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("")
+    r = CliRunner().invoke(main, ["manifest", "validate", str(empty)])
+    assert r.exit_code == 1 and f"{empty}: the manifest has no records" in r.output, r.output

@@ -172,7 +172,7 @@ def test_latin1_manifest_validate_and_check(paired, tmp_path):
     r = _invoke(["manifest", "validate", str(latin)])
     _one_line_error(r, str(latin), "line 1", "latin-1", "--encoding latin-1")
     r = _invoke(["manifest", "validate", str(latin), "--encoding", "latin-1"])
-    assert r.exit_code == 0 and "3 recordings OK" in r.output, r.output
+    assert r.exit_code == 0 and "3 paired recordings OK" in r.output, r.output
 
     _wav(tmp_path / "noise" / "n.wav", 5, seconds=2.0)
     cfg = tmp_path / "own.toml"

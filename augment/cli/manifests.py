@@ -35,7 +35,7 @@ def manifest() -> None:
 @_encoding_option("the manifest")
 @friendly
 def manifest_validate(file, no_audio, encoding) -> None:
-    """Check a paired-recordings manifest: fields, files, rates, lengths, channels, duplicates."""
+    """Check a manifest (paired recordings or speech): fields, files, rates, lengths, channels, duplicates."""
     from augment.io.manifest.jsonl import read_manifest
     from augment.io.manifest.validate import validate_recordings
 
@@ -44,8 +44,14 @@ def manifest_validate(file, no_audio, encoding) -> None:
     recs = validate_recordings(read_manifest(file, encoding=check_encoding(encoding, "--encoding"),
                                              hint="give --encoding {encoding}"),
                                Path(file).parent, check_audio=not no_audio)
+    if not recs:
+        raise click.ClickException(f"{file}: the manifest has no records")
     splits = Counter(r.split for r in recs)
-    click.echo(f"{file}: {len(recs)} recordings OK ({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
+    paired = sum(hasattr(r, "paths") for r in recs)
+    kinds = [f"{paired} paired recording{'s' if paired != 1 else ''}" if paired else "",
+             f"{len(recs) - paired} speech utterance{'s' if len(recs) - paired != 1 else ''}" if len(recs) > paired else ""]
+    click.echo(f"{file}: {' and '.join(k for k in kinds if k)} OK "
+               f"({', '.join(f'{n} {s}' for s, n in sorted(splits.items()))})")
 
 
 @manifest.command("paired", context_settings=CONTEXT)
