@@ -12,7 +12,9 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+import soundfile as sf
 from click.testing import CliRunner
 
 from augment.cli import main
@@ -353,6 +355,13 @@ def test_log_file_over_a_file_of_the_user_is_refused(tmp_path):
             refused(run(["--log-file", path, *cmd]), path, "--log-file", "not a log ovaug wrote")
             assert state(path) == before
     assert not (tmp_path / "toy").exists()
+    wav = tmp_path / "take.wav"
+    sf.write(wav, np.zeros(1600), 16000)
+    before = state(wav)
+    r = run(["--log-file", wav, "manifest", "--help"])
+    refused(r, wav, "not a log ovaug wrote", "it is not text: a recording")
+    assert "RIFF" not in r.output and "\\x00" not in r.output, r.output  # not its bytes
+    assert state(wav) == before
     r = run(["--log-file", tmp_path, "manifest", "--help"])  # a folder: click's usage error
     assert r.exit_code == 2 and "is a directory" in r.output, r.output
 

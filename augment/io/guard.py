@@ -259,5 +259,7 @@ def may_append_log(path: PathLike) -> None:
     if not head or LOG_LINE.match(head):
         return
     first = head.split(b"\n", 1)[0][:40].decode("utf-8", "replace")
-    raise OutputExistsError(f"{path}: --log-file exists and is not a log ovaug wrote (it begins {first!r}); "
+    printable = first.isprintable() and b"\x00" not in head
+    begins = f"it begins {first!r}" if printable else "it is not text: a recording or another binary file?"
+    raise OutputExistsError(f"{path}: --log-file exists and is not a log ovaug wrote ({begins}); "
                             "choose another log file")
