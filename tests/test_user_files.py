@@ -160,8 +160,12 @@ def test_a_shard_folder_of_the_user_is_refused(toy_models, tmp_path):
     refused(r, mine["README.md"], "and 2 more of your files", "--force")
     assert {n: state(p) for n, p in mine.items()} == before
     assert sorted(p.name for p in (x / "lowpass").iterdir()) == sorted(mine)  # nothing added
+    (x / "lowpass" / "val-000099.tar").write_text("the user's tar, which no build writes\n")
     r = run(["shards", "build", "--config", cfg, "--technique", "lowpass", "--out-dir", x, "--force"])
     assert r.exit_code == 0, r.output
+    # the warning names every file of the user's it replaces or removes (the audit: "README.md (and 4 more)")
+    assert "holds 4 files ovaug did not make, which this run replaces or removes: README.md, config.toml, " \
+           "train-000000.tar, val-000099.tar" in r.output, r.output
     assert "train-000000.tar" in (x / "lowpass" / ".train-shardindex.json").read_text()
     assert state(mine["README.md"]) != before["README.md"]
     assert run(["shards", "verify", x / "lowpass"]).exit_code == 0

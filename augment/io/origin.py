@@ -168,8 +168,12 @@ def claim_folder(folder: str | os.PathLike, origin: dict, force: bool = False, i
                         and not (p.is_file() and owned_file(p)))  # a manifest ovaug wrote there is not the user's
         for p in theirs:
             refuse_input(p, False, inputs)  # an input, or a file in an input folder: even with force
-        if theirs:
-            may_write(theirs[0], False, inputs, force, also=len(theirs) - 1)
+        if theirs and not force:
+            may_write(theirs[0], False, inputs, force, also=len(theirs) - 1)  # refused, naming the first
+        elif theirs:  # every one named: the writer replaces them, or removes those it does not write again
+            shown = ", ".join(p.name for p in theirs[:10]) + (f" (and {len(theirs) - 10} more)" if len(theirs) > 10 else "")
+            log.warning("--force: %s/ holds %d file%s ovaug did not make, which this run replaces or removes: %s",
+                        folder, len(theirs), "" if len(theirs) == 1 else "s", shown)
     check_origin(existing, origin, f"{folder}/", force, folder)
     ours = with_relative_sources(origin, folder)
     if check_only or existing == ours:
