@@ -91,3 +91,21 @@ def test_card_and_stats_count_the_inputs_skipped_in_the_run(corpus):
     card = (out / "README.md").read_text()
     assert "Skipped inputs (`--fault-tolerant`): 0 in the run that wrote this card" in card, card
     assert json.loads((out / ".train-stats.json").read_text())["skipped_inputs"]["total"] == 0
+
+
+def test_the_failure_log_names_the_file_at_fault(corpus):
+    """The audit: NaNs in the in-ear file were logged with the outer file as "file"."""
+    import soundfile as sf
+
+    root, cfg = corpus
+    bad = root / "toy" / "recordings" / "t01" / "t01_u00_inear.flac"
+    x, fs = sf.read(bad)
+    x[100:200] = 0.5
+    sf.write(bad.with_suffix(".wav"), np.where(np.arange(len(x)) == 150, np.nan, x), fs, subtype="FLOAT")
+    bad.unlink()
+    manifest = root / "toy" / "recordings.jsonl"
+    manifest.write_text(manifest.read_text().replace("t01_u00_inear.flac", "t01_u00_inear.wav"))
+    out = build(cfg)
+    assert "1 inputs skipped (1 downsample)" in out, out
+    [entry] = [json.loads(line) for line in (root / "work" / "ft" / "failures.jsonl").read_text().splitlines()]
+    assert entry["file"] == str(bad.with_suffix(".wav")) and "NaN" in entry["message"], entry

@@ -103,7 +103,9 @@ def run_downsample(
             logging.getLogger("ovaug").warning("%s", w)
         if err is not None:
             status[item.id] = "failed"
-            failures.record(item.id, item.channels[0][1], err)
+            # the file the error names (an in-ear file's NaNs are the in-ear file's), else the first
+            named = [path for _, path in item.channels if str(err).startswith(str(path))]
+            failures.record(item.id, named[0] if named else item.channels[0][1], err)
         else:
             status[item.id] = "done"
     failures.check(len(items))
