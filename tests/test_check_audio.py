@@ -161,3 +161,24 @@ def test_each_problem_is_named_once(corpus):
     assert sum(str(inear(root)) in p and "missing file" in p for p in problems) == 1, problems
     assert sum("stereo.wav: expected mono audio, found 2 channels" in p for p in problems) == 1, problems
     assert "downmix" not in r.output.split("2 problems:")[1], r.output
+
+
+def test_pairs_below_16_khz_get_a_note(corpus):
+    """The audit: 8 kHz pairs passed check silently; speech files below 16 kHz had a note."""
+    from scipy.signal import resample_poly
+
+    root, cfg = corpus
+    for p in (outer(root), inear(root)):
+        x, fs = sf.read(p)
+        y = resample_poly(x, 1, 2)
+        sf.write(p, y, fs // 2)
+    m = root / "toy" / "recordings.jsonl"
+    lines = [json.loads(line) for line in m.read_text().splitlines()]
+    for d in lines:
+        if d["id"] == "t01_u00":
+            d["sampling_rate"], d["num_samples"] = 8000, len(y)
+    m.write_text("".join(json.dumps(d) + "\n" for d in lines))
+    r = run(["check", "--config", str(cfg)])
+    assert r.exit_code == 0, r.output
+    assert "1 × 8000 Hz" in r.output and "(1 resampled to 16000 Hz by the build)" in r.output, r.output
+    assert "1 pair recorded at 8000 Hz: upsampled to 16000 Hz, they hold nothing above 4000 Hz" in r.output, r.output

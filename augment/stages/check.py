@@ -120,7 +120,9 @@ def _recordings(cfg: Config, rep: CheckReport) -> list:
         return []
     path, records, seconds, rates, talkers, _ = found
     with_text = sum(1 for r in records if r.text)
-    lines = [f"{path}: {len(records)} pairs, {_hours(seconds)}, {_rates(rates)}",
+    other = sum(n for fs, n in rates.items() if fs != AUDIO_FS)
+    lines = [f"{path}: {len(records)} pairs, {_hours(seconds)}, {_rates(rates)}"
+             + (f" ({other} resampled to {AUDIO_FS} Hz by the build)" if other else ""),
              "talkers per split: " + ", ".join(f"{s} {len(t)} ({', '.join(sorted(t))})" for s, t in sorted(talkers.items())),
              f"transcripts: {with_text} of {len(records)}"]
     if not talkers.get("train"):
@@ -129,6 +131,12 @@ def _recordings(cfg: Config, rep: CheckReport) -> list:
     n_train = len(talkers.get("train", ()))
     if e.talkers > n_train:
         rep.problems.append(f"[estimate] talkers = {e.talkers}, but the train split has {n_train} talkers")
+    low = sorted(fs for fs in rates if fs < AUDIO_FS)
+    if low:
+        n = sum(rates[fs] for fs in low)
+        rep.notes.append(f"{path}: {n} pair{'s' if n != 1 else ''} recorded at {', '.join(f'{fs} Hz' for fs in low)}: "
+                         f"upsampled to {AUDIO_FS} Hz, they hold nothing above {low[0] // 2} Hz: neither do their "
+                         f"`recorded` shards, and the high-band transfer (2.1–8 kHz) gets no data from them above it")
     rep.sections.append(("recordings", lines))
     return records
 
