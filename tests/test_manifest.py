@@ -478,3 +478,24 @@ def test_validate_names_the_kind_and_refuses_an_empty_manifest(tmp_path, toy_roo
     empty.write_text("")
     r = CliRunner().invoke(main, ["manifest", "validate", str(empty)])
     assert r.exit_code == 1 and f"{empty}: the manifest has no records" in r.output, r.output
+
+
+def test_manifest_paired_names_a_truncated_wav_as_truncated(tmp_path):
+    """The audit: a WAV whose header promises more than the file holds was reported as a pair of
+    unequal lengths ("lengths differ by 26364 samples")."""
+    import numpy as np
+    import soundfile as sf
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    x = 0.1 * np.random.default_rng(0).standard_normal(32000)
+    (tmp_path / "rec" / "t1").mkdir(parents=True)
+    po, pi = tmp_path / "rec" / "t1" / "u1_outer.wav", tmp_path / "rec" / "t1" / "u1_inear.wav"
+    sf.write(po, x, 16000, subtype="PCM_16")
+    sf.write(pi, 0.5 * x, 16000, subtype="PCM_16")
+    po.write_bytes(po.read_bytes()[:32044])
+    r = CliRunner().invoke(main, ["manifest", "paired", str(tmp_path / "rec"), str(tmp_path / "rec.jsonl")])
+    assert r.exit_code == 1, r.output
+    assert f"{po}: truncated audio: the WAV header declares 32000 samples" in r.output, r.output
+    assert "lengths differ" not in r.output and not (tmp_path / "rec.jsonl").exists()

@@ -52,7 +52,7 @@ def read_mono(path: str | os.PathLike, expect_fs: int | None = None, downmix: bo
     if not p.is_file():
         raise AudioError(f"{p}: audio file not found")
     if p.suffix.lower() == ".wav":
-        _check_wav_data_size(p)
+        check_wav_data_size(p)
     crop = start is not None or stop is not None
     try:
         with sf.SoundFile(p) as f:
@@ -125,7 +125,7 @@ def scan_mono(path: str | os.PathLike, on_block: Callable[[np.ndarray, int], Non
     if not p.is_file():
         raise AudioError(f"{p}: audio file not found")
     if p.suffix.lower() == ".wav":
-        _check_wav_data_size(p)
+        check_wav_data_size(p)
     floor = 10.0 ** (SILENCE_PEAK_DBFS / 20)
     n, total, lo, hi, peak, clipped = 0, 0.0, np.inf, -np.inf, 0.0, 0
     try:
@@ -170,7 +170,7 @@ def scan_mono(path: str | os.PathLike, on_block: Callable[[np.ndarray, int], Non
         )
     return fs, n
 
-def _check_wav_data_size(p: Path) -> None:
+def check_wav_data_size(p: Path) -> None:
     """AudioError if the RIFF ``data`` chunk of WAV ``p`` declares more bytes than the file holds.
 
     libsndfile silently reads a truncated WAV as a shorter one, so the header is parsed here.

@@ -9,7 +9,8 @@ from typing import Any
 import soundfile as sf
 
 from augment.constants import MAX_FS, MAX_PAIR_LENGTH_DIFF_S, MIN_FS
-from augment.io.audio import unreadable_cause
+from augment.errors import OvaugError
+from augment.io.audio import check_wav_data_size, unreadable_cause
 from augment.io.manifest.jsonl import read_manifest
 from augment.io.manifest.records import (
     AudioValidationError,
@@ -27,6 +28,11 @@ def _probe(path: Path, what: str, require_mono: bool, problems: list[str]) -> An
     """Header of ``path`` or None (appending the problem): missing file, unreadable audio, not mono."""
     if not path.is_file():
         problems.append(f"{path}: missing file ({what})")
+        return None
+    try:
+        check_wav_data_size(path)  # a truncated WAV: named as one, not as a pair of unequal lengths
+    except OvaugError as exc:
+        problems.append(f"{exc} ({what})")
         return None
     try:
         info = sf.info(str(path))
