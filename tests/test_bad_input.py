@@ -243,3 +243,16 @@ def test_fault_tolerant_mode_stops_past_the_threshold(corpus):
         (root / "toy" / "speech" / f"{name}.flac").write_bytes(b"junk")
     r = run(["shards", "build", "--config", str(cfg), "--technique", "random_phoneme"])
     assert r.exit_code == 1 and "2 of 12 items failed" in r.output, r.output
+
+
+@pytest.mark.parametrize("technique", ["recorded", "random_phoneme"])
+def test_a_broken_sofa_file_stops_the_shard_build_before_any_sample(corpus, technique):
+    """The audit: a broken per-talker SOFA file was found only when a worker rendered a sample that
+    needed it (mid-build), or not at all when no sample drew that talker."""
+    root, cfg = corpus
+    sofa = root / "toy" / "hrtf" / "t01.sofa"
+    sofa.write_bytes(b"not an HDF5 file at all")
+    r = run(["shards", "build", "--config", str(cfg), "--technique", technique])
+    assert r.exit_code == 1, r.output
+    assert str(sofa) in r.output and r.output.count("Error:") == 1, r.output
+    assert not list(root.rglob("*.tar")) and not list(root.rglob("*.tmp*"))

@@ -34,7 +34,9 @@ from augment.stages.evaluate import (
     split_records,
 )
 from augment.stages.shard_plan import (
+    hrtf_file_for,
     hrtf_sets,
+    load_device,
     noise_id,
     plan_samples,
     scan_noise,
@@ -366,8 +368,13 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     # every talker whose HRTF set a sample may use has one (one error naming all that lack one)
-    hrtf_sets(cfg.corpus.hrtf, {s.hrtf_talker for s in specs if s.hrtf_talker is not None}
-              | (set() if technique == "recorded" else set(models.talkers)))
+    used = ({s.hrtf_talker for s in specs if s.hrtf_talker is not None}
+            | (set() if technique == "recorded" else set(models.talkers)))
+    hrtf_sets(cfg.corpus.hrtf, used)
+    # and each of those sets reads (a broken SOFA file stops the run here, not a worker mid-build;
+    # cached per process, so a 1-worker build reads each once)
+    for f in sorted({str(hrtf_file_for(cfg.corpus.hrtf, t)) for t in used}):
+        load_device(f, ctx.outer_receiver, ctx.inear_receiver, ctx.derived_inear)
     sh = cfg.shards
     shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields),
                               min_shards=int(sh.min_shards), seed=seed)
