@@ -279,6 +279,14 @@ def test_check_reports_inputs_and_writes_nothing(toy_root, tmp_path):
     assert r.exit_code == 1 and f"{bad / 'noise' / 'pink.wav'}: unreadable audio" in r.output, r.output
 
 
+def test_check_takes_the_seed_as_the_builds_do(tmp_path, monkeypatch):
+    """The toy corpus of another seed is its own folder: check --seed looks there (and writes nothing)."""
+    monkeypatch.chdir(tmp_path)
+    r = run(["check", "--seed", "3"])
+    assert "data/toy-seed3: not generated yet" in r.output, r.output
+    assert not any(tmp_path.iterdir())
+
+
 def test_val_talkers_never_empty_the_train_split():
     from types import SimpleNamespace
 

@@ -55,10 +55,12 @@ def toy(out: str, seed: int, utterances_per_talker: int, force: bool) -> None:
               help="Pipeline configuration (TOML, see pipelines/). Default: the embedded toy corpus.")
 @click.option("--workers", type=int, default=None, help="Parallel processes reading the audio (-1 = all cores). "
               "[default: from config, 1]")
+@click.option("--seed", type=int, default=None, help="Run seed, as the build commands take it (the toy corpus of "
+              "another seed is its own). [default: from config, 0]")
 @pair_options
 @SET_OPTION
 @friendly
-def check(config, workers) -> None:
+def check(config, workers, seed) -> None:
     """Dry run of a pipeline's inputs: what will be used and every problem found.
 
     Lists the paired recordings (pairs, hours, sampling rates, talkers per split), the labels the
@@ -72,7 +74,7 @@ def check(config, workers) -> None:
     """
     from ..stages.check import check_inputs
 
-    rep = check_inputs(_load(config, pipeline__workers=workers))
+    rep = check_inputs(_load(config, pipeline__workers=workers, pipeline__seed=seed))
     click.echo(rep.text())
     if not rep.ok:
         sys.exit(1)
