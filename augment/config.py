@@ -251,6 +251,10 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     if path:
         origin = str(path)
         p = Path(path)
+        if p.is_dir():
+            hint = (f"; a shard set's own is {p / 'config.toml'}" if (p / "config.toml").is_file()
+                    else "; give the pipeline's TOML file (pipelines/)")
+            raise ConfigError(f"{p}: is a folder, not a configuration file{hint}")
         if not p.is_file():
             raise ConfigError(f"{p}: configuration file not found")
         # UTF-8 (a BOM from Windows editors is fine); TOML is UTF-8 by definition, so another

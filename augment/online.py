@@ -38,7 +38,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from augment.reader import EpochState, collate, normalize_sample, per_rank_length
+from augment.reader import EpochState, check_rank, collate, normalize_sample, per_rank_length
 
 __all__ = ["OnTheFly", "collate", "epoch_positions"]
 
@@ -103,6 +103,7 @@ class OnTheFly(EpochState):
                  rank: int | None = None, world_size: int | None = None, echo=None):
         from augment.stages.pipeline import plan_set
 
+        check_rank(rank, world_size)  # before the planning
         cfg = _load_config(config)
         self.split = "val" if split == "validation" else split
         if test_set and self.split != "test":

@@ -123,22 +123,37 @@ def per_rank_length(total: int, world_size: int, drop_last: bool = False) -> int
 def _scan(path: str, size: int, mtime_ns: int) -> tuple:
     """Samples of a tar as ``((key, ((field, offset, size), ...)), ...)`` (headers only)."""
     samples: list[tuple[str, list]] = []
-    with tarfile.open(path, "r:") as tf:
-        for m in tf:
-            if not m.isfile():
-                continue
-            base = m.name.rsplit("/", 1)[-1]
-            key, dot, field = base.partition(".")
-            if not dot:
-                continue
-            if not samples or samples[-1][0] != key:
-                samples.append((key, []))
-            samples[-1][1].append((field, m.offset_data, m.size))
+    try:
+        with tarfile.open(path, "r:") as tf:
+            for m in tf:
+                if not m.isfile():
+                    continue
+                base = m.name.rsplit("/", 1)[-1]
+                key, dot, field = base.partition(".")
+                if not dot:
+                    continue
+                if not samples or samples[-1][0] != key:
+                    samples.append((key, []))
+                samples[-1][1].append((field, m.offset_data, m.size))
+                if m.offset_data + m.size > size:  # the member's data runs past the end of the file
+                    raise tarfile.ReadError("unexpected end of data")
+    except (tarfile.TarError, EOFError) as e:
+        raise ValueError(f"{path}: unreadable shard ({type(e).__name__}: {e}); "
+                         f"`ovaug shards verify {Path(path).parent}` says more") from None
     return tuple((k, tuple(f)) for k, f in samples)
 
 
-def _members(path: Path) -> tuple:
-    st = path.stat()
+def _members(path: Path, filesize: int | None = None, directory: Path | None = None) -> tuple:
+    """:func:`_scan` of ``path``; with ``filesize`` (the index's), a file of another size is an
+    error: another build's or split's shard copied over it, or a truncated one."""
+    try:
+        st = path.stat()
+    except OSError as e:
+        raise ValueError(f"{path}: shard missing or unreadable ({e.strerror or e})") from None
+    if filesize is not None and st.st_size != filesize:
+        raise ValueError(f"{path}: {st.st_size} bytes, but the shard index says {filesize} (a shard of another "
+                         f"build or split copied over it, or a truncated one; run `ovaug shards verify "
+                         f"{directory or path.parent}`)")
     return _scan(str(path), st.st_size, st.st_mtime_ns)
 
 
@@ -149,6 +164,18 @@ def _decode(field: str, data: bytes) -> np.ndarray:
 
     x, _ = sf.read(io.BytesIO(data), dtype="float32")
     return x
+
+
+def check_rank(rank: int | None, world_size: int | None) -> None:
+    """ValueError for a rank / world size that cannot be (checked when the stream is made, not when
+    it is first iterated): world_size >= 1, rank >= 0, and rank < world_size when both are given
+    (one alone takes the other from torch.distributed, or 0 of 1)."""
+    if world_size is not None and int(world_size) < 1:
+        raise ValueError(f"world_size must be >= 1, got {world_size}")
+    if rank is not None and int(rank) < 0:
+        raise ValueError(f"rank must be >= 0, got {rank}")
+    if rank is not None and world_size is not None and not int(rank) < int(world_size):
+        raise ValueError(f"rank {rank} is not in [0, {world_size})")
 
 
 class EpochState:
@@ -241,6 +268,9 @@ class ShardSet(EpochState):
         index = json.loads(self.index_path.read_text(encoding="utf-8"))
         self.shards = [self.index_path.parent / e["url"] for e in index["shardlist"]]
         self.counts = [int(e["nsamples"]) for e in index["shardlist"]]
+        self.filesizes = [int(e["filesize"]) if isinstance(e.get("filesize"), int) else None for e in index["shardlist"]]
+        if isinstance(fields, str):
+            raise ValueError(f"fields must be a sequence of field names, e.g. ({fields!r},), not the string {fields!r}")
         self.fields = tuple(fields) if fields is not None else None  # None: what each sample stores
         unknown = set(self.fields or ()) - set(AUDIO_FIELDS)
         if unknown:
@@ -248,6 +278,7 @@ class ShardSet(EpochState):
         self.normalize, self.recipe = bool(normalize), bool(recipe)
         self.shuffle, self.seed, self.drop_last = bool(shuffle), int(seed), bool(drop_last)
         self._rank, self._world_size = rank, world_size
+        check_rank(rank, world_size)
         if batch_size is not None and int(batch_size) < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.batch_size = None if batch_size is None else int(batch_size)
@@ -281,7 +312,7 @@ class ShardSet(EpochState):
     def read(self, shard: int, position: int) -> dict:
         """Sample ``position`` of shard ``shard`` (index order) as a dict of arrays + the recipe."""
         path = self.shards[shard]
-        members = _members(path)
+        members = _members(path, self.filesizes[shard], self.directory)
         if len(members) != self.counts[shard]:
             raise ValueError(f"{path}: {len(members)} samples but the index says {self.counts[shard]} "
                              f"(run `ovaug shards verify {self.directory}`)")
@@ -299,6 +330,11 @@ class ShardSet(EpochState):
                         meta = json.loads(data)
                     else:
                         out[name.rsplit(".", 1)[0]] = _decode(name, data)
+        split = meta.get("split") if isinstance(meta, dict) else None
+        if split is not None and split != self.split:
+            raise ValueError(f"{path}: sample {key!r} belongs to split {split!r}, but the shard is listed in the "
+                             f"{self.split!r} index (a shard of another split copied over it? run "
+                             f"`ovaug shards verify {self.directory}`)")
         missing = [n for n in (self.fields or ()) if n not in out]
         if missing:
             stored = meta.get("audio_fields") if isinstance(meta, dict) else None

@@ -58,11 +58,15 @@ def read_index(root: str | Path, split: str) -> list[Shard]:
     try:
         data = json.loads(idx.read_text())
         shards = [Shard((idx.parent / e["url"]).resolve(), int(e["nsamples"])) for e in data["shardlist"]]
+        sizes = [e.get("filesize") for e in data["shardlist"]]
     except (ValueError, KeyError, TypeError) as e:
         raise DataError(f"{idx}: not a wids shard index ({e})") from None
-    for s in shards:
+    for s, size in zip(shards, sizes):
         if not s.path.is_file():
             raise DataError(f"{idx}: shard {s.path} is missing")
+        if isinstance(size, int) and s.path.stat().st_size != size:  # another build's or split's tar, or cut short
+            raise DataError(f"{s.path}: {s.path.stat().st_size} bytes, but {idx.name} says {size} (a shard of another "
+                            f"build or split copied over it, or a truncated one; run `ovaug shards verify {root}`)")
     return shards
 
 
@@ -182,11 +186,16 @@ def iter_raw(shards: list[Shard]):
     """Raw samples (dict of bytes) of ``shards`` in the given order, through webdataset."""
     import webdataset as wds
 
-    if not shards:
-        return
-    ds = wds.WebDataset([str(s.path) for s in shards], shardshuffle=False, empty_check=False,
-                        handler=wds.reraise_exception, select_files=_wanted)
-    yield from ds
+    import tarfile
+
+    for s in shards:  # one at a time, so that a broken tar is named
+        ds = wds.WebDataset([str(s.path)], shardshuffle=False, empty_check=False,
+                            handler=wds.reraise_exception, select_files=_wanted)
+        try:
+            yield from ds
+        except (tarfile.TarError, EOFError, OSError) as e:
+            raise DataError(f"{s.path}: unreadable shard ({type(e).__name__}: {e}); "
+                            f"`ovaug shards verify {s.path.parent}` says more") from None
 
 
 def shuffle_buffer(items, size: int, rng: np.random.Generator):

@@ -124,7 +124,10 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: checkpoint not found")
-    ck = torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # pickle.UnpicklingError, zipfile / EOF errors: not a torch file at all
+        raise ValueError(f"{path}: not an ovaug trainer checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
         raise ValueError(f"{path}: not an ovaug trainer checkpoint")
     if ck.get("version") != CKPT_VERSION:

@@ -192,3 +192,16 @@ def test_readme_on_the_fly_loop_runs_as_printed(toy_root, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     got = re.search(r"loss (\S+) batches (\d+) epoch (\d+)", r.stdout)
     assert got and np.isfinite(float(got.group(1))) and got.group(2) == "2" and got.group(3) == "1", r.stdout
+
+
+def test_a_shard_folder_given_as_the_pipeline_says_which_file_to_give(tmp_path):
+    from augment.config import ConfigError
+
+    (tmp_path / "set").mkdir()
+    (tmp_path / "set" / "config.toml").write_text("[pipeline]\nname = \"x\"\n")
+    with pytest.raises(ConfigError, match=r"set: is a folder, not a configuration file; a shard set's own is .*config.toml"):
+        OnTheFly(tmp_path / "set")
+    with pytest.raises(ConfigError, match=r"is a folder, not a configuration file; give the pipeline's TOML file"):
+        OnTheFly(tmp_path)
+    with pytest.raises(ValueError, match=r"rank 3 is not in \[0, 2\)"):
+        OnTheFly(write_config(tmp_path / "p.toml", tmp_path, "p"), rank=3, world_size=2)

@@ -176,3 +176,55 @@ def test_shardset_resume_needs_a_batch_size(rp_shards):
     ds = ShardSet(folder, "train", batch_size=2)
     parts = [ds.epoch_indices(worker=w, num_workers=3).tolist() for w in range(3)]
     assert sorted(sum(parts, [])) == list(range(ds.num_samples))
+
+
+# --- shards that do not match their index (the reader audit of 2026-12-24) -------------------
+
+
+def _copy_set(folder, tmp_path):
+    import shutil
+
+    out = tmp_path / "set"
+    shutil.copytree(folder, out)
+    return out
+
+
+def test_a_shard_of_another_split_copied_over_one_is_refused(rp_shards, tmp_path):
+    """A val tar copied over a train tar was read as train (a val sample trained, without a word)."""
+    d = _copy_set(rp_shards[1], tmp_path)
+    train = json.loads((d / ".train-shardindex.json").read_text())["shardlist"]
+    val = json.loads((d / ".val-shardindex.json").read_text())["shardlist"]
+    victim = d / train[1]["url"]
+    victim.write_bytes((d / val[0]["url"]).read_bytes())
+    with pytest.raises(ValueError, match=re.escape(f"{victim}: ") + r"\d+ bytes, but the shard index says "
+                       + str(train[1]["filesize"]) + ".*ovaug shards verify"):
+        ShardSet(d, "train")[train[0]["nsamples"]]
+    # the same size (an index rewritten to match): the samples' own split gives it away
+    index = json.loads((d / ".train-shardindex.json").read_text())
+    index["shardlist"][1].update(filesize=victim.stat().st_size, nsamples=val[0]["nsamples"])
+    (d / ".train-shardindex.json").write_text(json.dumps(index))
+    with pytest.raises(ValueError, match=r"belongs to split 'val', but the shard is listed in the 'train' index"):
+        ShardSet(d, "train")[train[0]["nsamples"]]
+
+
+def test_a_shard_cut_inside_a_member_is_named(rp_shards, tmp_path):
+    d = _copy_set(rp_shards[1], tmp_path)
+    first = json.loads((d / ".train-shardindex.json").read_text())["shardlist"][0]
+    tar = d / first["url"]
+    with open(tar, "r+b") as fh:
+        fh.truncate(tar.stat().st_size // 2)
+    index = json.loads((d / ".train-shardindex.json").read_text())
+    index["shardlist"][0]["filesize"] = tar.stat().st_size  # past the size check: the tar itself
+    (d / ".train-shardindex.json").write_text(json.dumps(index))
+    with pytest.raises(ValueError, match=re.escape(f"{tar}: unreadable shard (ReadError")):
+        ShardSet(d, "train")[0]
+
+
+def test_bad_ranks_and_fields_are_refused_when_the_set_is_made(rp_shards):
+    folder = rp_shards[1]
+    for kw, msg in [(dict(rank=0, world_size=0), "world_size must be >= 1"),
+                    (dict(rank=2, world_size=2), r"rank 2 is not in \[0, 2\)"),
+                    (dict(rank=-1, world_size=2), "rank must be >= 0"),
+                    (dict(fields="outer"), "not the string 'outer'")]:
+        with pytest.raises(ValueError, match=msg):
+            ShardSet(folder, "train", **kw)

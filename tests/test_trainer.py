@@ -298,6 +298,43 @@ def test_train_command_line_and_errors(rp_shards, tmp_path, capsys):
     assert r.returncode == 0 and "evaluate" in r.stdout and "compare" in r.stdout
 
 
+def test_broken_shards_and_a_file_that_is_no_checkpoint_are_one_line(rp_shards, tmp_path, capsys):
+    """The reader audit: a tar cut inside a member, or another split's tar copied over one, gave a
+    traceback or trained silently; evaluate on a JSON file gave an UnpicklingError traceback."""
+    import shutil
+
+    from ovaug_train.cli import main
+
+    _, shards = rp_shards
+    args = ["--out", str(tmp_path / "run"), "--f-hidden", "8", "--t-hidden", "8", "--crop-seconds", "0.25",
+            "--max-steps", "2", "--device", "cpu", "--threads", "1", "--no-progress"]
+    cut = tmp_path / "cut"
+    shutil.copytree(shards, cut)
+    index = json.loads((cut / ".train-shardindex.json").read_text())
+    tar = cut / index["shardlist"][0]["url"]
+    with open(tar, "r+b") as fh:
+        fh.truncate(tar.stat().st_size // 2)
+    assert main(["train", str(cut), *args]) == 2
+    err = capsys.readouterr().err
+    assert f"{tar}: " in err and "Traceback" not in err and "ovaug shards verify" in err, err
+    index["shardlist"][0]["filesize"] = tar.stat().st_size  # past the size check: the tar itself
+    (cut / ".train-shardindex.json").write_text(json.dumps(index))
+    assert main(["train", str(cut), *args]) == 2
+    err = capsys.readouterr().err
+    assert f"{tar}: unreadable shard (ReadError" in err and "Traceback" not in err, err
+    mixed = tmp_path / "mixed"
+    shutil.copytree(shards, mixed)
+    val = json.loads((mixed / ".val-shardindex.json").read_text())["shardlist"][0]["url"]
+    shutil.copy(mixed / val, mixed / index["shardlist"][1]["url"])
+    assert main(["train", str(mixed), *args]) == 2
+    assert "bytes, but .train-shardindex.json says" in capsys.readouterr().err
+    note = tmp_path / "config.json"
+    note.write_text("{}")
+    assert main(["evaluate", str(note), str(shards), "--split", "val", "--device", "cpu"]) == 2
+    err = capsys.readouterr().err
+    assert f"{note}: not an ovaug trainer checkpoint" in err and "Traceback" not in err, err
+
+
 def test_compare_table_from_finished_runs(tmp_path, capsys):
     """--table-only: table, JSON and PNGs from the runs' eval.json rows (synthetic scores): Δ and
     contrasts are paired per test sample with bootstrap intervals; no 'beyond seed spread'."""
