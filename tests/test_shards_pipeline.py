@@ -37,6 +37,7 @@ for url in sys.argv[1:]:
         p = lambda v: float(np.mean(v ** 2))
         rec["snr_from_audio"] = 10 * np.log10(p(sig["clean"]) / p(sig["noise_outer"]))
         rec["mix_residual"] = float(np.max(np.abs(sig["outer"] - sig["clean"] - sig["noise_outer"])))
+        rec["mix_residual_inear"] = float(np.max(np.abs(sig["inear"] - sig["clean_inear"] - sig["noise_inear"])))
         rec["meta"] = meta
         out.append(rec)
 print(json.dumps(out))
@@ -68,7 +69,8 @@ def test_shards_read_back_with_plain_webdataset(rp_shards):
         assert m["technique"] == "random_phoneme" and m["talker"] in {"t01", "t02", "t03"}
         assert -10 <= m["snr_db"] <= 25 and abs(m["measured_snr_db"] - m["snr_db"]) < 0.01
         assert abs(s["snr_from_audio"] - m["snr_db"]) < 0.01  # also on the decoded 24-bit audio
-        assert s["mix_residual"] < 1e-6  # noisy = clean + noise, as stored
+        # noisy = clean + noise to one 24-bit step (each field rounded on its own; docs/shards.md)
+        assert s["mix_residual"] <= 2.0 ** -23 and s["mix_residual_inear"] <= 2.0 ** -23, s
         assert m["spatial"]["mode"] in ("point", "diffuse")
         assert m["inear_noise_path_derived"] is False  # the toy sets have an in-ear receiver
         assert m["white_noise_db"] <= -60  # -999.0 stands for -inf (no white noise)

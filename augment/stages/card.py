@@ -188,7 +188,8 @@ def _fields_text(fields, ext: str, bits16=()) -> str:
     if bits16:
         fmt += f"; 16-bit: {', '.join(f'`{f}`' for f in bits16)} (`[shards] flac16_fields`, the JSON's `audio_bits`)"
     listed = ", ".join(f"`{f}.{ext}` ({_FIELD_TEXT[f]})" for f in fields)
-    exact = (" (`outer = clean + noise_outer` exactly)" if {"outer", "clean", "noise_outer"} <= set(fields)
+    exact = (" (`outer = clean + noise_outer` to one step of the stored precision: each field is rounded on its own)"
+             if {"outer", "clean", "noise_outer"} <= set(fields)
              and not {"outer", "clean", "noise_outer"} & set(bits16) else "")
     left = [f for f in AUDIO_FIELDS if f not in fields]
     not_stored = (f" The set stores only these (`[shards] fields`), not {', '.join(f'`{f}`' for f in left)}: "
