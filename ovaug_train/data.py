@@ -217,6 +217,7 @@ class ShardSet:
     """One split of a shard folder: ``len()`` from the index, epochs as seeded streams."""
 
     def __init__(self, root: str | Path, split: str):
+        split = "val" if split == "validation" else split  # as augment.reader.ShardSet and Hugging Face name it
         self.root, self.split = Path(root), split
         self.shards = read_index(root, split)
         self.n = sum(s.nsamples for s in self.shards)

@@ -328,6 +328,7 @@ def test_broken_shards_and_a_file_that_is_no_checkpoint_are_one_line(rp_shards, 
     shutil.copy(mixed / val, mixed / index["shardlist"][1]["url"])
     assert main(["train", str(mixed), *args]) == 2
     assert "bytes, but .train-shardindex.json says" in capsys.readouterr().err
+    assert len(ShardSet(shards, "validation")) == len(ShardSet(shards, "val")) == 4  # the split's other name
     note = tmp_path / "config.json"
     note.write_text("{}")
     assert main(["evaluate", str(note), str(shards), "--split", "val", "--device", "cpu"]) == 2

@@ -232,7 +232,8 @@ def export_shar_cmd(directory, out_dir, force) -> None:
     recordings (cut.load_clean(), load_clean_inear(), load_noise_outer(), load_noise_inear())
     and the recipe in cut.custom["recipe"]; read it with
       lhotse.CutSet.from_shar(in_dir="lhotse/toy-random_phoneme/train")
-    Needs lhotse: pip install 'ovaug[lhotse]'.
+    The audio is 16-bit there (Lhotse's FLAC writer keeps 16 bits: within 2^-15 of the
+    24-bit shards). Needs lhotse: pip install 'ovaug[lhotse]'.
     """
     from ..io.lhotse import shards_to_shar
 
