@@ -260,6 +260,9 @@ class ShardSet(EpochState):
                  batch_size: int | None = None):
         self.directory = Path(directory)
         self.split = "val" if split == "validation" else split
+        if not self.directory.is_dir():
+            raise FileNotFoundError(f"{self.directory}: " + ("is a file; give the shard set's folder" if self.directory.exists()
+                                                            else "no such folder"))
         indexes = shard_index_paths(self.directory)
         if self.split not in indexes:
             have = ", ".join(indexes) or "none"

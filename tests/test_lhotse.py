@@ -112,6 +112,14 @@ def test_paired_round_trip_gives_the_same_records(exported, toy_root, tmp_path):
             *(out / f"paired_supervisions_{s}.jsonl.gz" for s in ("train", "val", "test")), tmp_path / "same.jsonl")
     assert r.exit_code == 0, r.output
     assert resolved(read_manifest(tmp_path / "same.jsonl")) == resolved(original)
+    # mistakes (the reader audit): one file twice names the inputs, not the OUT never written;
+    # recordings without their supervisions say to give them
+    twice = out / "paired_cuts_train.jsonl.gz"
+    r = run("manifest", "from-lhotse", twice, twice, tmp_path / "twice.jsonl")
+    assert r.exit_code == 1 and f"{twice}, {twice}: recording id " in r.output and "appears twice" in r.output, r.output
+    assert not (tmp_path / "twice.jsonl").exists()
+    r = run("manifest", "from-lhotse", out / "paired_recordings_train.jsonl.gz", tmp_path / "bare.jsonl")
+    assert r.exit_code == 1 and "no speaker" in r.output and "give the SupervisionSet" in r.output, r.output
 
 
 @needs_lhotse

@@ -228,3 +228,8 @@ def test_bad_ranks_and_fields_are_refused_when_the_set_is_made(rp_shards):
                     (dict(fields="outer"), "not the string 'outer'")]:
         with pytest.raises(ValueError, match=msg):
             ShardSet(folder, "train", **kw)
+    with pytest.raises(FileNotFoundError, match=r"nope: no such folder"):
+        ShardSet(folder.parent / "nope", "train")
+    tar = sorted(folder.glob("train-*.tar"))[0]
+    with pytest.raises(FileNotFoundError, match=re.escape(f"{tar}: is a file; give the shard set's folder")):
+        ShardSet(tar, "train")

@@ -356,7 +356,8 @@ def records_from_lhotse(cuts, out_dir: str | os.PathLike, kind: str | None = Non
                                       f"file ({srcs[0].source}); our paired manifests need one mono file per microphone")
                 paths[role] = _source_path(rec, srcs[0], out_dir)
             if base["speaker"] is None:
-                raise LhotseError(f"cut {c.id}: no speaker; paired recordings need one (models are per talker)")
+                raise LhotseError(f"cut {c.id}: no speaker; paired recordings need one (models are per talker): "
+                                  "give the SupervisionSet beside the RecordingSet, or a CutSet with supervisions")
             base["sources"] = paths
         else:
             if len(rec.sources) != 1 or len(rec.sources[0].channels) != 1:
@@ -391,6 +392,12 @@ def from_lhotse(inputs: Sequence[str | os.PathLike], out: str | os.PathLike, kin
     audio = [resolve(p, Path(out).parent) for r in records
              for p in (getattr(r, "sources", None) or {"": r.source}).values()]
     claim_file(out, RunInputs(files=inputs, folders={Path(a).parent for a in audio}), force)
+    seen: dict[str, int] = {}
+    for i, r in enumerate(records, 1):  # before writing: the inputs are at fault, not OUT
+        if r.id in seen:
+            raise LhotseError(f"{', '.join(map(str, inputs))}: recording id {r.id!r} appears twice (records "
+                              f"{seen[r.id]} and {i}); is one file given twice, or two parts of one set that overlap?")
+        seen[r.id] = i
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     write_manifest_output(out, records)
     return records
