@@ -266,3 +266,24 @@ def test_every_split_noise_players_relative_paths_and_one_average_plot(rp_shards
     assert text.count("the talker average: |H|") == 1 and "(right)" not in text
     imgs = re.findall(r'alt="model \|H\| per label" src="([^"]+)"', text)
     assert len(imgs) == len(set(imgs)) >= 2, "a model plot is repeated"
+
+
+def test_a_rebuild_that_replaces_shards_removes_their_preview_page(toy_models, tmp_path):
+    """The reader audit: a rebuild with other [shards] fields left the old page in <set>/preview/."""
+    cfg = toy_models["auto"][0]
+    out = tmp_path / "sets"
+    build = ["shards", "build", "--config", str(cfg), "--technique", "lowpass", "--out-dir", str(out)]
+    assert CliRunner().invoke(main, build).exit_code == 0
+    assert CliRunner().invoke(main, ["shards", "preview", str(out / "lowpass"), "--samples", "1"]).exit_code == 0
+    page = out / "lowpass" / "preview"
+    assert (page / "index.html").is_file()
+    r = CliRunner().invoke(main, build)  # up to date: the page stays
+    assert r.exit_code == 0 and (page / "index.html").is_file(), r.output
+    r = CliRunner().invoke(main, [*build, "--set", 'shards.fields=["outer", "inear", "clean"]'])
+    assert r.exit_code == 0, r.output
+    assert not page.exists() and "removed the preview page" in r.output, r.output
+    mine = out / "lowpass" / "preview"  # a folder of the user's by that name is left alone
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine\n")
+    assert CliRunner().invoke(main, build).exit_code == 0
+    assert (mine / "notes.txt").read_text() == "mine\n"

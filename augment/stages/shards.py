@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from augment.config import Config
 
 import json
+import logging
 import os
 from collections import Counter, OrderedDict
 from dataclasses import asdict, dataclass
@@ -468,7 +469,24 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsRepor
     from .card import write_set_docs
 
     write_set_docs(cfg, plan, all_stats)  # config.toml and the dataset card README.md
+    if jobs:
+        _remove_stale_preview(out_dir)
     return ShardsReport(out_dir, len(jobs), len(cached), counts, n_fail)
+
+
+def _remove_stale_preview(out_dir: Path) -> None:
+    """The page ``ovaug shards preview`` wrote into the set (``<set>/preview/``, with ovaug's
+    record) shows shards this build replaced: removed, with a line saying how to make it again."""
+    import shutil
+
+    from augment.io.origin import read_folder_origin
+
+    page = out_dir / "preview"
+    rec = read_folder_origin(page) if page.is_dir() else None
+    if rec is not None and rec.get("pipeline") == "preview":
+        shutil.rmtree(page)
+        logging.getLogger("ovaug").warning("%s/: removed the preview page of the shards this build replaced; "
+                                           "`ovaug shards preview %s` makes it again", page, out_dir)
 
 def _remove_stale(out_dir: Path, keep: set[str]) -> None:
     """Remove what a killed or older run left: temporary files of unfinished shards and
