@@ -426,3 +426,33 @@ def test_folders_of_audio_a_manifest_lists_are_inputs_and_follow_the_manifests_c
     os.utime(m, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
     fresh = RunInputs(manifests=[m])
     assert "b.wav" in fresh.input_named(tmp_path / "later") and fresh.input_named(tmp_path / "pairs") is None
+
+
+def test_a_tar_of_the_user_in_a_shard_set_is_never_deleted_silently(toy_models, tmp_path):
+    """The determinism audit: a rebuild unlinked every *-*.tar the plan did not list, the user's
+    my-backup.tar included, without a word."""
+    import tarfile
+
+    cfg = toy_models["gt"][0]
+    out = tmp_path / "sets"
+    build = ["shards", "build", "--config", cfg, "--technique", "lowpass", "--out-dir", out]
+    assert run(build).exit_code == 0
+    folder = out / "lowpass"
+    note = tmp_path / "x.txt"
+    note.write_text("my notes\n")
+    mine = folder / "my-backup.tar"
+    with tarfile.open(mine, "w") as tf:
+        tf.add(note, arcname="x.txt")
+    before = state(mine)
+    r = run(build)
+    refused(r, folder, "my-backup.tar, which ovaug did not write", "--force")
+    assert state(mine) == before
+    # an ovaug shard copied in under another shard name is ovaug's (stale): removed, no refusal
+    os.remove(mine)
+    shutil.copy(folder / "train-000000.tar", folder / "train-000099.tar")
+    r = run(build)
+    assert r.exit_code == 0 and not (folder / "train-000099.tar").exists(), r.output
+    with tarfile.open(mine, "w") as tf:
+        tf.add(note, arcname="x.txt")
+    r = run([*build, "--force"])
+    assert r.exit_code == 0 and not mine.exists() and "deleted my-backup.tar" in r.output, r.output

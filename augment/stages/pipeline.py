@@ -427,7 +427,7 @@ def build_shards(cfg: Config, technique: str | None = None, test_set: bool = Fal
 
         from .shards import models_of
 
-        return write_set(effective_config(cfg, models_of(plan.ctx.models_path)), plan, verify)
+        return write_set(effective_config(cfg, models_of(plan.ctx.models_path)), plan, verify, overwrite)
 
 
 def claim_evaluation_folder(cfg: Config, out: Path, force: bool = False) -> None:

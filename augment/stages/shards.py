@@ -415,7 +415,7 @@ def shard_config_hash(cfg: Config) -> str:
         d["spatial"] = {k: v for k, v in sp.items() if old.get(k) != v}
     return digest_hex(json.dumps(d, sort_keys=True, separators=(",", ":")), 8)
 
-def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsReport:
+def write_set(cfg: Config, plan: ShardPlan, verify: bool = False, overwrite: bool = False) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock).
 
     Up to date: the sidecar's inputs hash is this plan's (or the one of the same plan from before
@@ -445,7 +445,9 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False) -> ShardsRepor
                 cached[name] = info
             else:
                 jobs.append((split, i, group, ctx, str(out_dir), ihash, bool(p.fault_tolerant)))
-    _remove_stale(out_dir, {f"{s}-{i:06d}.tar" for s, sh_ in plan.shards.items() for i in range(len(sh_))})
+    keep = {f"{s}-{i:06d}.tar" for s, sh_ in plan.shards.items() for i in range(len(sh_))}
+    _refuse_foreign_tars(out_dir, overwrite)  # before anything is removed or written
+    _remove_stale(out_dir, keep)
     infos = dict(cached)
     n_fail = 0
     for name, info, fails, _ in progress_map(shard_job, jobs, workers, f"shards {plan.technique}", unit="samples",
@@ -487,6 +489,46 @@ def _remove_stale_preview(out_dir: Path) -> None:
         shutil.rmtree(page)
         logging.getLogger("ovaug").warning("%s/: removed the preview page of the shards this build replaced; "
                                            "`ovaug shards preview %s` makes it again", page, out_dir)
+
+def _is_ovaug_tar(path: Path) -> bool:
+    """Whether a tar without a sidecar is a shard ovaug wrote (a run killed between the tar's rename
+    and its sidecar): its first sample's json carries ``config_hash`` and ``package_version``."""
+    import tarfile
+
+    try:
+        with tarfile.open(path, "r:") as tf:
+            for i, m in enumerate(tf):
+                if i >= 16:
+                    break
+                if m.isfile() and m.name.endswith(".json"):
+                    meta = json.loads(tf.extractfile(m).read())
+                    return isinstance(meta, dict) and {"config_hash", "package_version"} <= set(meta)
+    except (OSError, tarfile.TarError, ValueError, EOFError):
+        return False
+    return False
+
+
+def _refuse_foreign_tars(out_dir: Path, force: bool) -> None:
+    """A tar in the set folder that ovaug did not write (no sidecar, and not a shard of ovaug's
+    inside) is the user's: a rebuild never deletes or overwrites it silently (the audit: a
+    ``my-backup.tar`` vanished). Loaders take every tar of the folder for data, so it is refused
+    with one line naming it; ``--force`` removes it with a warning."""
+    from augment.errors import OutputExistsError
+    from augment.io.shards.index import sidecar_path
+
+    foreign = sorted(p for p in out_dir.glob("*.tar")
+                     if not sidecar_path(out_dir, p.name).exists() and not _is_ovaug_tar(p))
+    if not foreign:
+        return
+    names = ", ".join(p.name for p in foreign[:5]) + (f" (and {len(foreign) - 5} more)" if len(foreign) > 5 else "")
+    if not force:
+        raise OutputExistsError(f"{out_dir}/: holds {names}, which ovaug did not write; dataset loaders would read "
+                                "every tar there as shards: move it out of the set folder, or pass --force to "
+                                "delete it")
+    for p in foreign:
+        p.unlink()
+    logging.getLogger("ovaug").warning("--force: deleted %s from %s/ (tars ovaug did not write)", names, out_dir)
+
 
 def _remove_stale(out_dir: Path, keep: set[str]) -> None:
     """Remove what a killed or older run left: temporary files of unfinished shards and
