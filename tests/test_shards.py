@@ -209,3 +209,48 @@ def test_shard_workers_cache_frame_labels_and_read_a_rewritten_label_file_again(
     assert b.max() == 7 and np.array_equal(b, frame_labels(tmp_path, "utt one", n5, GERMAN_INVENTORY))
     with pytest.raises(LabelError, match="no labels for utterance gone"):
         S._frame_labels(str(tmp_path), "gone", n5, syms)
+
+
+@pytest.mark.parametrize("edit", ["speech", "transcript", "hrtf"])
+def test_an_edited_input_rebuilds_the_shards_that_read_it(toy_root, tmp_path, edit):
+    """The determinism audit: an edited speech file, transcript or SOFA set left every shard
+    'up to date' (their inputs hash held only the keys, the context and the model file)."""
+    import json as _json
+    import shutil
+
+    import h5py
+    import soundfile as sf
+    from click.testing import CliRunner
+
+    from augment.cli import main
+    from conftest import write_config
+
+    toy = tmp_path / "toy"
+    shutil.copytree(toy_root / "toy", toy)
+    cfg = write_config(tmp_path / "e.toml", tmp_path, "e", corpus={"toy": True, "toy_dir": str(toy)},
+                       align={"backend": "manifest"})
+    build = ["shards", "build", "--config", str(cfg), "--technique", "random_phoneme"]
+    r = CliRunner().invoke(main, build)
+    assert r.exit_code == 0 and "12 shards written" in r.output, r.output
+    r = CliRunner().invoke(main, build)
+    assert "0 shards written, 12 up to date" in r.output, r.output
+    if edit == "speech":
+        f = sorted((toy / "speech").rglob("*.flac"))[0]
+        x, fs = sf.read(f)
+        sf.write(f, 0.9 * x, fs)
+    elif edit == "transcript":
+        m = toy / "speech.jsonl"
+        rows = [_json.loads(line) for line in m.read_text().splitlines()]
+        rows[0]["text"] = rows[0]["text"] + " Danke."
+        m.write_text("".join(_json.dumps(d, ensure_ascii=False) + "\n" for d in rows))
+    else:
+        with h5py.File(toy / "hrtf" / "t02.sofa", "r+") as h:
+            h["Data.IR"][...] = 0.5 * h["Data.IR"][...]
+    r = CliRunner().invoke(main, build)
+    assert r.exit_code == 0, r.output
+    import re
+
+    got = re.search(r"(\d+) shards? written", r.output)
+    assert got and int(got.group(1)) >= 1, r.output
+    r = CliRunner().invoke(main, build)
+    assert "0 shards written, 12 up to date" in r.output, r.output

@@ -418,9 +418,9 @@ def shard_config_hash(cfg: Config) -> str:
 def write_set(cfg: Config, plan: ShardPlan, verify: bool = False, overwrite: bool = False) -> ShardsReport:
     """Write the planned shards that are not up to date, then the index and stats (under the lock).
 
-    Up to date: the sidecar's inputs hash is this plan's (or the one of the same plan from before
-    issue #18, whose noise hash held absolute paths) and the shard's size and mtime are the
-    sidecar's (the default, cheap); with ``verify`` each existing shard is also re-hashed and
+    Up to date: the sidecar's inputs hash is this plan's (the context, the model file, the samples'
+    keys and SNRs, and the identities of what each sample reads: its resampled audio, labels and
+    text, and the HRTF files) and the shard's size and mtime are the sidecar's (the default, cheap); with ``verify`` each existing shard is also re-hashed and
     rewritten when its md5 is not the sidecar's."""
     from augment.io.shards.index import write_shard_index, write_split_stats
     from augment.stages.common import failures_for, run_failures, run_id_of
@@ -431,16 +431,21 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False, overwrite: boo
     failures = failures_for(cfg, "shards")
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs, cached = [], {}
+    hrtf = _hrtf_fingerprints(plan)
     for split, shards in plan.shards.items():
         for i, group in enumerate(shards):
             name = shard_name(split, i)
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
             ident = context_identity(ctx)
+            # what the samples read beyond the context: each one's resampled audio, labels and text,
+            # and the HRTF files (the audit: an edited speech file, transcript or SOFA set left the
+            # shards "up to date"); cheap identities (size, mtime), relative to the work folder
+            inputs = [_sample_inputs(s, ctx) for s in group]
             ihash = stable_hash(__version__, ident | {"models_path": ""}, plan.models_hash, srcs,
-                                SAMPLE_META_VERSION)
-            before = stable_hash(__version__, ident | {"models_path": "", "noise_hash": plan.legacy_noise_hash},
-                                 plan.models_hash, srcs, SAMPLE_META_VERSION)
-            info = _shard_current(out_dir, name, (ihash, before), verify)
+                                SAMPLE_META_VERSION, inputs, hrtf)
+            # (sidecars written before these inputs were in the hash, and those of before issue #18
+            # with absolute noise paths, no longer match: such a set is rebuilt once, the same bytes)
+            info = _shard_current(out_dir, name, (ihash,), verify)
             if info is not None:
                 cached[name] = info
             else:
@@ -489,6 +494,38 @@ def _remove_stale_preview(out_dir: Path) -> None:
         shutil.rmtree(page)
         logging.getLogger("ovaug").warning("%s/: removed the preview page of the shards this build replaced; "
                                            "`ovaug shards preview %s` makes it again", page, out_dir)
+
+def _fingerprint(path: Path, base: str) -> str:
+    from augment.io.hashing import file_fingerprint
+
+    try:
+        return file_fingerprint(path, base)
+    except OSError:
+        return f"{path}:missing"  # the shard job names it when it reads it
+
+
+def _sample_inputs(spec: SampleSpec, ctx: "Context") -> tuple:
+    """The identities of the files one sample reads from the work folder, and its text."""
+    from augment.io.workdir import label_path
+
+    if spec.kind == "recorded":
+        files = [audio_paths(Path(ctx.work_dir), spec.source_id, ch, "16k") for ch in ("outer", "inear")]
+    else:
+        files = [audio_paths(Path(ctx.speech_work_dir), spec.source_id, "outer", "16k")]
+        if ctx.technique in LABEL_TECHNIQUES:
+            files.append(label_path(Path(ctx.speech_work_dir), spec.source_id))
+    return (spec.text, *(_fingerprint(f, ctx.work_dir) for f in files))
+
+
+def _hrtf_fingerprints(plan: "ShardPlan") -> tuple:
+    """The identities of the HRTF files the set's samples may use (each talker's set)."""
+    ctx = plan.ctx
+    talkers = {s.hrtf_talker for s in plan.specs if s.hrtf_talker is not None}
+    if plan.technique != "recorded":
+        talkers |= set(ctx.model_talkers)
+    files = sorted({str(hrtf_file_for(ctx.hrtf, t)) for t in talkers})
+    return tuple(_fingerprint(Path(f), ctx.work_dir) for f in files)
+
 
 def _is_ovaug_tar(path: Path) -> bool:
     """Whether a tar without a sidecar is a shard ovaug wrote (a run killed between the tar's rename
