@@ -162,7 +162,10 @@ def _decode(field: str, data: bytes) -> np.ndarray:
         return np.load(io.BytesIO(data), allow_pickle=False).astype(np.float32, copy=False)
     import soundfile as sf
 
-    x, _ = sf.read(io.BytesIO(data), dtype="float32")
+    from augment.io.interrupts import sigint_deferred
+
+    with sigint_deferred():  # soundfile's in-memory I/O calls back into Python: a Ctrl-C is not lost there
+        x, _ = sf.read(io.BytesIO(data), dtype="float32")
     return x
 
 

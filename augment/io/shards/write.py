@@ -45,6 +45,7 @@ import soundfile as sf
 from augment.constants import AUDIO_FIELDS
 from augment.io.atomic import AtomicFile
 from augment.io.hashing import digest_hex, safe_id
+from augment.io.interrupts import sigint_deferred
 from augment.io.tar_writer import TarStream
 
 PathLike = Union[str, os.PathLike]
@@ -202,7 +203,8 @@ def encode_audio(x: np.ndarray, fs: int, fmt: str = "flac24", clip: bool = False
         subtype = "PCM_16"
     buf = io.BytesIO()
     level = None if int(flac_level) == DEFAULT_FLAC_LEVEL else int(flac_level) / 8.0  # libsndfile: 0..1 -> 0..8
-    sf.write(buf, q, int(fs), format="FLAC", subtype=subtype, compression_level=level)
+    with sigint_deferred():  # soundfile's in-memory I/O calls back into Python (augment.io.interrupts)
+        sf.write(buf, q, int(fs), format="FLAC", subtype=subtype, compression_level=level)
     return buf.getvalue()
 
 def decode_audio(data: bytes, fmt: str = "flac24") -> tuple[np.ndarray, int | None]:
@@ -210,7 +212,8 @@ def decode_audio(data: bytes, fmt: str = "flac24") -> tuple[np.ndarray, int | No
     if fmt == "npy":
         return np.load(io.BytesIO(data), allow_pickle=False), None
     _ext(fmt)
-    x, fs = sf.read(io.BytesIO(data), dtype="float64")
+    with sigint_deferred():
+        x, fs = sf.read(io.BytesIO(data), dtype="float64")
     return x, int(fs)
 
 def _json_default(obj: Any) -> Any:
