@@ -122,3 +122,27 @@ def test_shards_build_on_a_fresh_toy_folder_generates_the_corpus_first(tmp_path)
     assert r.exit_code == 0, r.output
     assert (tmp_path / "fresh" / "toy" / "speech.jsonl").is_file()
     assert sorted(p.name for p in (tmp_path / "shards" / "p" / "lowpass").glob("*.tar"))
+
+
+def test_another_seed_never_regenerates_a_named_toy_folder_in_place(toy_root, tmp_path):
+    """The determinism audit: with toy_dir = "data/toy" set, --seed 2 regenerated the seed-0
+    corpus other pipelines read, without a word."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    toy = tmp_path / "data" / "toy"
+    shutil.copytree(toy_root / "toy", toy)
+    done = (toy / "DONE").read_text()
+    cfg = tmp_path / "s0.toml"
+    cfg.write_text(f'[pipeline]\nname = "s0"\nwork_dir = "{tmp_path / "work"}"\n[corpus]\ntoy = true\n'
+                   f'toy_dir = "{toy}"\n[align]\nbackend = "manifest"\n')
+    r = CliRunner().invoke(main, ["models", "build", "--config", str(cfg), "--seed", "2"])
+    assert r.exit_code == 1, r.output
+    assert f"{toy}: holds the toy corpus of seed 0" in r.output and "asks for seed 2" in r.output, r.output
+    assert (toy / "DONE").read_text() == done and not (tmp_path / "work").exists()
+    r = CliRunner().invoke(main, ["toy", "--out", str(toy), "--seed", "2"])
+    assert r.exit_code == 1 and "--force to regenerate it in place" in r.output, r.output
+    assert (toy / "DONE").read_text() == done

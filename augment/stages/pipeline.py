@@ -96,12 +96,38 @@ def generate_toy_locked(out, seed: int, utterances_per_talker: int, force: bool 
     with lock:
         if not force and toy_corpus_ready(out, seed, utterances_per_talker):
             return False  # the run we waited for made it
+        _refuse_another_toy_corpus(out, seed, utterances_per_talker, force or overwrite)
         claim_folder(out, {"pipeline": "toy", "config": "", "sources": {}}, force or overwrite, writes=TOY_WRITES,
                      legacy_owned=(Path(out) / "DONE").is_file())
         echo(f"generating the toy corpus in {out} …")
         generate_toy_corpus(out, seed=seed, utterances_per_talker=utterances_per_talker)
         (Path(out) / MARKER).unlink(missing_ok=True)  # DONE says it is ovaug's now (the corpus stays byte-identical)
         return True
+
+def _refuse_another_toy_corpus(out, seed: int, utterances_per_talker: int, force: bool) -> None:
+    """A folder holding the toy corpus of another seed or size (this generator's version) is not
+    regenerated in place unless ``force``: other pipelines read it (the audit: ``--seed 2`` with
+    ``toy_dir = "data/toy"`` rewrote the seed-0 corpus under them). An older generator's corpus is
+    regenerated, as before."""
+    import json as _json
+
+    from augment.errors import OutputExistsError
+    from augment.recipes.toy import TOY_VERSION
+
+    try:
+        done = _json.loads((Path(out) / "DONE").read_text())
+    except (OSError, ValueError):
+        return
+    if force or not isinstance(done, dict) or done.get("toy_version") != TOY_VERSION:
+        return
+    if (done.get("seed"), done.get("utterances_per_talker")) == (seed, utterances_per_talker):
+        return
+    raise OutputExistsError(
+        f"{out}: holds the toy corpus of seed {done.get('seed')} ({done.get('utterances_per_talker')} utterances per "
+        f"talker), which other runs may use; this run asks for seed {seed} ({utterances_per_talker}). Leave "
+        "[corpus] toy_dir unset (each seed and size gets its own data/toy-seed<N>-u<M>), or pass --force to "
+        "regenerate it in place")
+
 
 def ensure_toy_corpus(cfg: Config, echo=print, overwrite: bool = False) -> None:
     """Generate the embedded toy corpus if the configuration uses it and it is missing (under the
