@@ -254,3 +254,20 @@ def test_an_edited_input_rebuilds_the_shards_that_read_it(toy_root, tmp_path, ed
     assert got and int(got.group(1)) >= 1, r.output
     r = CliRunner().invoke(main, build)
     assert "0 shards written, 12 up to date" in r.output, r.output
+
+
+def test_a_rerun_with_nothing_to_do_rewrites_nothing(rp_shards):
+    """`shards build --help`: re-running with unchanged inputs rewrites nothing. The index and
+    stats files were rewritten (the same bytes, a new mtime) by every up-to-date run."""
+    from click.testing import CliRunner
+
+    from augment.cli import main
+
+    cfg, folder = rp_shards
+    files = [p for p in folder.iterdir() if p.is_file() and p.name != ".ovaug.lock"]
+    assert any(p.name.endswith("-shardindex.json") for p in files) and any(p.name.endswith("-stats.json") for p in files)
+    before = {p.name: p.stat().st_mtime_ns for p in files}
+    r = CliRunner().invoke(main, ["shards", "build", "--config", str(cfg), "--technique", "random_phoneme"])
+    assert r.exit_code == 0 and "0 shards written" in r.output, r.output
+    after = {p.name: p.stat().st_mtime_ns for p in folder.iterdir() if p.name in before}
+    assert after == before, sorted(n for n in before if after.get(n) != before[n])

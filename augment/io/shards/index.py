@@ -99,9 +99,20 @@ def write_shard_index(out_dir: PathLike, split: str, shard_infos: Iterable[Mappi
         raise ValueError(f"duplicate shard urls in index for split {split!r}")
     index = {"__kind__": _INDEX_KIND, "wids_version": 1, "name": split, "shardlist": entries}
     path = shard_index_path(out_dir, split)
-    with atomic_open(path, "wb") as f:
-        f.write(json.dumps(index, indent=2).encode("utf-8") + b"\n")
+    _write_if_changed(path, json.dumps(index, indent=2).encode("utf-8") + b"\n")
     return path
+
+
+def _write_if_changed(path: Path, data: bytes) -> None:
+    """Write ``data`` atomically unless ``path`` holds exactly it already (a rerun with nothing to
+    do rewrites nothing, not even an mtime)."""
+    try:
+        if path.stat().st_size == len(data) and path.read_bytes() == data:
+            return
+    except OSError:
+        pass
+    with atomic_open(path, "wb") as f:
+        f.write(data)
 
 def _index_entry(out_dir: Path, info: Mapping[str, Any]) -> dict[str, Any]:
     url = Path(str(info.get("url") or info["path"]))
@@ -123,6 +134,5 @@ def write_split_stats(out_dir: PathLike, split: str, stats: Mapping[str, Any]) -
     """Write ``.{split}-stats.json`` (sorted keys, indent 2, numpy values converted) atomically."""
     path = split_stats_path(out_dir, split)
     text = json.dumps(dict(stats), sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False, default=_json_default)
-    with atomic_open(path, "wb") as f:
-        f.write(text.encode("utf-8") + b"\n")
+    _write_if_changed(path, text.encode("utf-8") + b"\n")
     return path
