@@ -184,6 +184,7 @@ def test_outputs_made_from_other_recordings_are_refused(toy_models, toy_root, tm
     assert run(["models", "build", "--config", str(cfg_d)]).exit_code == 1
     r = run(["models", "build", "--config", str(cfg_d), "--force"])
     assert r.exit_code == 0 and f"{priv}: written" in r.output, r.output
+    assert r.output.count(f"overwriting (--force): {priv} was made by") == 1, r.output  # warned once, not twice
     assert run(["models", "build", "--config", str(cfg_d)]).exit_code == 0  # now it is d's
 
 

@@ -158,7 +158,7 @@ NO_INPUTS = RunInputs()
 
 
 def may_write(path: PathLike, owned: bool, inputs: RunInputs | None = None, force: bool = False,
-              also: int = 0) -> None:
+              also: int = 0, warn: bool = True) -> None:
     """Refuse (:class:`OutputExistsError`, one line naming ``path``) to write ``path`` unless it
     may be written: see the module docstring for the rules. ``owned``: whether the existing path
     is ovaug's (the caller knows the output's provenance). ``also``: how many more of the user's
@@ -171,7 +171,8 @@ def may_write(path: PathLike, owned: bool, inputs: RunInputs | None = None, forc
     if not force:
         raise OutputExistsError(f"{path}: exists and was not made by ovaug{more}; pass --force to replace it, "
                                 "or choose another output")
-    log.warning("replacing (--force) %s%s, which ovaug did not make", path, more)
+    if warn:
+        log.warning("replacing (--force) %s%s, which ovaug did not make", path, more)
 
 
 def refuse_input(path: PathLike, owned: bool = False, inputs: RunInputs | None = None) -> None:

@@ -100,7 +100,7 @@ def _describe(o: dict) -> str:
 
 
 def check_origin(existing: dict | None, new: dict, where: object, force: bool,
-                 base: str | os.PathLike | None = None) -> None:
+                 base: str | os.PathLike | None = None, warn: bool = True) -> None:
     """Refuse to overwrite ``where`` when ``existing`` (its record found at ``base``, or None when
     it has none) names other sources than ``new`` (:func:`same_sources`); with ``force``, log a
     warning and go on."""
@@ -110,7 +110,8 @@ def check_origin(existing: dict | None, new: dict, where: object, force: bool,
            f"Set [pipeline] name (or the output paths) to write elsewhere, or pass --force to overwrite it")
     if not force:
         raise OutputExistsError(msg)
-    log.warning("overwriting (--force): %s", msg)
+    if warn:
+        log.warning("overwriting (--force): %s", msg)
 
 
 def read_folder_origin(folder: Path) -> dict | None:

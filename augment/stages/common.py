@@ -352,10 +352,11 @@ def claim_work_folder(cfg: Config, overwrite: bool = False) -> None:
 WORK_WRITES = ("audio", "labels", "speech", "noise", "failures.jsonl", "evaluate-*", ".*.tmp")
 
 
-def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
+def claim_model_file(cfg: Config, output: Path, overwrite: bool, warn: bool = True) -> dict:
     """Refuse to write the model file over an input, over a file that is not an ovaug model file
     (unless ``overwrite``), or over one made from other recordings (unless ``overwrite``);
-    return our origin record (with the sources relative to the file's folder)."""
+    return our origin record (with the sources relative to the file's folder). ``warn``: log the
+    ``--force`` warnings (a second claim of the same run, before writing, does not repeat them)."""
     from ..io.guard import may_write
     from ..io.model_store import ModelFileError, is_model_file, read_attrs
     from ..io.origin import check_origin, output_origin, with_relative_sources
@@ -363,13 +364,13 @@ def claim_model_file(cfg: Config, output: Path, overwrite: bool) -> dict:
     origin = output_origin(cfg, "models")
     if os.path.lexists(output):
         ours = is_model_file(output)
-        may_write(output, ours, run_inputs(cfg), overwrite)
+        may_write(output, ours, run_inputs(cfg), overwrite, warn=warn)
         if ours:
             try:
                 existing = (read_attrs(output).get("config") or {}).get("origin")
             except (ModelFileError, OSError, AttributeError):
                 existing = None  # another schema: it is rebuilt anyway
-            check_origin(existing, origin, output, overwrite, output.parent)
+            check_origin(existing, origin, output, overwrite, output.parent, warn=warn)
     return with_relative_sources(origin, output.parent)
 
 

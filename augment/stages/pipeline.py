@@ -193,10 +193,11 @@ def _build_models(cfg: Config, work: Path, recordings, force: bool, overwrite: b
     al = run_align(align_items(ok, a.language), work, a.backend, a.textgrid_dir, inventory_for(cfg),
                    failures_for(cfg, "align"), workers, "align recordings")
     usable = [r for r in ok if al.get(r.id) != "failed"]
-    out, rebuilt = _estimate(cfg, work, usable, mhash, force, overwrite)
+    out, rebuilt = _estimate(cfg, work, usable, mhash, force, overwrite, claimed=True)
     return ModelsReport(out, rebuilt, ds, al)
 
-def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwrite: bool = False) -> tuple[Path, bool]:
+def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwrite: bool = False,
+              claimed: bool = False) -> tuple[Path, bool]:
     """Stages 3-4 for the train split of ``records`` (downsampled and labelled already)."""
     by_talker = defaultdict(list)
     for r in records:
@@ -205,7 +206,7 @@ def _estimate(cfg: Config, work: Path, records, mhash: str, force: bool, overwri
     if not by_talker:
         raise StageError(f"{cfg.corpus.recordings}: no recordings in the train split")
     e, a = cfg.estimate, cfg.align
-    origin = claim_model_file(cfg, Path(e.output), overwrite)
+    origin = claim_model_file(cfg, Path(e.output), overwrite, warn=not claimed)  # build_models warned before any work
     return run_estimate(
         dict(by_talker), work, inventory_for(cfg), Path(e.output), failures_for(cfg, "estimate"),
         n_talkers=int(e.talkers), n_utterances=int(e.utterances), seed=int(cfg.pipeline.seed),
