@@ -166,6 +166,11 @@ def test_models_build_selects_prints_and_stores_the_table(selected):
     ins = CliRunner().invoke(__import__("augment.cli", fromlist=["main"]).main, ["models", "inspect", str(h5)])
     assert ins.exit_code == 0 and f"selection: {candidate_name(ch)}" in ins.output, ins.output
     assert ins.output.count(" ± ") >= 2 * len(sel["table"]), "every candidate with its spread"
+    # a rerun with nothing to do states the choice in two lines, not the whole table again
+    again = CliRunner().invoke(__import__("augment.cli", fromlist=["main"]).main, ["models", "build", "--config", str(cfg)])
+    assert again.exit_code == 0 and "up to date, nothing to do" in again.output, again.output
+    assert f"selection: {candidate_name(ch)}" in again.output and "  candidate" not in again.output, again.output
+    assert f"ovaug models inspect {h5}" in again.output, again.output
 
 
 def test_shards_use_the_selected_settings(selected):

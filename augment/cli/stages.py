@@ -202,7 +202,12 @@ def models_build(talkers, utterances, output, force) -> None:
     click.echo(f"downsample: {_summary(rep.downsample)}")
     click.echo(f"align: {_summary(rep.align)}")
     sel = selection_of(read_attrs(rep.output))
-    for line in selection_lines(sel) if sel else ():
+    lines = selection_lines(sel) if sel else []
+    if sel and not rep.rebuilt:  # the choice of before, in a line or two; the table with inspect
+        head = [i for i, line in enumerate(lines) if line.startswith("  candidate")]
+        lines = lines[: head[0]] if head else lines
+        lines.append(f"  every candidate's score: ovaug models inspect {rep.output}")
+    for line in lines:
         click.echo(line)
     click.echo(_written(rep.output, rep.rebuilt))
     _failure_note(cfg)
