@@ -358,7 +358,7 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
         f"| seed | {ctx.seed} |",
         ("| SNR | fixed: " + ", ".join(f"{_fmt_db(float(x))} dB" for x in m.test_snrs_db) + " |") if test_set else
         f"| SNR | uniform in [{_fmt_db(ctx.snr_range[0])}, {_fmt_db(ctx.snr_range[1])}] dB at the outer microphone |",
-        f"| configuration | [`{CONFIG_NAME}`]({CONFIG_NAME}) (hash `{config_hash(cfg)}`; samples store `{ctx.config_hash}`) |",
+        f"| configuration | [`{CONFIG_NAME}`]({CONFIG_NAME}) (hash `{config_hash(cfg)}` of the whole file; each sample's `config_hash` `{ctx.config_hash}` covers its `[mix]`, `[spatial]`, `[simulate]`, `[estimate]`, `[align]` and `[corpus]` settings, not `[shards]`; the seed is stored beside it) |",
         f"| rebuild | `{build}` |",
         "",
         "## Splits",
