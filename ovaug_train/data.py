@@ -64,8 +64,9 @@ def read_index(root: str | Path, split: str) -> list[Shard]:
     for s, size in zip(shards, sizes):
         if not s.path.is_file():
             raise DataError(f"{idx}: shard {s.path} is missing")
-        if isinstance(size, int) and s.path.stat().st_size != size:  # another build's or split's tar, or cut short
-            raise DataError(f"{s.path}: {s.path.stat().st_size} bytes, but {idx.name} says {size} (a shard of another "
+        have = s.path.stat().st_size
+        if isinstance(size, int) and have != size:  # another build's or split's tar, or cut short
+            raise DataError(f"{s.path}: {have} bytes, but {idx.name} says {size} (a shard of another "
                             f"build or split copied over it, or a truncated one; run `ovaug shards verify {root}`)")
     return shards
 

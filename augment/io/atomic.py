@@ -134,3 +134,21 @@ def write_json_atomic(path: Path, data) -> None:
             json.dump(data, fh, sort_keys=True, ensure_ascii=False)
     except OSError as e:
         raise output_error(e, path) from None
+
+
+def write_bytes_if_changed(path: PathLike, data: bytes) -> bool:
+    """Write ``data`` to ``path`` atomically unless it holds exactly these bytes already (a rerun
+    with nothing to do rewrites nothing, not even an mtime); returns whether it wrote. A failing
+    write is an ``OutputError``."""
+    path = Path(path)
+    try:
+        if path.stat().st_size == len(data) and path.read_bytes() == data:
+            return False
+    except OSError:
+        pass
+    try:
+        with atomic_open(path, "wb") as f:
+            f.write(data)
+    except OSError as e:
+        raise output_error(e, path) from None
+    return True

@@ -31,8 +31,7 @@ from pathlib import Path
 from .. import __version__
 from ..config import config_hash, subset_suffix
 from ..constants import AUDIO_FIELDS, AUDIO_FS
-from ..errors import output_error
-from ..io.atomic import atomic_open
+from ..io.atomic import write_bytes_if_changed
 from ..io.sample_meta import ABSENT, ABSENT_MEANING
 
 CONFIG_NAME = "config.toml"
@@ -443,20 +442,6 @@ def dataset_card(cfg: Config, plan, stats: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def _write_if_changed(path: Path, text: str) -> None:
-    data = text.encode("utf-8")
-    try:
-        if path.read_bytes() == data:
-            return
-    except OSError:
-        pass
-    try:
-        with atomic_open(path, "wb") as f:
-            f.write(data)
-    except OSError as e:
-        raise output_error(e, path) from None
-
-
 def write_set_docs(cfg: Config, plan, stats: dict) -> tuple[Path, Path]:
     """Write ``config.toml`` and ``README.md`` into the set's folder; returns their paths."""
     out_dir = Path(plan.out_dir)
@@ -468,6 +453,6 @@ def write_set_docs(cfg: Config, plan, stats: dict) -> tuple[Path, Path]:
               f"Configuration hash {config_hash(cfg)}. Rebuild (a no-op where the set is current):\n"
               f"  {build}")
     cpath, rpath = out_dir / CONFIG_NAME, out_dir / CARD_NAME
-    _write_if_changed(cpath, config_toml(cfg, header))
-    _write_if_changed(rpath, dataset_card(cfg, plan, stats))
+    write_bytes_if_changed(cpath, config_toml(cfg, header).encode("utf-8"))
+    write_bytes_if_changed(rpath, dataset_card(cfg, plan, stats).encode("utf-8"))
     return cpath, rpath

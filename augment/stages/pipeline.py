@@ -34,8 +34,9 @@ from augment.stages.evaluate import (
     split_records,
 )
 from augment.stages.shard_plan import (
-    hrtf_file_for,
+    hrtf_files_used,
     hrtf_sets,
+    hrtf_talkers,
     load_device,
     noise_id,
     plan_samples,
@@ -395,20 +396,16 @@ def plan_set(cfg: Config, technique: str | None = None, test_set: bool = False, 
     if not specs:
         raise StageError(f"no samples to make for technique {technique} (check the manifests' split values)")
     # every talker whose HRTF set a sample may use has one (one error naming all that lack one)
-    used = ({s.hrtf_talker for s in specs if s.hrtf_talker is not None}
-            | (set() if technique == "recorded" else set(models.talkers)))
-    hrtf_sets(cfg.corpus.hrtf, used)
+    hrtf_sets(cfg.corpus.hrtf, hrtf_talkers(specs, technique, models.talkers))
     # and each of those sets reads (a broken SOFA file stops the run here, not a worker mid-build;
     # cached per process, so a 1-worker build reads each once)
-    for f in sorted({str(hrtf_file_for(cfg.corpus.hrtf, t)) for t in used}):
+    for f in hrtf_files_used(cfg.corpus.hrtf, specs, technique, models.talkers):
         load_device(f, ctx.outer_receiver, ctx.inear_receiver, ctx.derived_inear)
     sh = cfg.shards
     shards = shards_per_split(specs, sh.max_count, sh.max_bytes, seg_len, sh.format, len(ctx.fields),
                               min_shards=int(sh.min_shards), seed=seed)
     out_dir = set_folder(cfg, technique, test_set)
-    # the noise hash of the sidecars written before issue #18 (absolute paths): still current
-    legacy_noise = stable_hash([(n[0], file_fingerprint(n[1])) for n in noise])
-    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""), legacy_noise)
+    return ShardPlan(ctx, specs, shards, out_dir, technique, models.meta.get("inputs_hash", ""))
 
 def set_folder(cfg: Config, technique: str, test_set: bool = False) -> Path:
     """The folder of a shard set: ``<out_dir>/<technique>``, ``<out_dir>/test`` for the test set; a

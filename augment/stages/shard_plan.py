@@ -93,6 +93,18 @@ def hrtf_file_for(hrtf: str, talker: str) -> Path:
     raise StageError(_lacking_message(p, [talker]))
 
 
+def hrtf_talkers(specs, technique: str, model_talkers) -> set:
+    """The talkers whose HRTF set a sample of the set may use: each recorded sample's own talker,
+    and for a simulated set every model talker (talker a is drawn per sample)."""
+    used = {s.hrtf_talker for s in specs if s.hrtf_talker is not None}
+    return used if technique == "recorded" else used | set(model_talkers)
+
+
+def hrtf_files_used(hrtf: str, specs, technique: str, model_talkers) -> list[str]:
+    """The HRTF files of :func:`hrtf_talkers`, sorted, each once."""
+    return sorted({str(hrtf_file_for(hrtf, t)) for t in hrtf_talkers(specs, technique, model_talkers)})
+
+
 def hrtf_sets(hrtf: str, talkers) -> dict[str, Path]:
     """``{talker: SOFA file}`` (:func:`hrtf_file_for`) of every talker; one :class:`StageError`
     naming all talkers that have no set (no ``<talker>.sofa`` and no ``default.sofa``)."""

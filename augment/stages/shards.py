@@ -370,7 +370,6 @@ class ShardPlan:
     out_dir: Path
     technique: str
     models_hash: str
-    legacy_noise_hash: str = ""  # the noise hash with absolute paths (sidecars before issue #18)
 
 def shard_config_hash(cfg: Config) -> str:
     """The configuration hash stored in every sample: the sections that shape a sample.
@@ -432,11 +431,11 @@ def write_set(cfg: Config, plan: ShardPlan, verify: bool = False, overwrite: boo
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs, cached = [], {}
     hrtf = _hrtf_fingerprints(plan)
+    ident = context_identity(ctx)
     for split, shards in plan.shards.items():
         for i, group in enumerate(shards):
             name = shard_name(split, i)
             srcs = [(s.key, s.source_id, s.snr_db) for s in group]
-            ident = context_identity(ctx)
             # what the samples read beyond the context: each one's resampled audio, labels and text,
             # and the HRTF files (the audit: an edited speech file, transcript or SOFA set left the
             # shards "up to date"); cheap identities (size, mtime), relative to the work folder
@@ -519,11 +518,10 @@ def _sample_inputs(spec: SampleSpec, ctx: "Context") -> tuple:
 
 def _hrtf_fingerprints(plan: "ShardPlan") -> tuple:
     """The identities of the HRTF files the set's samples may use (each talker's set)."""
+    from augment.stages.shard_plan import hrtf_files_used
+
     ctx = plan.ctx
-    talkers = {s.hrtf_talker for s in plan.specs if s.hrtf_talker is not None}
-    if plan.technique != "recorded":
-        talkers |= set(ctx.model_talkers)
-    files = sorted({str(hrtf_file_for(ctx.hrtf, t)) for t in talkers})
+    files = hrtf_files_used(ctx.hrtf, plan.specs, plan.technique, ctx.model_talkers)
     return tuple(_fingerprint(Path(f), ctx.work_dir) for f in files)
 
 

@@ -8,7 +8,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from augment.io.atomic import atomic_open
+from augment.io.atomic import write_bytes_if_changed
 from augment.io.shards.write import _INDEX_KIND, PathLike, _json_default
 
 # ----------------------------------------------------------------------------------------------
@@ -99,20 +99,9 @@ def write_shard_index(out_dir: PathLike, split: str, shard_infos: Iterable[Mappi
         raise ValueError(f"duplicate shard urls in index for split {split!r}")
     index = {"__kind__": _INDEX_KIND, "wids_version": 1, "name": split, "shardlist": entries}
     path = shard_index_path(out_dir, split)
-    _write_if_changed(path, json.dumps(index, indent=2).encode("utf-8") + b"\n")
+    write_bytes_if_changed(path, json.dumps(index, indent=2).encode("utf-8") + b"\n")
     return path
 
-
-def _write_if_changed(path: Path, data: bytes) -> None:
-    """Write ``data`` atomically unless ``path`` holds exactly it already (a rerun with nothing to
-    do rewrites nothing, not even an mtime)."""
-    try:
-        if path.stat().st_size == len(data) and path.read_bytes() == data:
-            return
-    except OSError:
-        pass
-    with atomic_open(path, "wb") as f:
-        f.write(data)
 
 def _index_entry(out_dir: Path, info: Mapping[str, Any]) -> dict[str, Any]:
     url = Path(str(info.get("url") or info["path"]))
@@ -134,5 +123,5 @@ def write_split_stats(out_dir: PathLike, split: str, stats: Mapping[str, Any]) -
     """Write ``.{split}-stats.json`` (sorted keys, indent 2, numpy values converted) atomically."""
     path = split_stats_path(out_dir, split)
     text = json.dumps(dict(stats), sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False, default=_json_default)
-    _write_if_changed(path, text.encode("utf-8") + b"\n")
+    write_bytes_if_changed(path, text.encode("utf-8") + b"\n")
     return path
